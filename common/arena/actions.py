@@ -1,0 +1,72 @@
+"""The robot's action space: the paper's seven discrete actions and the Burger's velocity limits.
+
+| index | name         | v [m/s] | w [rad/s] |
+|-------|--------------|---------|-----------|
+| 0     | Forward      |  0.15   |  0        |
+| 1     | Backwards    | -0.15   |  0        |
+| 2     | Stop         |  0      |  0        |
+| 3     | Left         |  0.15   | +0.75     |
+| 4     | Right        |  0.15   | -0.75     |
+| 5     | Strong Left  |  0.15   | +1.5      |
+| 6     | Strong Right |  0.15   | -1.5      |
+
+Positive w turns counter-clockwise (left), as in ROS. A continuous (v, w) command is clamped to the
+Turtlebot3 Burger's limits, `MAX_LINEAR_VELOCITY` and `MAX_ANGULAR_VELOCITY`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+MAX_LINEAR_VELOCITY = 0.22  # [m/s] Turtlebot3 Burger
+MAX_ANGULAR_VELOCITY = 2.84  # [rad/s] Turtlebot3 Burger
+
+
+class Action(NamedTuple):
+    name: str
+    v: float  # [m/s]
+    w: float  # [rad/s], positive = counter-clockwise
+
+
+ACTIONS: tuple[Action, ...] = (
+    Action("Forward", 0.15, 0.0),
+    Action("Backwards", -0.15, 0.0),
+    Action("Stop", 0.0, 0.0),
+    Action("Left", 0.15, 0.75),
+    Action("Right", 0.15, -0.75),
+    Action("Strong Left", 0.15, 1.5),
+    Action("Strong Right", 0.15, -1.5),
+)
+NUM_ACTIONS = len(ACTIONS)
+ACTION_V = np.array([a.v for a in ACTIONS], dtype=np.float64)
+ACTION_W = np.array([a.w for a in ACTIONS], dtype=np.float64)
+
+
+def action_velocities(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(v, w) arrays for an array of discrete action indices; raises on an index out of range."""
+    actions = np.asarray(actions)
+    if actions.dtype.kind not in "iu":
+        if actions.dtype.kind == "f" and np.all(np.isfinite(actions)) and np.all(actions == np.round(actions)):
+            actions = actions.astype(np.int64)
+        else:
+            raise ValueError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got {actions!r}")
+    if actions.size and (actions.min() < 0 or actions.max() >= NUM_ACTIONS):
+        raise ValueError(
+            f"action out of range: allowed 0..{NUM_ACTIONS - 1} "
+            f"({', '.join(f'{i}={a.name}' for i, a in enumerate(ACTIONS))}), got {actions.tolist()}"
+        )
+    return ACTION_V[actions], ACTION_W[actions]
+
+
+def clamp_command(v: float, w: float) -> tuple[float, float]:
+    """Clamp a continuous (v, w) command to the Burger's limits; raises on NaN or infinity."""
+    v = float(v)
+    w = float(w)
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
+    v = min(max(v, -MAX_LINEAR_VELOCITY), MAX_LINEAR_VELOCITY)
+    w = min(max(w, -MAX_ANGULAR_VELOCITY), MAX_ANGULAR_VELOCITY)
+    return v, w

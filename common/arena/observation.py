@@ -1,0 +1,117 @@
+"""The observation layout: the one module that knows where each input of the network lives.
+
+The laser convention (the ROS LaserScan one) is stated here once for the whole project:
+beam `i` points at angle `i * 2*pi / num_beams` from the robot's heading, counter-clockwise, so
+beam 0 looks straight ahead, beam 90 to the robot's left, beam 180 behind, beam 270 to its right.
+
+| index                 | input                                   | unit | range                 |
+|-----------------------|-----------------------------------------|------|-----------------------|
+| 0 .. B-1              | laser ranges, beam i at i degrees (CCW) | m    | [range_min, range_max]|
+| B                     | goal distance (robot centre to goal)    | m    | [0, inf)              |
+| B+1                   | goal angle, relative to the heading     | rad  | (-pi, pi], CCW > 0    |
+| B+2 (semantic only)   | clearance to the nearest human          | m    | NO_DETECTION_DISTANCE if none |
+| B+3 (semantic only)   | angle to the nearest human              | rad  | (-pi, pi], 0 if none  |
+| B+4 (semantic only)   | clearance to the nearest other robot    | m    | NO_DETECTION_DISTANCE if none |
+| B+5 (semantic only)   | angle to the nearest other robot        | rad  | (-pi, pi], 0 if none  |
+
+Clearance is centre distance minus both radii. Everything else (actors, replay, learner, the
+deployed agent) asks this module for sizes, slices and names, and never counts indices itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NO_DETECTION_DISTANCE = 10.0  # [m] the paper's "nothing nearby" value for the semantic inputs
+NO_DETECTION_ANGLE = 0.0
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    num_beams: int = 360
+    semantic: bool = False
+
+    @property
+    def size(self) -> int:
+        return self.num_beams + 2 + (4 if self.semantic else 0)
+
+    @property
+    def name(self) -> str:
+        """A stable identifier stored with every model, e.g. `beams360+goal+semantic`."""
+        return f"beams{self.num_beams}+goal" + ("+semantic" if self.semantic else "")
+
+    @property
+    def ranges(self) -> slice:
+        return slice(0, self.num_beams)
+
+    @property
+    def goal(self) -> slice:
+        return slice(self.num_beams, self.num_beams + 2)
+
+    @property
+    def human(self) -> slice:
+        self._require_semantic()
+        return slice(self.num_beams + 2, self.num_beams + 4)
+
+    @property
+    def robot(self) -> slice:
+        self._require_semantic()
+        return slice(self.num_beams + 4, self.num_beams + 6)
+
+    def _require_semantic(self) -> None:
+        if not self.semantic:
+            raise ValueError(f"layout {self.name} has no semantic inputs")
+
+    def pack(
+        self,
+        ranges: np.ndarray,
+        goal_distance: np.ndarray | float,
+        goal_angle: np.ndarray | float,
+        human: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+        robot: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+    ) -> np.ndarray:
+        """Build observations: `ranges` is (B,) or (N, B); the rest broadcast to the batch.
+
+        `human` and `robot` are (clearance, angle) pairs; None means nothing detected
+        (NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE). They are ignored by a non-semantic layout.
+        """
+        ranges = np.asarray(ranges, dtype=np.float32)
+        single = ranges.ndim == 1
+        ranges2 = ranges[None] if single else ranges
+        if ranges2.shape[-1] != self.num_beams:
+            raise ValueError(f"expected {self.num_beams} ranges, got {ranges2.shape[-1]}")
+        n = ranges2.shape[0]
+        obs = np.empty((n, self.size), dtype=np.float32)
+        obs[:, self.ranges] = ranges2
+        obs[:, self.num_beams] = goal_distance
+        obs[:, self.num_beams + 1] = goal_angle
+        if self.semantic:
+            for sl, pair in ((self.human, human), (self.robot, robot)):
+                clearance, angle = pair if pair is not None else (NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE)
+                obs[:, sl.start] = clearance
+                obs[:, sl.start + 1] = angle
+        return obs[0] if single else obs
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "num_beams": self.num_beams, "semantic": self.semantic, "size": self.size}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ObservationLayout:
+        layout = cls(num_beams=int(data["num_beams"]), semantic=bool(data["semantic"]))
+        if "size" in data and int(data["size"]) != layout.size:
+            raise ValueError(f"inconsistent layout {data}")
+        return layout
+
+
+def layout_for(stage: str, num_beams: int = 360, semantic_observation: bool | None = None) -> ObservationLayout:
+    """The layout a stage trains with: semantic inputs on `semantic`, unless forced either way."""
+    semantic = (stage == "semantic") if semantic_observation is None else bool(semantic_observation)
+    return ObservationLayout(num_beams=num_beams, semantic=semantic)
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to (-pi, pi]."""
+    wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=np.float64), 2 * np.pi)
+    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped

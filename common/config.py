@@ -1,0 +1,430 @@
+"""The one configuration object of arenaz.
+
+Every default of every process lives here, as a field of a small dataclass with a docstring-like
+comment; the paper's values (Kästner, Marx, Lambrecht, CASE 2020) are the defaults unless noted.
+A `Config` loads from TOML (`Config.from_toml(path)`), is overridden from the command line with
+`--set section.field=value` (see `apply_overrides`), and is written into every run folder
+(`Config.to_toml()`), so a run is reproducible from its folder alone.
+
+Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `zenoh`,
+`bridge`, `dwa`, `nav`, `evaluation`, `view`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+STAGES = ("static", "dynamic", "semantic")
+NOISE_LEVELS = ("none", "low", "medium", "high")
+
+
+@dataclass
+class RewardConfig:
+    """The paper's reward table; every value configurable."""
+
+    goal: float = 100.0  # goal reached (episode ends)
+    towards: float = 0.1  # moving towards the goal, |angle to goal| <= towards_angle_deg
+    away: float = -0.2  # moving away from the goal, |angle to goal| > towards_angle_deg
+    towards_angle_deg: float = 30.0
+    collision: float = -100.0  # hit a wall or an obstacle (episode ends)
+    human_violation: float = -10.0  # clearance to a human below human_safety_distance
+    robot_violation: float = -10.0  # clearance to another robot below robot_safety_distance
+    human_safety_distance: float = 0.7  # [m] clearance = centre distance minus both radii
+    robot_safety_distance: float = 0.2  # [m]
+
+
+@dataclass
+class ArenaConfig:
+    """The simulated world: arena, robot, laser, stage contents, episodes."""
+
+    stage: str = "static"  # one of STAGES
+    size: float = 4.0  # [m] side of the square arena, walls on its border
+    dt: float = 0.1  # [s] simulated time per control step
+    physics_substeps: int = 2  # pymunk steps per control step
+    timeout_s: float = 100.0  # [s] simulated time before an episode is truncated
+    # Robot (Turtlebot3 Burger)
+    robot_radius: float = 0.11  # [m] collision radius
+    # Goal
+    goal_radius: float = 0.05  # [m] the goal disc (0.1 m diameter, as ARENA2D)
+    goal_reached_distance: float = 0.15  # [m] centre distance robot-goal that counts as reached
+    goal_distance_min: float = 0.5  # [m] new goals at least this far from the robot
+    goal_distance_max: float = 2.5  # [m] and at most this far
+    # Laser (LDS-01)
+    num_beams: int = 360
+    range_min: float = 0.12  # [m]
+    range_max: float = 3.5  # [m] a beam that hits nothing reads this
+    noise: str = "none"  # one of NOISE_LEVELS
+    # static stage
+    num_static_obstacles: int = 8
+    obstacle_size_min: float = 0.05  # [m] half-extent / radius range of static obstacles
+    obstacle_size_max: float = 0.4
+    # dynamic stage
+    num_dynamic_obstacles: int = 4
+    dynamic_obstacle_radius: float = 0.15  # [m]
+    dynamic_obstacle_speed: float = 0.08  # [m/s]
+    # semantic stage
+    num_humans: int = 3
+    human_radius: float = 0.2  # [m]
+    human_speed: float = 0.1  # [m/s]
+    human_stop_rate: float = 0.05  # probability per control step that a walking human stops
+    human_stop_duration_s: float = 2.0  # [s]
+    num_robots: int = 2
+    other_robot_radius: float = 0.11  # [m]
+    other_robot_speed: float = 0.1  # [m/s]
+    # Observation: None = the stage's own layout (semantic inputs only on `semantic`);
+    # True forces the semantic layout on every stage (the curriculum trains one network with it).
+    semantic_observation: bool | None = None
+
+
+@dataclass
+class NetworkConfig:
+    """The fully connected Q-network (paper: dense layers, a dropout layer, 7 outputs)."""
+
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    dropout: float = 0.0
+
+
+@dataclass
+class ActorConfig:
+    """One actor process: a batch of arenas stepped with the shared policy."""
+
+    num_envs: int = 16  # arenas per actor process (vectorized)
+    n_step: int = 2  # n-step transitions built locally
+    chunk_size: int = 64  # transitions per published chunk (>= 50)
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    epsilon_decay_steps: int = 100_000  # env steps (all actors together) from start to end
+    apex_epsilon: bool = False  # Ape-X per-actor epsilon 0.4^(1 + 7 i / (N - 1)) instead
+    apex_alpha: float = 7.0
+    apex_base: float = 0.4
+    ack_timeout_s: float = 2.0  # resend an unacknowledged chunk after this long
+    max_unacked_chunks: int = 64  # the actor waits (backpressure) beyond this many in flight
+    torch_threads: int = 1
+
+
+@dataclass
+class ReplayConfig:
+    """The central replay service."""
+
+    capacity: int = 1_000_000  # transitions
+    min_size: int = 64  # no sampling before this many transitions (the paper's training start)
+    samples_per_insert: float = 8.0  # limit on sampled transitions / inserted transitions
+    samples_per_insert_tolerance: float = 10_000.0  # transitions of slack around that ratio
+    prioritized: bool = False
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
+    obs_dtype: str = "float32"  # float32 or float16 storage of observations
+    storage_dir: str = ""  # memory-mapped storage; empty = <run_dir>/replay
+    stats_period_s: float = 1.0
+
+
+@dataclass
+class LearnerConfig:
+    """The DQN learner (paper's hyperparameters)."""
+
+    discount: float = 0.99
+    learning_rate: float = 2.5e-4
+    batch_size: int = 64
+    target_sync_steps: int = 2000  # learner updates between target-network syncs
+    double_dqn: bool = True
+    loss: str = "mse"  # mse (paper) or huber
+    grad_clip: float = 10.0  # max gradient norm; 0 disables
+    weights_every: int = 50  # broadcast weights after every K updates
+    prefetch_batches: int = 16  # batches kept ready ahead of the learner
+    batches_per_request: int = 4  # batches fetched per replay query
+    success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
+    success_window: int = 100
+    max_env_steps: int = 0  # 0 = no limit
+    max_minutes: float = 0.0  # 0 = no limit
+    checkpoint_every_s: float = 60.0
+    device: str = "cpu"
+    seed: int = 0
+    actors_per_core: int = 1
+    num_actors: int = 0  # 0 = actors_per_core x CPU cores
+    run_dir: str = ""  # empty = runs/<stage>-<timestamp>
+
+
+@dataclass
+class ZenohConfig:
+    """Zenoh sessions. The embedded default is peer mode on loopback, multicast scouting off."""
+
+    mode: str = "peer"  # peer or client (client: connect to a router)
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    connect: list[str] = field(default_factory=list)
+    namespace: str = "arenaz"  # every key lives under <namespace>/<run_id>/...
+    run_id: str = ""  # empty = generated by the learner
+    # TLS for multi-machine runs (endpoints then use tls/host:port)
+    tls_root_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    tls_verify_name: bool = True
+    shared_memory: bool = True
+
+
+@dataclass
+class BridgeConfig:
+    """The hardware-less Turtlebot3 bridge."""
+
+    robot_namespace: str = ""  # e.g. tb3_0: keys tb3_0/scan, tb3_0/cmd_vel, ...
+    cmd_vel_type: str = "Twist"  # Twist or TwistStamped
+    scan_rate_hz: float = 5.0
+    odom_rate_hz: float = 20.0
+    max_linear_velocity: float = 0.22  # [m/s]
+    max_angular_velocity: float = 2.84  # [rad/s]
+    max_linear_acceleration: float = 2.5  # [m/s^2]
+    max_angular_acceleration: float = 3.2  # [rad/s^2]
+    watchdog_s: float = 0.5
+    odom_drift_linear: float = 0.01  # relative std of wheel odometry distance error
+    odom_drift_angular: float = 0.02  # relative std of odometry heading error
+    marker_noise: float = 0.02  # [m] std of the camera's goal-position estimate
+    marker_dropout: float = 0.1  # probability a marker detection is missed
+    detection_noise: float = 0.05  # [m] std of the pose-estimation positions
+    detection_fov_deg: float = 90.0  # onboard camera field of view
+    detection_range: float = 3.5  # [m]
+    time_factor: float = 1.0  # simulated seconds per wall second; 0 = as fast as possible
+
+
+@dataclass
+class DwaConfig:
+    """Dynamic Window Approach (Fox, Burgard, Thrun 1997); Turtlebot3 navigation defaults."""
+
+    max_linear_velocity: float = 0.15  # same limits as the agent
+    min_linear_velocity: float = -0.15
+    max_angular_velocity: float = 1.5
+    linear_acceleration: float = 2.5
+    angular_acceleration: float = 3.2
+    linear_samples: int = 20
+    angular_samples: int = 40
+    sim_time: float = 1.5  # [s] rollout horizon
+    sim_dt: float = 0.1
+    heading_weight: float = 0.8
+    clearance_weight: float = 0.2
+    velocity_weight: float = 0.2
+    safety_margin: float = 0.03  # [m] added to the robot radius
+
+
+@dataclass
+class NavConfig:
+    """The traditional stack: global planner on the static map + DWA."""
+
+    grid_resolution: float = 0.05
+    inflation: float = 0.05  # [m] beyond the robot radius
+    replan_period_s: float = 1.0
+    lookahead: float = 0.4  # [m] local goal distance along the path
+
+
+@dataclass
+class EvaluationConfig:
+    """The evaluation protocol."""
+
+    time_limit_s: float = 60.0
+    num_goals: int = 10
+    runs_per_goal: int = 3
+    goal_distance_min: float = 0.2
+    goal_distance_max: float = 2.5
+    seeded_scenarios: int = 100
+    seed: int = 0
+
+
+@dataclass
+class ViewConfig:
+    """Rerun live view."""
+
+    max_rate_hz: float = 10.0
+    web_port: int = 9090
+
+
+@dataclass
+class Config:
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    bridge: BridgeConfig = field(default_factory=BridgeConfig)
+    dwa: DwaConfig = field(default_factory=DwaConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
+
+    # ---- loading and saving -------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Config:
+        return _from_dict(cls, data, "")
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Config:
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        return dump_toml(self.to_dict())
+
+    def validate(self) -> Config:
+        if self.arena.stage not in STAGES:
+            raise ConfigError(f"unknown stage {self.arena.stage!r}; allowed: {', '.join(STAGES)}")
+        if self.arena.noise not in NOISE_LEVELS:
+            raise ConfigError(f"unknown noise level {self.arena.noise!r}; allowed: {', '.join(NOISE_LEVELS)}")
+        if self.actor.chunk_size < 1 or self.actor.n_step < 1:
+            raise ConfigError("actor.chunk_size and actor.n_step must be >= 1")
+        if self.replay.capacity < self.replay.min_size:
+            raise ConfigError("replay.capacity must be >= replay.min_size")
+        return self
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used; the message says which and why."""
+
+
+def _from_dict(cls: type, data: dict[str, Any], prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'} must be a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ConfigError(
+            f"unknown key(s) {', '.join(sorted(prefix + k for k in unknown))}; "
+            f"allowed in {prefix.rstrip('.') or 'config'}: {', '.join(sorted(names))}"
+        )
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        hint = hints[f.name]
+        value = data[f.name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[f.name] = _from_dict(hint, value, f"{prefix}{f.name}.")
+        else:
+            kwargs[f.name] = _coerce(value, hint, f"{prefix}{f.name}")
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, hint: Any, name: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, name)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{name}: {value!r} does not fit {hint}")
+    if origin is list:
+        if isinstance(value, str):
+            value = [v for v in value.split(",") if v]
+        if not isinstance(value, list):
+            raise ConfigError(f"{name} must be a list, got {value!r}")
+        return [_coerce(v, args[0], name) for v in value]
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
+            return value.lower() in ("true", "1", "yes", "on")
+        raise ConfigError(f"{name} must be true or false, got {value!r}")
+    if hint is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{name} must be an integer, got {value!r}")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, str):
+            try:
+                return int(value.replace("_", ""))
+            except ValueError:
+                pass
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
+    if hint is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{name} must be a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def apply_overrides(config: Config, overrides: list[str]) -> Config:
+    """Apply `section.field=value` strings (from `--set`) and return the new config."""
+    data = config.to_dict()
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or len(parts) != 2:
+            raise ConfigError(f"--set takes section.field=value, got {item!r}")
+        section, name = parts
+        if section not in data or not isinstance(data[section], dict):
+            raise ConfigError(f"unknown config section {section!r}; allowed: {', '.join(data)}")
+        if name not in data[section]:
+            raise ConfigError(
+                f"unknown key {section}.{name}; allowed: {', '.join(sorted(data[section]))}"
+            )
+        raw = raw.strip()
+        if raw.lower() in ("none", "null") and data[section][name] is None:
+            value: Any = None
+        else:
+            try:
+                value = tomllib.loads(f"v = {raw}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = raw  # bare strings need no quotes on the command line
+        data[section][name] = value
+    return Config.from_dict(data)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the TOML file (if any), then `--set` overrides; validated."""
+    config = Config.from_toml(path) if path else Config()
+    if overrides:
+        config = apply_overrides(config, overrides)
+    return config.validate()
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """A minimal TOML writer for the nested dict of a Config (tables of scalars and lists)."""
+    lines: list[str] = []
+    for section, values in data.items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            if value is None:
+                lines.append(f"# {key} = (unset)")
+                continue
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
