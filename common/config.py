@@ -59,14 +59,20 @@ class ArenaConfig:
     range_min: float = 0.12  # [m]
     range_max: float = 3.5  # [m] a beam that hits nothing reads this
     noise: str = "none"  # one of NOISE_LEVELS
-    # static stage
+    # Spawning: nothing is placed within this free margin [m] of the robot or the goal (beyond both
+    # shapes), so every episode starts collision-free and the goal is approachable from all sides.
+    spawn_clearance: float = 0.25  # [m]
+    # static stage. Defaults keep the stage solvable at 0.15 m/s: 8 obstacles of mean bounding radius
+    # ~0.22 m cover ~8 % of the 16 m^2 floor, and spawn_clearance keeps robot and goal free.
     num_static_obstacles: int = 8
     obstacle_size_min: float = 0.05  # [m] half-extent / radius range of static obstacles
     obstacle_size_max: float = 0.4
-    # dynamic stage
+    obstacle_circle_fraction: float = 0.25  # share of static obstacles that are circles (rest: 3-6 gons)
+    # dynamic stage (movers are all slower than the robot's 0.15 m/s, so it can always evade them)
     num_dynamic_obstacles: int = 4
     dynamic_obstacle_radius: float = 0.15  # [m]
     dynamic_obstacle_speed: float = 0.08  # [m/s]
+    dynamic_obstacle_turn_rate: float = 0.1  # probability per control step of a heading change of U(+-30 deg)
     # semantic stage
     num_humans: int = 3
     human_radius: float = 0.2  # [m]
@@ -76,6 +82,7 @@ class ArenaConfig:
     num_robots: int = 2
     other_robot_radius: float = 0.11  # [m]
     other_robot_speed: float = 0.1  # [m/s]
+    other_robot_turn_change_rate: float = 0.1  # probability per control step of a new turn rate U(+-1 rad/s)
     # Observation: None = the stage's own layout (semantic inputs only on `semantic`);
     # True forces the semantic layout on every stage (the curriculum trains one network with it).
     semantic_observation: bool | None = None
@@ -121,6 +128,12 @@ class ReplayConfig:
     obs_dtype: str = "float32"  # float32 or float16 storage of observations
     storage_dir: str = ""  # memory-mapped storage; empty = <run_dir>/replay
     stats_period_s: float = 1.0
+    obs_capacity_factor: float = 1.1  # observation slots per transition slot (chunks carry ~K + n obs)
+    max_actors: int = 4096  # distinct actor ids the dedup table holds (restarted actors may take new ids)
+    fsync: bool = False  # msync data + header on every insert: survives power loss, much slower
+    insert_queue: int = 256  # pending insert queries; full = zenoh back-pressure on the actors
+    sample_queue: int = 64  # pending sample queries
+    max_batches_per_request: int = 64  # larger sample requests are refused
 
 
 @dataclass
@@ -147,6 +160,7 @@ class LearnerConfig:
     actors_per_core: int = 1
     num_actors: int = 0  # 0 = actors_per_core x CPU cores
     run_dir: str = ""  # empty = runs/<stage>-<timestamp>
+    curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
 
 
 @dataclass
@@ -163,7 +177,11 @@ class ZenohConfig:
     tls_certificate: str = ""
     tls_private_key: str = ""
     tls_verify_name: bool = True
+    tls_mutual: bool = True  # mutual TLS: peers must present a certificate signed by tls_root_ca
     shared_memory: bool = True
+    # Security default: listening on a non-loopback address must be switched on explicitly
+    listen_beyond_loopback: bool = False
+    link_lease_ms: int = 3000  # a silent peer is declared dead after this long (liveliness)
 
 
 @dataclass
@@ -186,49 +204,65 @@ class BridgeConfig:
     detection_noise: float = 0.05  # [m] std of the pose-estimation positions
     detection_fov_deg: float = 90.0  # onboard camera field of view
     detection_range: float = 3.5  # [m]
+    camera_rate_hz: float = 10.0  # marker and pose-estimation detections per simulated second
     time_factor: float = 1.0  # simulated seconds per wall second; 0 = as fast as possible
 
 
 @dataclass
 class DwaConfig:
-    """Dynamic Window Approach (Fox, Burgard, Thrun 1997); Turtlebot3 navigation defaults."""
+    """Dynamic Window Approach (Fox, Burgard, Thrun 1997); Turtlebot3 navigation defaults where they fit.
 
-    max_linear_velocity: float = 0.15  # same limits as the agent
-    min_linear_velocity: float = -0.15
-    max_angular_velocity: float = 1.5
-    linear_acceleration: float = 2.5
-    angular_acceleration: float = 3.2
-    linear_samples: int = 20
-    angular_samples: int = 40
-    sim_time: float = 1.5  # [s] rollout horizon
-    sim_dt: float = 0.1
-    heading_weight: float = 0.8
-    clearance_weight: float = 0.2
-    velocity_weight: float = 0.2
-    safety_margin: float = 0.03  # [m] added to the robot radius
+    Velocity limits, control rate and time-out are the agent's (action table |v| <= 0.15 m/s,
+    |w| <= 1.5 rad/s, 10 Hz, evaluation.time_limit_s), so the comparison is fair.
+    """
+
+    max_linear_velocity: float = 0.15  # [m/s] same limits as the agent's action table
+    min_linear_velocity: float = -0.15  # [m/s] the agent drives backwards at 0.15 m/s too
+    max_angular_velocity: float = 1.5  # [rad/s] the agent's "strong left/right"
+    linear_acceleration: float = 2.5  # [m/s^2] TB3 acc_lim_x; also the braking deceleration
+    angular_acceleration: float = 3.2  # [rad/s^2] TB3 acc_lim_theta; also the angular braking
+    control_rate_hz: float = 10.0  # the agent's rate (arena.dt = 0.1 s); the window spans one period
+    linear_samples: int = 21  # TB3 vx_samples 20, odd so that v = 0 is sampled exactly
+    angular_samples: int = 41  # TB3 vtheta_samples 40, odd so that w = 0 is sampled exactly
+    sim_time: float = 1.5  # [s] rollout horizon (TB3 sim_time)
+    sim_dt: float = 0.1  # [s] rollout step (0.015 m of arc at full speed)
+    heading_weight: float = 0.8  # Fox's alpha: heading to the goal at the predicted pose, in [0, 1]
+    clearance_weight: float = 0.2  # Fox's beta: clearance along the arc, capped at clearance_cap
+    velocity_weight: float = 0.2  # Fox's gamma: forward speed / max speed
+    progress_weight: float = 1.0  # goal-distance reduction over the horizon (ROS goal_distance_bias)
+    clearance_cap: float = 0.5  # [m] clearance at or above this scores 1 (normalises Fox's dist term)
+    safety_margin: float = 0.03  # [m] added to the robot radius for collision checks
+    goal_tolerance: float = 0.05  # [m] stop when the goal is this close (TB3 xy_goal_tolerance)
 
 
 @dataclass
 class NavConfig:
     """The traditional stack: global planner on the static map + DWA."""
 
-    grid_resolution: float = 0.05
-    inflation: float = 0.05  # [m] beyond the robot radius
-    replan_period_s: float = 1.0
+    grid_resolution: float = 0.05  # [m] cell size of the pre-built map (TB3 map resolution)
+    inflation: float = 0.05  # [m] beyond the robot radius: cells there cost more, but stay passable
+    inflation_cost: float = 5.0  # extra cost factor at the inscribed radius, falling linearly to 0
+    replan_period_s: float = 1.0  # [s] global replanning period (TB3 planner_frequency 1 Hz... ish)
     lookahead: float = 0.4  # [m] local goal distance along the path
+    blocked_distance: float = 0.6  # [m] laser points on the path within this distance ahead => blocked
+    laser_obstacle_radius: float = 0.05  # [m] laser points marked on the map (around the hit) on replans
 
 
 @dataclass
 class EvaluationConfig:
     """The evaluation protocol."""
 
-    time_limit_s: float = 60.0
-    num_goals: int = 10
-    runs_per_goal: int = 3
-    goal_distance_min: float = 0.2
-    goal_distance_max: float = 2.5
-    seeded_scenarios: int = 100
-    seed: int = 0
+    time_limit_s: float = 60.0  # [s] simulated; the paper's cut-off, the same for every planner
+    num_goals: int = 10  # paper protocol: goals at distances spaced evenly in [min, max]
+    runs_per_goal: int = 3  # paper protocol: runs per goal (movers re-seeded per run)
+    goal_distance_min: float = 0.2  # [m]
+    goal_distance_max: float = 2.5  # [m]
+    start_x: float = -1.5  # [m] the paper protocol's fixed start (arena centred at the origin)
+    start_y: float = -1.5  # [m]
+    start_theta: float = 0.785  # [rad] facing the arena's centre
+    seeded_scenarios: int = 100  # scenarios per stage in the seeded protocol
+    seed: int = 0  # the protocol seed: every scenario (layout, goals, mover seeds) derives from it
+    out_dir: str = ""  # empty = runs/eval-<timestamp>
 
 
 @dataclass

@@ -1,0 +1,172 @@
+"""Follow the learner's weights broadcast without ever blocking the simulation.
+
+`WeightsFollower` subscribes to the run's `weights` key with a callback that only stores the latest
+payload bytes (latest-only: an older undecoded payload is overwritten, counted as skipped). A
+background thread decodes and validates them (run, schema, layout, hidden widths, array names and
+shapes; the wire decoder already checks dtypes and finiteness) and keeps the newest valid version.
+At start, and every few seconds until the first weights arrive, it also queries `weights/latest`
+(the learner's queryable for late joiners, e.g. an actor restarted after a crash).
+
+The actor calls `poll()` between steps: it returns a newer `wire.Weights` if one was accepted since
+the last call, else None, and never blocks. Bad payloads are dropped, counted by reason, and logged.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Mapping
+
+import zenoh
+
+from common import wire
+from common.arena.observation import ObservationLayout
+from common.keys import Keys
+
+log = logging.getLogger(__name__)
+
+LATEST_RETRY_S = 3.0  # ask weights/latest again this often until some weights arrived
+
+
+class WeightsFollower:
+    """Receives `wire.Weights` for one run and hands the newest valid version to `poll()`.
+
+    Args:
+        session: an open zenoh session (not closed here; call `close()` before closing it).
+        keys: the run's keys (`weights`, `weights/latest`).
+        run: the run id messages must carry.
+        layout: the observation layout the actor's network was built for.
+        expected_shapes: state-dict name -> shape of the actor's network; None skips that check.
+        hidden: the hidden widths the actor's network has; None skips that check.
+        query_latest: ask `weights/latest` at start (late joiner).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, run: str, layout: ObservationLayout | str,
+                 expected_shapes: Mapping[str, tuple[int, ...]] | None = None, hidden: list[int] | None = None,
+                 query_latest: bool = True):
+        self._session = session
+        self._keys = keys
+        self._run = run
+        self._layout = layout.name if isinstance(layout, ObservationLayout) else str(layout)
+        self._shapes = {k: tuple(v) for k, v in expected_shapes.items()} if expected_shapes is not None else None
+        self._hidden = [int(h) for h in hidden] if hidden is not None else None
+        self._query_latest = query_latest
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._raw: bytes | None = None  # latest undecoded payload from the subscriber
+        self._ready: wire.Weights | None = None  # newest accepted, not yet polled
+        self._newest_version = -1  # newest version accepted (polled or not)
+        self.received = 0
+        self.accepted = 0
+        self.skipped = 0  # payloads overwritten by a newer one before decoding (latest-only)
+        self.stale = 0  # valid, but not newer than what we already have
+        self.rejected: Counter[str] = Counter()  # reason -> count
+        self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
+        self._thread = threading.Thread(target=self._work, name="weights-follower", daemon=True)
+        self._thread.start()
+
+    @property
+    def rejected_total(self) -> int:
+        with self._lock:
+            return sum(self.rejected.values())
+
+    @property
+    def newest_version(self) -> int:
+        with self._lock:
+            return self._newest_version
+
+    def poll(self) -> wire.Weights | None:
+        """The newest accepted weights since the last call, or None. Never blocks on the network."""
+        if self._ready is None:  # cheap unlocked check on the hot path; confirmed under the lock
+            return None
+        with self._lock:
+            w, self._ready = self._ready, None
+        return w
+
+    def close(self) -> None:
+        """Undeclare the subscriber and stop the decoding thread (before the session is closed)."""
+        self._stop.set()
+        self._wake.set()
+        try:
+            self._subscriber.undeclare()
+        except Exception as e:  # already undeclared or the session is gone
+            log.debug("undeclaring the weights subscriber: %s", e)
+        self._thread.join(5.0)
+
+    # ---- internals ----------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # A zenoh callback: only store the bytes and wake the worker, nothing else.
+        data = sample.payload.to_bytes()
+        with self._lock:
+            if self._raw is not None:
+                self.skipped += 1
+            self._raw = data
+            self.received += 1
+        self._wake.set()
+
+    def _work(self) -> None:
+        next_query = 0.0
+        while not self._stop.is_set():
+            if self._query_latest and self._newest_version < 0 and time.monotonic() >= next_query:
+                self._ask_latest()
+                next_query = time.monotonic() + LATEST_RETRY_S
+            self._wake.wait(0.5)
+            self._wake.clear()  # cleared before reading: a payload stored after this wakes us again
+            with self._lock:
+                data, self._raw = self._raw, None
+            if data is not None:
+                self.offer(data)
+
+    def _ask_latest(self) -> None:
+        try:
+            replies = self._session.get(self._keys.weights_latest, timeout=2.0)
+            for reply in replies:
+                if self._stop.is_set():
+                    break
+                if reply.ok is not None:
+                    with self._lock:
+                        self.received += 1
+                    self.offer(reply.ok.payload.to_bytes())
+        except Exception as e:  # session closing, transport error: the subscriber still works
+            log.debug("weights/latest query failed: %s", e)
+
+    def offer(self, data: bytes) -> bool:
+        """Decode and validate one payload; True if it became the newest version. Thread-safe."""
+        try:
+            w = wire.decode(data, wire.Weights, self._run)
+            self._validate(w)
+        except wire.WireError as e:
+            self._reject(e.reason, str(e))
+            return False
+        with self._lock:
+            if w.version <= self._newest_version:
+                self.stale += 1
+                return False
+            self._newest_version = w.version
+            self._ready = w
+            self.accepted += 1
+        return True
+
+    def _validate(self, w: wire.Weights) -> None:
+        if w.layout != self._layout:
+            raise wire.WireError("layout", f"weights for layout {w.layout!r}, this actor uses {self._layout!r}")
+        if self._hidden is not None and list(w.hidden) != self._hidden:
+            raise wire.WireError("hidden", f"weights for hidden widths {w.hidden}, this actor has {self._hidden}")
+        if self._shapes is not None:
+            if set(w.state) != set(self._shapes):
+                missing = sorted(set(self._shapes) - set(w.state))
+                extra = sorted(set(w.state) - set(self._shapes))
+                raise wire.WireError("shape", f"weights names differ: missing {missing[:4]}, unexpected {extra[:4]}")
+            for name, shape in self._shapes.items():
+                if tuple(w.state[name].shape) != shape:
+                    raise wire.WireError("shape", f"weights {name} has shape {w.state[name].shape}, expected {shape}")
+
+    def _reject(self, reason: str, message: str) -> None:
+        with self._lock:
+            self.rejected[reason] += 1
+            n = sum(self.rejected.values())
+        if n <= 10 or n % 1000 == 0:
+            log.warning("weights rejected (%s), %d rejected so far: %s", reason, n, message[:300])

@@ -1,0 +1,163 @@
+"""`ArenaEnv`: one ARENA2D-style arena as a Gymnasium environment (ids `arenaz/Arena-{Static,Dynamic,Semantic}-v0`).
+
+## Description
+A Turtlebot3 Burger (a disc of 0.11 m) drives in a 4 m x 4 m walled arena towards a goal disc, among
+static obstacles (`static`), plus moving round obstacles (`dynamic`), or plus humans and other robots
+(`semantic`). The stage is re-randomized every episode. Kästner, Marx, Lambrecht, CASE 2020.
+
+## Action Space
+`Discrete(7)`, the paper's table (`common/arena/actions.py`), v [m/s], w [rad/s], w > 0 turns left:
+
+| index | name         | v     | w     |
+|-------|--------------|-------|-------|
+| 0     | Forward      |  0.15 |  0    |
+| 1     | Backwards    | -0.15 |  0    |
+| 2     | Stop         |  0    |  0    |
+| 3     | Left         |  0.15 | +0.75 |
+| 4     | Right        |  0.15 | -0.75 |
+| 5     | Strong Left  |  0.15 | +1.5  |
+| 6     | Strong Right |  0.15 | -1.5  |
+
+## Observation Space
+`Box(float32)` of `layout.size` values (`common/arena/observation.py` owns the layout):
+
+| index             | observation                                | min                 | max      |
+|-------------------|--------------------------------------------|---------------------|----------|
+| 0..359            | laser range, beam i at i deg CCW from ahead | range_min 0.12 m    | range_max 3.5 m |
+| 360               | goal distance [m]                          | 0                   | 1.5 x size |
+| 361               | goal angle [rad], CCW positive             | -pi                 | pi       |
+| 362, 363 (semantic) | nearest human: clearance [m], angle [rad] | -(radii)            | 10 m, pi |
+| 364, 365 (semantic) | nearest other robot: clearance, angle    | -(radii)            | 10 m, pi |
+
+10 m and 0 rad mean "none". Laser noise (`arena.noise`: none, low, medium, high) comes from the env's
+seeded generator.
+
+## Rewards
+The paper's table, see `common/arena/rewards.py`: goal +100, collision -100, moving towards the goal
+(|angle| <= 30 deg and distance shrank) +0.1, otherwise -0.2, human clearance < 0.7 m -10, robot
+clearance < 0.2 m -10.
+
+## Starting State
+`reset(seed=s)`: the robot at the arena's centre with a random heading, a new random stage. After an
+episode ends, `reset()` (no seed) continues: after a collision or timeout the robot restarts at the
+centre; after reaching the goal it stays where it is and gets a new goal (the stage re-randomized
+around it). `reset()` in the middle of an episode restarts at the centre.
+
+## Episode End
+1. Termination: goal reached (robot centre within 0.15 m of the goal).
+2. Termination: collision with a wall, an obstacle, a human or a robot.
+3. Truncation: `arena.timeout_s` (100 s) of simulated time, 1000 steps at dt 0.1 s.
+
+`info` of every step: "events" {goal, collision, timeout, human_violation, robot_violation} as bools,
+"human_clearance" and "robot_clearance" [m] (10 when none).
+
+## Arguments
+`ArenaEnv(config: Config | None = None, stage: str | None = None, render_mode=None)`; `stage`
+overrides `config.arena.stage`. Reset with seed s gives exactly the transitions of env i of
+`VectorArena(config, n, seed=s - i)`.
+
+>>> env = ArenaEnv(stage="static")
+>>> obs, info = env.reset(seed=0)
+>>> obs.shape
+(362,)
+"""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+
+from common.arena.actions import NUM_ACTIONS, action_velocities
+from common.arena.observation import NO_DETECTION_DISTANCE, ObservationLayout, layout_for
+from common.arena.rewards import EVENT_NAMES
+from common.arena.vector import VectorArena, check_arena_config, fresh_seed
+from common.config import Config
+
+
+def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 of every observation value (see the table in the module docstring)."""
+    arena = config.arena
+    low = np.empty(layout.size, dtype=np.float32)
+    high = np.empty(layout.size, dtype=np.float32)
+    low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
+    low[layout.goal] = (0.0, -np.pi)
+    high[layout.goal] = (1.5 * arena.size, np.pi)
+    if layout.semantic:
+        deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
+        for sl in (layout.human, layout.robot):
+            low[sl] = (-deepest, -np.pi)
+            high[sl] = (NO_DETECTION_DISTANCE, np.pi)
+    return low, high
+
+
+class ArenaEnv(gym.Env):
+    """One arena (see the module docstring). A thin shell over a one-env `VectorArena`."""
+
+    metadata = {"render_modes": [], "render_fps": 10}
+
+    def __init__(self, config: Config | None = None, stage: str | None = None, render_mode=None):
+        config = copy.deepcopy(config) if config is not None else Config()
+        if stage is not None:
+            config.arena.stage = stage
+        check_arena_config(config)
+        if render_mode is not None:
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None (use world snapshots to view)")
+        self.render_mode = None
+        self.config = config
+        self.layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
+        self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        low, high = observation_bounds(config, self.layout)
+        self.observation_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
+        self._core: VectorArena | None = None
+        self._pending: np.ndarray | None = None  # first observation of the episode that auto-started
+
+    @property
+    def world(self):
+        """The underlying `ArenaWorld` (after the first reset)."""
+        return None if self._core is None else self._core.worlds[0]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None and self._core is None:
+            seed = fresh_seed()
+        if seed is not None:
+            if self._core is None:
+                self._core = VectorArena(self.config, 1, seed=seed)
+            obs, infos = self._core.reset(seed=seed)
+            self._np_random = self._core.rngs[0]
+            self._np_random_seed = int(seed)
+            self._pending = None
+            return obs[0], self._info(infos, 0)
+        if self._pending is not None:
+            obs, self._pending = self._pending, None
+            world = self._core.worlds[0]
+            return obs, {"human_clearance": world.nearest("human")[0], "robot_clearance": world.nearest("robot")[0]}
+        obs, infos = self._core.reset()
+        return obs[0], self._info(infos, 0)
+
+    def step(self, action):
+        if self._core is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.action_space.contains(action):
+            action_velocities(np.array([action]))  # raises, naming the allowed actions
+            raise ValueError(f"action must be an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
+        obs, rewards, terminated, truncated, infos = self._core.step(np.array([int(action)]))
+        info = self._info(infos, 0)
+        if terminated[0] or truncated[0]:
+            self._pending = obs[0]
+            obs = infos["final_obs"]
+        else:
+            self._pending = None
+        return obs[0], float(rewards[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    @staticmethod
+    def _info(infos: dict, i: int) -> dict:
+        info = {
+            "human_clearance": float(infos["human_clearance"][i]),
+            "robot_clearance": float(infos["robot_clearance"][i]),
+        }
+        if "events" in infos:
+            info["events"] = {name: bool(infos["events"][name][i]) for name in EVENT_NAMES}
+        return info

@@ -1,0 +1,72 @@
+"""The paper's reward table (Kästner et al., CASE 2020, Table "Rewards and penalties") and the event flags.
+
+| event             | condition                                         | reward (config.rewards) | ends episode |
+|-------------------|---------------------------------------------------|-------------------------|--------------|
+| goal reached      | robot centre within goal_reached_distance of goal | `goal` = +100           | yes (terminated) |
+| collision         | robot touches a wall, an obstacle or a mover      | `collision` = -100      | yes (terminated) |
+| moving towards    | \\|alpha\\| <= 30 deg AND goal distance shrank     | `towards` = +0.1        | no |
+| moving away       | every other step                                  | `away` = -0.2           | no |
+| human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10 | no |
+| robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10 | no |
+| timeout           | episode time reached `arena.timeout_s` (100 s)    | 0 (as ARENA2D)          | yes (truncated) |
+
+The precise rules (all evaluated on the state *after* the step, as the paper says "based on the new state"):
+
+- alpha is the goal's angle relative to the robot's heading, in (-pi, pi]. "Moving towards" needs both
+  the heading within `towards_angle_deg` of the goal and a strictly smaller centre distance to the goal
+  than before the step; any other step (turning on the spot, standing still, driving away, facing away)
+  is "moving away". So the shaping term is exactly +0.1 or -0.2 on every step that did not end at the
+  goal or in a collision.
+- A goal or collision step gets that terminal reward instead of the shaping term. If the robot reaches
+  the goal and collides in the same step, the collision wins (the move was undone; the goal was not
+  reached).
+- The two violation penalties add on top, on every step where they hold, terminal steps included.
+  Clearance = centre distance minus both radii.
+- Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.config import RewardConfig
+
+EVENT_NAMES = ("goal", "collision", "timeout", "human_violation", "robot_violation")
+
+
+def compute_rewards(
+    rewards: RewardConfig,
+    reached: np.ndarray,
+    collided: np.ndarray,
+    timed_out: np.ndarray,
+    previous_distance: np.ndarray,
+    distance: np.ndarray,
+    angle: np.ndarray,
+    human_clearance: np.ndarray,
+    robot_clearance: np.ndarray,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Rewards (N,) float32 and the events (dict of EVENT_NAMES -> (N,) bool) for a batch of steps.
+
+    Inputs are (N,) arrays: `reached`, `collided`, `timed_out` (the step count hit the timeout) as bool;
+    goal distances before and after the step [m]; goal angle after it [rad]; clearances [m].
+    """
+    collision = np.asarray(collided, dtype=bool)
+    goal = np.asarray(reached, dtype=bool) & ~collision
+    timeout = np.asarray(timed_out, dtype=bool) & ~(goal | collision)
+    towards = (np.abs(angle) <= math.radians(rewards.towards_angle_deg)) & (distance < previous_distance)
+    reward = np.where(towards, rewards.towards, rewards.away)
+    reward = np.where(goal, rewards.goal, reward)
+    reward = np.where(collision, rewards.collision, reward)
+    human_violation = np.asarray(human_clearance) < rewards.human_safety_distance
+    robot_violation = np.asarray(robot_clearance) < rewards.robot_safety_distance
+    reward = reward + rewards.human_violation * human_violation + rewards.robot_violation * robot_violation
+    events = {
+        "goal": goal,
+        "collision": collision,
+        "timeout": timeout,
+        "human_violation": human_violation,
+        "robot_violation": robot_violation,
+    }
+    return reward.astype(np.float32), events

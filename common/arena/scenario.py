@@ -1,0 +1,259 @@
+"""Scenarios: complete, JSON-serialisable descriptions of one arena world, and the stages' randomization.
+
+Coordinates: metres, the arena's centre at the origin, walls on the square's border at +-size/2;
+angles in radians, counter-clockwise, 0 along +x. A `Scenario` holds everything a world needs, so a
+world is a deterministic function of its scenario (and the robot's commands):
+
+- `size`: side of the square arena;
+- `obstacles`: static `Obstacle`s, convex polygons (vertex lists, counter-clockwise) or circles;
+- `movers`: `MoverSpec`s (kind "obstacle" | "human" | "robot", radius, start position and heading,
+  speed, and their own `seed`: a mover's motion is drawn from its seed alone, never from the env);
+- `robot_pose` (x, y, theta) and `goal` (x, y).
+
+The evaluation builds scenarios with a fixed start and given goals and hands the same Scenario to every
+planner; `generate_scenario` is a stage's per-episode randomization.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.config import STAGES, Config
+
+OBSTACLE_KINDS = ("polygon", "circle")
+MOVER_KINDS = ("obstacle", "human", "robot")
+_PLACEMENT_TRIES = 200  # rejection-sampling attempts per spawned thing before it is left out
+
+
+@dataclass
+class Obstacle:
+    """A static obstacle: `kind` "polygon" with `vertices` [[x, y], ...] (convex, CCW, 3-6 of them), or
+    "circle" with `center` [x, y] and `radius`."""
+
+    kind: str
+    vertices: list[list[float]] = field(default_factory=list)
+    center: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    radius: float = 0.0
+
+    def bounding_circle(self) -> tuple[float, float, float]:
+        """(cx, cy, r) of a circle that contains the obstacle (polygons: around the vertex mean)."""
+        if self.kind == "circle":
+            return self.center[0], self.center[1], self.radius
+        v = np.asarray(self.vertices, dtype=np.float64)
+        c = v.mean(axis=0)
+        return float(c[0]), float(c[1]), float(np.max(np.hypot(v[:, 0] - c[0], v[:, 1] - c[1])))
+
+    def to_dict(self) -> dict:
+        if self.kind == "circle":
+            return {"kind": "circle", "center": list(self.center), "radius": self.radius}
+        return {"kind": "polygon", "vertices": [list(p) for p in self.vertices]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Obstacle:
+        kind = data.get("kind")
+        if kind == "circle":
+            radius = float(data["radius"])
+            if not radius > 0:
+                raise ValueError(f"circle obstacle needs a radius > 0, got {radius}")
+            return cls(kind="circle", center=[float(c) for c in data["center"]], radius=radius)
+        if kind == "polygon":
+            vertices = [[float(x), float(y)] for x, y in data["vertices"]]
+            if len(vertices) < 3:
+                raise ValueError(f"polygon obstacle needs >= 3 vertices, got {len(vertices)}")
+            return cls(kind="polygon", vertices=vertices)
+        raise ValueError(f"unknown obstacle kind {kind!r}; allowed: {', '.join(OBSTACLE_KINDS)}")
+
+
+@dataclass
+class MoverSpec:
+    """A moving thing at its start: `kind` in MOVER_KINDS, `radius` [m], `position` [x, y], `heading` [rad],
+    `speed` [m/s] and `seed` (int) of its own random motion."""
+
+    kind: str
+    radius: float
+    position: list[float]
+    heading: float
+    speed: float
+    seed: int
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "radius": self.radius,
+            "position": list(self.position),
+            "heading": self.heading,
+            "speed": self.speed,
+            "seed": self.seed,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> MoverSpec:
+        kind = data.get("kind")
+        if kind not in MOVER_KINDS:
+            raise ValueError(f"unknown mover kind {kind!r}; allowed: {', '.join(MOVER_KINDS)}")
+        return cls(
+            kind=kind,
+            radius=float(data["radius"]),
+            position=[float(c) for c in data["position"]],
+            heading=float(data.get("heading", 0.0)),
+            speed=float(data["speed"]),
+            seed=int(data["seed"]),
+        )
+
+
+@dataclass
+class Scenario:
+    """A complete world description (see the module docstring); `to_dict`/`from_dict` for JSON."""
+
+    size: float
+    obstacles: list[Obstacle]
+    movers: list[MoverSpec]
+    robot_pose: tuple[float, float, float]
+    goal: tuple[float, float]
+
+    def to_dict(self) -> dict:
+        return {
+            "size": self.size,
+            "obstacles": [o.to_dict() for o in self.obstacles],
+            "movers": [m.to_dict() for m in self.movers],
+            "robot_pose": [float(v) for v in self.robot_pose],
+            "goal": [float(v) for v in self.goal],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Scenario:
+        pose = [float(v) for v in data["robot_pose"]]
+        goal = [float(v) for v in data["goal"]]
+        if len(pose) != 3 or len(goal) != 2:
+            raise ValueError(f"robot_pose needs (x, y, theta) and goal (x, y), got {pose} and {goal}")
+        size = float(data["size"])
+        if not size > 0:
+            raise ValueError(f"arena size must be > 0, got {size}")
+        return cls(
+            size=size,
+            obstacles=[Obstacle.from_dict(o) for o in data.get("obstacles", [])],
+            movers=[MoverSpec.from_dict(m) for m in data.get("movers", [])],
+            robot_pose=(pose[0], pose[1], pose[2]),
+            goal=(goal[0], goal[1]),
+        )
+
+
+def random_polygon(rng: np.random.Generator, center: tuple[float, float], size_min: float, size_max: float) -> list:
+    """A convex polygon of 3-6 vertices on an ellipse of random radii in [size_min, size_max], randomly rotated.
+
+    Points on an ellipse taken in angular order always form a convex polygon; the angles are evenly
+    spaced with a jitter of at most 30 % of the spacing, so no two vertices nearly coincide.
+    """
+    n = int(rng.integers(3, 7))
+    rx, ry = rng.uniform(size_min, size_max, size=2)
+    rotation = rng.uniform(-math.pi, math.pi)
+    spacing = 2 * math.pi / n
+    angles = np.arange(n) * spacing + rng.uniform(-0.3, 0.3, size=n) * spacing
+    local = np.stack([rx * np.cos(angles), ry * np.sin(angles)], axis=1)
+    c, s = math.cos(rotation), math.sin(rotation)
+    world = local @ np.array([[c, s], [-s, c]]) + np.asarray(center)
+    return world.tolist()
+
+
+def _inside(x: float, y: float, half: float, margin: float) -> bool:
+    return -half + margin <= x <= half - margin and -half + margin <= y <= half - margin
+
+
+def sample_goal(config: Config, rng: np.random.Generator, robot_xy: tuple[float, float]) -> tuple[float, float]:
+    """A goal at a distance in [goal_distance_min, goal_distance_max] from the robot, inside the walls with
+    room for the robot around it. Falls back to any inside point if the distance band has no room."""
+    arena = config.arena
+    half = arena.size / 2
+    margin = arena.robot_radius + arena.goal_radius + arena.spawn_clearance / 2
+    for _ in range(_PLACEMENT_TRIES):
+        distance = rng.uniform(arena.goal_distance_min, arena.goal_distance_max)
+        angle = rng.uniform(-math.pi, math.pi)
+        x = robot_xy[0] + distance * math.cos(angle)
+        y = robot_xy[1] + distance * math.sin(angle)
+        if _inside(x, y, half, margin):
+            return float(x), float(y)
+    x, y = rng.uniform(-half + margin, half - margin, size=2)
+    return float(x), float(y)
+
+
+def generate_scenario(
+    config: Config, rng: np.random.Generator, robot_pose: tuple[float, float, float] | None = None
+) -> Scenario:
+    """One episode of the configured stage, drawn from `rng`.
+
+    The robot stands at `robot_pose`, or at the centre with a random heading when None. Then the goal
+    (`sample_goal`), then the static obstacles, then (dynamic: round obstacles; semantic: humans and
+    robots) the movers. Every obstacle keeps `spawn_clearance` plus both radii away from the robot and
+    the goal (tested on its bounding circle), lies inside the walls, and movers also keep clear of the
+    obstacles and of each other. A thing that finds no room in `_PLACEMENT_TRIES` draws is left out.
+    """
+    arena = config.arena
+    if arena.stage not in STAGES:
+        raise ValueError(f"unknown stage {arena.stage!r}; allowed: {', '.join(STAGES)}")
+    half = arena.size / 2
+    if robot_pose is None:
+        robot_pose = (0.0, 0.0, float(rng.uniform(-math.pi, math.pi)))
+    robot_pose = (float(robot_pose[0]), float(robot_pose[1]), float(robot_pose[2]))
+    goal = sample_goal(config, rng, robot_pose[:2])
+    keep_clear = [  # (x, y, radius + clearance) discs nothing may enter
+        (robot_pose[0], robot_pose[1], arena.robot_radius + arena.spawn_clearance),
+        (goal[0], goal[1], arena.goal_radius + arena.robot_radius + arena.spawn_clearance),
+    ]
+
+    def free(x: float, y: float, r: float, discs: list) -> bool:
+        return all((x - cx) ** 2 + (y - cy) ** 2 > (r + cr) ** 2 for cx, cy, cr in discs)
+
+    obstacles: list[Obstacle] = []
+    for _ in range(arena.num_static_obstacles):
+        for _ in range(_PLACEMENT_TRIES):
+            x, y = rng.uniform(-half, half, size=2)
+            if rng.random() < arena.obstacle_circle_fraction:
+                obstacle = Obstacle(
+                    kind="circle",
+                    center=[float(x), float(y)],
+                    radius=float(rng.uniform(arena.obstacle_size_min, arena.obstacle_size_max)),
+                )
+            else:
+                vertices = random_polygon(rng, (x, y), arena.obstacle_size_min, arena.obstacle_size_max)
+                obstacle = Obstacle(kind="polygon", vertices=vertices)
+            cx, cy, r = obstacle.bounding_circle()
+            if free(cx, cy, r, keep_clear) and _inside(cx, cy, half, 0.0):
+                obstacles.append(obstacle)
+                break
+
+    mover_plan: list[tuple[str, int, float, float]] = []
+    if arena.stage == "dynamic":
+        mover_plan.append(("obstacle", arena.num_dynamic_obstacles, arena.dynamic_obstacle_radius,
+                           arena.dynamic_obstacle_speed))
+    elif arena.stage == "semantic":
+        mover_plan.append(("human", arena.num_humans, arena.human_radius, arena.human_speed))
+        mover_plan.append(("robot", arena.num_robots, arena.other_robot_radius, arena.other_robot_speed))
+    occupied = keep_clear + [o.bounding_circle() for o in obstacles]
+    safety = {
+        "obstacle": arena.spawn_clearance,
+        "human": arena.spawn_clearance + config.rewards.human_safety_distance,
+        "robot": arena.spawn_clearance + config.rewards.robot_safety_distance,
+    }
+    movers: list[MoverSpec] = []
+    for kind, count, radius, speed in mover_plan:
+        for _ in range(count):
+            for _ in range(_PLACEMENT_TRIES):
+                x, y = rng.uniform(-half + radius + 0.01, half - radius - 0.01, size=2)
+                # Movers start a further safety distance away from the robot: no episode starts in a violation.
+                if free(x, y, radius + 0.01, occupied) and free(x, y, radius + safety[kind], keep_clear[:1]):
+                    movers.append(
+                        MoverSpec(
+                            kind=kind,
+                            radius=radius,
+                            position=[float(x), float(y)],
+                            heading=float(rng.uniform(-math.pi, math.pi)),
+                            speed=speed,
+                            seed=int(rng.integers(0, 2**63 - 1)),
+                        )
+                    )
+                    occupied.append((float(x), float(y), radius))
+                    break
+    return Scenario(size=arena.size, obstacles=obstacles, movers=movers, robot_pose=robot_pose, goal=goal)

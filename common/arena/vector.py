@@ -1,0 +1,279 @@
+"""`VectorArena`: many arenas stepped at once — one batched laser cast per step, auto-reset in the same step.
+
+The actors' workhorse. Per step and env, Python does only the world's `advance` (robot arc, mover
+commands, pymunk step, one shape query); the laser, goal geometry, semantic inputs, rewards, noise-free
+observation packing and bookkeeping are numpy over the whole batch. Static geometry is written into
+padded per-env buffers once per episode, and each world's movers write their positions straight into
+the shared circle buffer (`ArenaWorld.bind_mover_buffer`).
+
+Episode rules (issue 2, paper): terminated = goal reached or collision; truncated = timeout
+(`arena.timeout_s` of simulated time). On every end the stage is re-randomized (`generate_scenario`):
+after a collision or a timeout the robot restarts at the arena's centre with a random heading drawn
+from the env's generator; after reaching the goal it keeps its pose and drives on towards a new goal
+(nothing is spawned on it).
+
+Seeding: env i draws everything (scenarios, mover seeds, start headings, laser noise) from its own
+`np.random.default_rng(seed + i)`, so env i of `VectorArena(config, n, seed)` is exactly the single
+`ArenaEnv` reset with seed `seed + i`, bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.arena.actions import action_velocities
+from common.arena.laser import cast_scans
+from common.arena.noise import apply_noise, noise_parameters
+from common.arena.observation import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE, layout_for, wrap_angle
+from common.arena.rewards import EVENT_NAMES, compute_rewards
+from common.arena.scenario import Scenario
+from common.arena.world import MOVER_CODE, ArenaWorld
+from common.config import NOISE_LEVELS, STAGES, Config
+
+
+def check_arena_config(config: Config) -> None:
+    """Raise ValueError naming the allowed values for an unknown stage or noise level."""
+    arena = config.arena
+    if arena.stage not in STAGES:
+        raise ValueError(f"unknown stage {arena.stage!r}; allowed: {', '.join(STAGES)}")
+    if arena.noise not in NOISE_LEVELS:
+        raise ValueError(f"unknown noise level {arena.noise!r}; allowed: {', '.join(NOISE_LEVELS)}")
+    noise_parameters(arena.noise)
+    if not arena.dt > 0 or not arena.timeout_s > 0:
+        raise ValueError(f"arena.dt and arena.timeout_s must be > 0, got {arena.dt} and {arena.timeout_s}")
+
+
+def fresh_seed() -> int:
+    """A random root seed from OS entropy (used when no seed is given)."""
+    return int(np.random.SeedSequence().generate_state(1, dtype=np.uint32)[0])
+
+
+class VectorArena:
+    """`num_envs` arenas of `config.arena.stage`; env i seeded with `seed + i` (random root if None).
+
+    `reset(seed=None) -> (obs (N, D) float32, infos)`;
+    `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
+    infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
+    ((N,) float64 [m], NO_DETECTION_DISTANCE when none), "final_obs" ((N, D): where an episode ended, its
+    last observation; elsewhere the same as obs), "episode_return" and "episode_length" ((N,): the
+    finished episode's totals where one ended, the running ones elsewhere).
+    """
+
+    def __init__(self, config: Config, num_envs: int, seed: int | None = None):
+        check_arena_config(config)
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.config = config
+        arena = config.arena
+        self.num_envs = n = int(num_envs)
+        self.layout = layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        self.seed = fresh_seed() if seed is None else int(seed)
+        self.rngs = [np.random.default_rng(self.seed + i) for i in range(n)]
+        self.worlds = [ArenaWorld(config, rng) for rng in self.rngs]
+        self.dt = float(arena.dt)
+        self.max_steps = max(1, int(round(arena.timeout_s / arena.dt)))
+        self.noise = arena.noise
+        self._noisy = noise_parameters(arena.noise) != noise_parameters("none")
+        movers = 0
+        if arena.stage == "dynamic":
+            movers = arena.num_dynamic_obstacles
+        elif arena.stage == "semantic":
+            movers = arena.num_humans + arena.num_robots
+        self._seg_capacity = 4 + 6 * arena.num_static_obstacles
+        self._circ_capacity = arena.num_static_obstacles + movers
+        self._segments = np.zeros((n, self._seg_capacity, 4), dtype=np.float64)
+        self._seg_counts = np.zeros(n, dtype=np.int64)
+        self._circ_capacity = max(1, self._circ_capacity)
+        self._circles = np.zeros((n, self._circ_capacity, 3), dtype=np.float64)
+        self._circ_counts = np.zeros(n, dtype=np.int64)
+        self._human_mask = np.zeros(self._circles.shape[:2], dtype=bool)
+        self._robot_mask = np.zeros(self._circles.shape[:2], dtype=bool)
+        self._has_semantic_movers = arena.stage == "semantic"  # else clearances are NO_DETECTION, no maths
+        self._poses = np.zeros((n, 3), dtype=np.float64)
+        self._goals = np.zeros((n, 2), dtype=np.float64)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._returns = np.zeros(n, dtype=np.float64)
+        self._previous_distance = np.zeros(n, dtype=np.float64)
+        self._ranges = np.zeros((n, arena.num_beams), dtype=np.float32)
+        self._needs_reset = True
+
+    # ---- episode starts ----------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
+        """Start a new episode in every env (robot at the centre); reseed env i with seed + i if seed given."""
+        if seed is not None:
+            self.seed = int(seed)
+            for i, world in enumerate(self.worlds):
+                self.rngs[i] = world.rng = np.random.default_rng(self.seed + i)
+        for i in range(self.num_envs):
+            self._start_episode(i, None)
+        self._needs_reset = False
+        obs, human, robot = self._observe(None)
+        return obs, {"human_clearance": human, "robot_clearance": robot}
+
+    def load_scenario(self, i: int, scenario: Scenario) -> np.ndarray:
+        """Start env i's next episode in a given world (tests, evaluation); returns its first observation.
+        When that episode ends, env i goes back to its stage's random scenarios."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before load_scenario()")
+        self._start_episode(i, None, scenario)
+        return self._observe(np.array([i]))[0][0]
+
+    def _ensure_capacity(self, n_segments: int, n_circles: int) -> None:
+        """Grow the padded laser buffers (only hand-made scenarios can need it); re-binds the movers."""
+        if n_segments <= self._seg_capacity and n_circles <= self._circ_capacity:
+            return
+        self._seg_capacity = max(self._seg_capacity, n_segments)
+        self._circ_capacity = max(self._circ_capacity, n_circles)
+        segments = np.zeros((self.num_envs, self._seg_capacity, 4), dtype=np.float64)
+        segments[:, : self._segments.shape[1]] = self._segments
+        circles = np.zeros((self.num_envs, self._circ_capacity, 3), dtype=np.float64)
+        circles[:, : self._circles.shape[1]] = self._circles
+        for name in ("_human_mask", "_robot_mask"):
+            mask = np.zeros(circles.shape[:2], dtype=bool)
+            mask[:, : self._circles.shape[1]] = getattr(self, name)
+            setattr(self, name, mask)
+        self._segments, self._circles = segments, circles
+        for i, world in enumerate(self.worlds):
+            if world.scenario is not None:
+                start = len(world.static_circles)
+                world.bind_mover_buffer(circles[i, start : start + len(world.mover_circles)])
+
+    def _start_episode(
+        self, i: int, robot_pose: tuple[float, float, float] | None, scenario: Scenario | None = None
+    ) -> None:
+        world = self.worlds[i]
+        if scenario is None:
+            world.reset_stage(robot_pose)
+        else:
+            world.load(scenario)
+        segments, n_static_circles = world.static_segments, len(world.static_circles)
+        n_seg, n_movers = len(segments), len(world.mover_circles)
+        self._ensure_capacity(n_seg, n_static_circles + n_movers)
+        self._segments[i, :n_seg] = segments
+        self._seg_counts[i] = n_seg
+        self._circles[i, :n_static_circles] = world.static_circles
+        world.bind_mover_buffer(self._circles[i, n_static_circles : n_static_circles + n_movers])
+        self._circ_counts[i] = n_static_circles + n_movers
+        self._human_mask[i] = False
+        self._robot_mask[i] = False
+        movers = slice(n_static_circles, n_static_circles + n_movers)
+        self._human_mask[i, movers] = world.mover_codes == MOVER_CODE["human"]
+        self._robot_mask[i, movers] = world.mover_codes == MOVER_CODE["robot"]
+        if n_movers and (self._human_mask[i].any() or self._robot_mask[i].any()):
+            self._has_semantic_movers = True
+        self._poses[i] = world.robot_pose
+        self._goals[i] = world.goal
+        self._steps[i] = 0
+        self._returns[i] = 0.0
+        self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
+
+    # ---- the step ----------------------------------------------------------------------
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Advance every env by one control step with discrete `actions` (N,) in 0..6 (see actions.py)."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"expected {self.num_envs} actions (shape ({self.num_envs},)), got shape {actions.shape}")
+        v, w = action_velocities(actions)
+        dt = self.dt
+        collided = [world.advance(vi, wi, dt) for world, vi, wi in zip(self.worlds, v.tolist(), w.tolist())]
+        self._poses[:] = [(world.x, world.y, world.theta) for world in self.worlds]
+        collided = np.array(collided, dtype=bool)
+
+        obs, human, robot = self._observe(None)
+        distance, angle = self._goal_geometry(None)
+        reached = distance <= self.config.arena.goal_reached_distance
+        self._steps += 1
+        timed_out = self._steps >= self.max_steps
+        rewards, events = compute_rewards(
+            self.config.rewards, reached, collided, timed_out, self._previous_distance, distance, angle,
+            human, robot,
+        )
+        self._previous_distance = distance
+        self._returns += rewards
+        terminated = events["goal"] | events["collision"]
+        truncated = events["timeout"]
+        done = terminated | truncated
+        final_obs = obs
+        episode_return = self._returns.copy()
+        episode_length = self._steps.copy()
+        if done.any():
+            final_obs = obs.copy()
+            ended = np.flatnonzero(done)
+            for i in ended.tolist():
+                keep_pose = self.worlds[i].robot_pose if events["goal"][i] else None
+                self._start_episode(i, keep_pose)
+            obs[ended] = self._observe(ended)[0]
+            # The clearances describe the step that was taken, so they stay those of the final state.
+        infos = {
+            "events": events,
+            "human_clearance": human,
+            "robot_clearance": robot,
+            "final_obs": final_obs,
+            "episode_return": episode_return,
+            "episode_length": episode_length,
+        }
+        return obs, rewards, terminated, truncated, infos
+
+    # ---- observations ------------------------------------------------------------------
+    def _goal_geometry(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        poses = self._poses if idx is None else self._poses[idx]
+        goals = self._goals if idx is None else self._goals[idx]
+        dx = goals[:, 0] - poses[:, 0]
+        dy = goals[:, 1] - poses[:, 1]
+        return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[:, 2])
+
+    def _semantic(self, idx: np.ndarray | None, mask_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(clearance, angle) of the nearest mover selected by `mask_all` (N, C), per env."""
+        poses = self._poses if idx is None else self._poses[idx]
+        circles = self._circles if idx is None else self._circles[idx]
+        mask = mask_all if idx is None else mask_all[idx]
+        dx = circles[:, :, 0] - poses[:, 0:1]
+        dy = circles[:, :, 1] - poses[:, 1:2]
+        clearance = np.hypot(dx, dy) - circles[:, :, 2] - self.config.arena.robot_radius
+        clearance = np.where(mask, clearance, np.inf)
+        nearest = np.argmin(clearance, axis=1)
+        rows = np.arange(len(poses))
+        best = clearance[rows, nearest]
+        found = np.isfinite(best)
+        angle = wrap_angle(np.arctan2(dy[rows, nearest], dx[rows, nearest]) - poses[:, 2])
+        return (
+            np.where(found, best, NO_DETECTION_DISTANCE),
+            np.where(found, angle, NO_DETECTION_ANGLE),
+        )
+
+    def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
+        arena = self.config.arena
+        if idx is None:
+            ranges = cast_scans(
+                self._poses, self._segments, self._seg_counts, self._circles, self._circ_counts,
+                arena.num_beams, arena.range_min, arena.range_max, out=self._ranges,
+            )
+            envs = range(self.num_envs)
+        else:
+            ranges = cast_scans(
+                self._poses[idx], self._segments[idx], self._seg_counts[idx], self._circles[idx],
+                self._circ_counts[idx], arena.num_beams, arena.range_min, arena.range_max,
+            )
+            envs = idx.tolist()
+        if self._noisy:
+            for row, i in enumerate(envs):
+                apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
+        distance, angle = self._goal_geometry(idx)
+        if self._has_semantic_movers:
+            human = self._semantic(idx, self._human_mask)
+            robot = self._semantic(idx, self._robot_mask)
+        else:
+            none = np.full(len(distance), NO_DETECTION_DISTANCE)
+            human = robot = (none, np.zeros_like(none))
+        obs = self.layout.pack(ranges, distance, angle, human, robot)
+        return obs, human[0], robot[0]
+
+    def snapshot(self, i: int) -> dict:
+        """`ArenaWorld.snapshot()` of env i (for viewers)."""
+        return self.worlds[i].snapshot()
+
+
+__all__ = ["VectorArena", "EVENT_NAMES", "check_arena_config"]

@@ -1,0 +1,82 @@
+"""The command-line options every arenaz process shares, and the one way to turn them into a `Config`.
+
+    parser = argparse.ArgumentParser(prog="python -m replay")
+    add_common_arguments(parser)
+    args = parser.parse_args()
+    config = config_from_args(args)      # exits with code 2 and a clear message on a bad config
+
+Precedence: defaults (common/config.py) < ``--config`` TOML < ``--set section.field=value`` <
+``--connect``/``--listen``/``--namespace``/``--run-id``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from common.config import Config, ConfigError, load_config
+
+EXIT_CONFIG_ERROR = 2  # the conventional exit code for a usage error
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add --config, --set, --connect, --listen, --namespace, --run-id to ``parser``."""
+    group = parser.add_argument_group("configuration and transport")
+    group.add_argument("--config", metavar="PATH", default=None, help="TOML file with config sections")
+    group.add_argument("--set", metavar="SECTION.FIELD=VALUE", action="append", default=[], dest="overrides",
+                       help="override one config value, e.g. --set learner.batch_size=128 (repeatable)")
+    group.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
+                       help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    group.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
+                       help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; non-loopback "
+                            "needs --set zenoh.listen_beyond_loopback=true)")
+    group.add_argument("--namespace", metavar="NS", default=None, help="key namespace (default from zenoh.namespace)")
+    group.add_argument("--run-id", metavar="ID", default=None, dest="run_id", help="run id every key lives under")
+    return parser
+
+
+def apply_transport_arguments(config: Config, args: argparse.Namespace) -> Config:
+    """Put --connect/--listen/--namespace/--run-id (when given) into ``config.zenoh``."""
+    changes = {}
+    if getattr(args, "connect", None):
+        changes["connect"] = list(args.connect)
+    if getattr(args, "listen", None):
+        changes["listen"] = list(args.listen)
+    if getattr(args, "namespace", None):
+        changes["namespace"] = args.namespace
+    if getattr(args, "run_id", None):
+        changes["run_id"] = args.run_id
+    if changes:
+        config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, **changes))
+    return config
+
+
+def config_from_args(args: argparse.Namespace, *, exit_on_error: bool = True) -> Config:
+    """load_config(--config, --set) plus the transport arguments.
+
+    On a ConfigError prints ``error: <message>`` to stderr and exits with code 2 (no traceback),
+    unless ``exit_on_error`` is False, in which case the ConfigError propagates.
+    """
+    try:
+        config = load_config(getattr(args, "config", None), getattr(args, "overrides", None) or [])
+        config = apply_transport_arguments(config, args)
+        _check_transport(config)
+        return config
+    except ConfigError as e:
+        if not exit_on_error:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG_ERROR) from None
+
+
+def _check_transport(config: Config) -> None:
+    """Fail at start-up, not at the first session, on a bad namespace, run id or endpoint."""
+    from common.keys import Keys  # local: keys has no dependency on config, keep import order simple
+    from common.transport import zenoh_config
+
+    try:
+        Keys(config.zenoh.namespace, config.zenoh.run_id or "placeholder")
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    zenoh_config(config.zenoh)

@@ -1,0 +1,124 @@
+"""Every zenoh key expression of arenaz, built in one place.
+
+All keys of a run live under ``<namespace>/<run_id>/``, so two runs (or two namespaces) on one
+network never see each other's messages:
+
+| key                           | payload kind    |
+|-------------------------------|-----------------|
+| `replay/insert`               | chunk -> ack (query) |
+| `replay/sample`               | sample_request -> batches (query) |
+| `replay/stats`                | replay_stats    |
+| `weights`                     | weights         |
+| `weights/latest`              | weights (query, late joiners) |
+| `episodes/<actor_id>`         | episodes        |
+| `actors/<actor_id>/stats`     | actor_stats     |
+| `alive/<role>/<id>`           | liveliness token |
+| `control/stop`                | control         |
+
+>>> k = Keys("arenaz", "run1")
+>>> k.replay_insert, k.episodes("a0"), k.alive_role("actor")
+('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/*')
+"""
+
+from __future__ import annotations
+
+import secrets
+import time
+
+# Characters with a meaning in zenoh key expressions (wildcards, selectors, DSL) or that make keys
+# hard to type/log; none may appear in a namespace, run id, actor id, role or ident.
+_FORBIDDEN = set("*$#?") | set(" \t\r\n\x00")
+MAX_CHUNK_CHARS = 128
+
+
+def _check_chunk(value: str, what: str, allow_slash: bool = False) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{what} must be a non-empty string, got {value!r}")
+    if len(value) > (MAX_CHUNK_CHARS * 4 if allow_slash else MAX_CHUNK_CHARS):
+        raise ValueError(f"{what} {value[:40]!r}... is too long")
+    bad = sorted(set(value) & _FORBIDDEN)
+    if bad:
+        raise ValueError(f"{what} {value!r} contains forbidden characters {bad} (no '*', '$', '#', '?', whitespace)")
+    if allow_slash:
+        if value.startswith("/") or value.endswith("/") or "//" in value:
+            raise ValueError(f"{what} {value!r}: no leading, trailing or doubled '/'")
+    elif "/" in value:
+        raise ValueError(f"{what} {value!r} must not contain '/'")
+    if any(part in (".", "..") for part in value.split("/")):
+        raise ValueError(f"{what} {value!r} must not contain '.' or '..' chunks")
+    return value
+
+
+class Keys:
+    """The key expressions of one run: every key under ``<namespace>/<run_id>/``."""
+
+    def __init__(self, namespace: str, run_id: str):
+        self.namespace = _check_chunk(namespace, "namespace", allow_slash=True)
+        self.run_id = _check_chunk(run_id, "run id")
+        self.prefix = f"{self.namespace}/{self.run_id}"
+
+    def __repr__(self) -> str:
+        return f"Keys({self.namespace!r}, {self.run_id!r})"
+
+    # ---- replay ----
+    @property
+    def replay_insert(self) -> str:
+        return f"{self.prefix}/replay/insert"
+
+    @property
+    def replay_sample(self) -> str:
+        return f"{self.prefix}/replay/sample"
+
+    @property
+    def replay_stats(self) -> str:
+        return f"{self.prefix}/replay/stats"
+
+    # ---- weights ----
+    @property
+    def weights(self) -> str:
+        return f"{self.prefix}/weights"
+
+    @property
+    def weights_latest(self) -> str:
+        return f"{self.prefix}/weights/latest"
+
+    # ---- control ----
+    @property
+    def control(self) -> str:
+        return f"{self.prefix}/control/stop"
+
+    # ---- per actor ----
+    def episodes(self, actor_id: str) -> str:
+        return f"{self.prefix}/episodes/{_check_chunk(actor_id, 'actor id')}"
+
+    @property
+    def episodes_all(self) -> str:
+        return f"{self.prefix}/episodes/*"
+
+    def actor_stats(self, actor_id: str) -> str:
+        return f"{self.prefix}/actors/{_check_chunk(actor_id, 'actor id')}/stats"
+
+    @property
+    def actor_stats_all(self) -> str:
+        return f"{self.prefix}/actors/*/stats"
+
+    # ---- liveliness ----
+    def alive(self, role: str, ident: str) -> str:
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{_check_chunk(ident, 'ident')}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+    def alive_role(self, role: str) -> str:
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/*"
+
+    @staticmethod
+    def last_chunk(key: str) -> str:
+        """The last '/'-separated part of a key, e.g. the actor id of an `episodes/<id>` sample."""
+        return str(key).rsplit("/", 1)[-1]
+
+
+def new_run_id() -> str:
+    """A short, unique, key-safe run id: local time plus 6 random hex digits, e.g. 20261214-013000-a1b2c3."""
+    return time.strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(3)

@@ -1,0 +1,159 @@
+"""The Q-network and model files.
+
+`QNetwork` is the paper's fully connected network: the arena observation in, one dense layer + ReLU
+per hidden width, a dropout layer (when ``dropout > 0``), and one Q-value per action (7) out.
+
+Model files are ``torch.save({"state_dict": ..., "metadata": {...}})`` holding only tensors and plain
+Python values, so they load with ``torch.load(weights_only=True)`` (no pickled code is ever run). The
+metadata says how to rebuild the network (observation layout, widths, dropout, actions) plus whatever
+the caller adds (stage, config, step counters).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.arena.actions import NUM_ACTIONS
+from common.arena.observation import ObservationLayout
+from common.config import NetworkConfig
+
+MODEL_FORMAT = 1  # bumped when the file layout changes
+
+
+class QNetwork(nn.Module):
+    """obs (N, obs_size) float32 -> Q-values (N, num_actions)."""
+
+    def __init__(self, obs_size: int, num_actions: int = NUM_ACTIONS, hidden: Sequence[int] = (256, 256),
+                 dropout: float = 0.0):
+        super().__init__()
+        if obs_size < 1 or num_actions < 1 or any(int(h) < 1 for h in hidden):
+            raise ValueError(f"invalid network: obs_size={obs_size}, num_actions={num_actions}, hidden={list(hidden)}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        self.obs_size = int(obs_size)
+        self.num_actions = int(num_actions)
+        self.hidden = [int(h) for h in hidden]
+        self.dropout = float(dropout)
+        layers: list[nn.Module] = []
+        width = self.obs_size
+        for h in self.hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        if self.dropout > 0:
+            layers.append(nn.Dropout(self.dropout))
+        layers.append(nn.Linear(width, self.num_actions))
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.layers(obs)
+
+
+def build_q_network(layout: ObservationLayout, network_cfg: NetworkConfig) -> QNetwork:
+    """The network for an observation layout, with the configured widths and dropout."""
+    return QNetwork(layout.size, NUM_ACTIONS, network_cfg.hidden, network_cfg.dropout)
+
+
+def state_to_arrays(module: nn.Module) -> dict[str, np.ndarray]:
+    """The module's state dict as float32 numpy arrays (copies, on the CPU), ready for `wire.Weights`."""
+    return {name: t.detach().to("cpu", torch.float32).numpy().copy() for name, t in module.state_dict().items()}
+
+
+def arrays_to_state(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """numpy arrays (possibly read-only wire views) -> a state dict of float32 tensors (copies)."""
+    return {name: torch.from_numpy(np.array(a, dtype=np.float32, copy=True)) for name, a in arrays.items()}
+
+
+def check_state_arrays(net: nn.Module, arrays: dict[str, Any]) -> None:
+    """Raise ValueError unless ``arrays`` has exactly the network's names and shapes, all finite."""
+    expected = {name: tuple(t.shape) for name, t in net.state_dict().items()}
+    if not isinstance(arrays, dict):
+        raise ValueError(f"weights must be a dict of arrays, got {type(arrays).__name__}")
+    missing = sorted(set(expected) - set(arrays))
+    extra = sorted(str(k) for k in set(arrays) - set(expected))
+    if missing or extra:
+        raise ValueError(f"weights do not fit the network: missing {missing}, unexpected {extra}")
+    for name, shape in expected.items():
+        a = arrays[name]
+        got = tuple(a.shape) if hasattr(a, "shape") else None
+        if got != shape:
+            raise ValueError(f"weights {name} has shape {got}, the network needs {shape}")
+        finite = bool(torch.isfinite(a).all()) if isinstance(a, torch.Tensor) else bool(np.isfinite(a).all())
+        if not finite:
+            raise ValueError(f"weights {name} contains NaN or infinity")
+
+
+def _plain(value: Any, where: str) -> Any:
+    """Check that metadata holds only what torch.load(weights_only=True) accepts."""
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu()
+    raise TypeError(f"model metadata {where} is a {type(value).__name__}; only str/int/float/bool/list/dict/tensor")
+
+
+def save_model(path: str | Path, net: QNetwork, metadata: dict) -> None:
+    """Write a model file (atomically: a temporary file renamed into place).
+
+    ``metadata`` should carry at least ``layout`` (ObservationLayout.to_dict() or an ObservationLayout);
+    the network's own hidden/dropout/num_actions/obs_size are added.
+    """
+    meta = dict(metadata)
+    layout = meta.get("layout")
+    if isinstance(layout, ObservationLayout):
+        layout = layout.to_dict()
+    if not isinstance(layout, dict):
+        raise ValueError("save_model needs metadata['layout'] (the ObservationLayout the network was trained with)")
+    if ObservationLayout.from_dict(layout).size != net.obs_size:
+        raise ValueError(f"layout {layout.get('name')} has size {layout.get('size')}, the network takes {net.obs_size}")
+    meta.update(layout=layout, hidden=net.hidden, dropout=net.dropout, num_actions=net.num_actions,
+                obs_size=net.obs_size, format=MODEL_FORMAT)
+    payload = {"state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+               "metadata": _plain(meta, "metadata")}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_model(path: str | Path, expected_layout: ObservationLayout | None = None) -> tuple[QNetwork, dict]:
+    """Load a model file with ``weights_only=True``; returns (network in eval mode, metadata).
+
+    Raises ValueError when the file is not a model, or its layout differs from ``expected_layout``.
+    """
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:
+        raise ValueError(f"{path} is not a loadable arenaz model: {e}") from None
+    if not isinstance(payload, dict) or not isinstance(payload.get("metadata"), dict) \
+            or not isinstance(payload.get("state_dict"), dict):
+        raise ValueError(f"{path} is not an arenaz model (expected state_dict and metadata)")
+    meta = payload["metadata"]
+    try:
+        layout = ObservationLayout.from_dict(meta["layout"])
+        net = QNetwork(layout.size, int(meta["num_actions"]), [int(h) for h in meta["hidden"]], float(meta["dropout"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: incomplete model metadata ({e})") from None
+    if expected_layout is not None and layout != expected_layout:
+        raise ValueError(
+            f"{path} was trained with observation layout {layout.name} (size {layout.size}), "
+            f"but {expected_layout.name} (size {expected_layout.size}) is expected"
+        )
+    check_state_arrays(net, payload["state_dict"])
+    net.load_state_dict(payload["state_dict"])
+    net.eval()
+    return net, meta

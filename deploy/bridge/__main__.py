@@ -1,0 +1,104 @@
+"""`python -m deploy.bridge`: a simulated Turtlebot3 Burger speaking ROS 2 messages over zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import threading
+
+import numpy as np
+
+from common.arena.scenario import Scenario
+from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
+from common.config import NOISE_LEVELS, STAGES, Config
+from common.transport import install_signal_handlers, session_scope
+from deploy.bridge.sim import Bridge
+
+log = logging.getLogger("deploy.bridge")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.bridge", conflict_handler="resolve",
+        description="A hardware-less Turtlebot3 Burger: publishes [ns/]scan (LaserScan), [ns/]odom (Odometry), "
+                    "clock (rosgraph_msgs/Clock), [ns/]marker/goal, [ns/]detections/{humans,robots}, "
+                    "[ns/]sim/state; subscribes [ns/]cmd_vel (Twist or TwistStamped); serves [ns/]sim/reset "
+                    "and [ns/]sim/snapshot. Keys follow zenoh-bridge-ros2dds. See docs/deploy.md.")
+    world = parser.add_mutually_exclusive_group()
+    world.add_argument("--stage", choices=STAGES, default=None, help="generate worlds of this stage (arena.stage)")
+    world.add_argument("--scenario", metavar="FILE.json", default=None, help="the world to load (a Scenario as JSON)")
+    add_common_arguments(parser)
+    parser.add_argument("--namespace", dest="robot_namespace", metavar="NS", default=None,
+                        help="robot namespace: keys NS/scan, NS/cmd_vel, ... (bridge.robot_namespace; default none)")
+    parser.add_argument("--cmd-vel-type", choices=("Twist", "TwistStamped"), default=None,
+                        help="velocity command type (bridge.cmd_vel_type; Jazzy's bring-up uses TwistStamped)")
+    parser.add_argument("--time-factor", type=float, default=None, metavar="F",
+                        help="simulated seconds per wall second (bridge.time_factor; 0 = as fast as possible)")
+    parser.add_argument("--noise", choices=NOISE_LEVELS, default=None, help="laser noise level (arena.noise)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of worlds, sensor noise, drift and dropouts")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    parser.add_argument("--progress-every", type=float, default=5.0, metavar="S", help="progress line period (wall s)")
+    parser.add_argument("--log-level", default="INFO", help="Python log level")
+    return parser
+
+
+def config_with_arguments(config: Config, args: argparse.Namespace) -> Config:
+    arena, bridge = {}, {}
+    if args.stage:
+        arena["stage"] = args.stage
+    if args.noise:
+        arena["noise"] = args.noise
+    if args.robot_namespace is not None:
+        bridge["robot_namespace"] = args.robot_namespace
+    if args.cmd_vel_type:
+        bridge["cmd_vel_type"] = args.cmd_vel_type
+    if args.time_factor is not None:
+        bridge["time_factor"] = args.time_factor
+    return dataclasses.replace(config, arena=dataclasses.replace(config.arena, **arena),
+                               bridge=dataclasses.replace(config.bridge, **bridge))
+
+
+def load_scenario(path: str) -> Scenario:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return Scenario.from_dict(json.load(f))
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        print(f"error: cannot load scenario {path}: {type(e).__name__}: {e}", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG_ERROR) from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    config = config_with_arguments(config_from_args(args), args)
+    if config.bridge.time_factor < 0:
+        print("error: --time-factor must be >= 0", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    with session_scope(config.zenoh) as session:
+        bridge = Bridge(config, session, np.random.default_rng(args.seed), scenario)
+        try:
+            t = bridge.topics
+            log.info("bridge up: stage %s, cmd_vel %s on %s, scan on %s, clock on %s, time factor %g, listening on %s",
+                     config.arena.stage, config.bridge.cmd_vel_type, t.cmd_vel, t.scan, t.clock,
+                     config.bridge.time_factor, ", ".join(config.zenoh.listen))
+            bridge.run(stop, duration_s=args.duration, progress_every_s=args.progress_every)
+            lat = bridge.latency_summary()
+            print(json.dumps({"bridge": "stopped", "sim_time_s": bridge.clock.now_s, "latency": lat,
+                              **{k: v for k, v in bridge.state(bridge.clock.now_ns).items()
+                                 if k in ("collisions", "commands", "clamped_commands", "malformed_cmd_vel",
+                                          "watchdog_stops", "late_commands", "clock_overruns", "goal_reached")}}),
+                  flush=True)
+        finally:
+            bridge.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

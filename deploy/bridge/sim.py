@@ -1,0 +1,413 @@
+"""The bridge's core: a simulated Turtlebot3 Burger in an arena world, stepped on the simulated clock.
+
+One main loop owns the world (nothing else touches it). Each tick of `tick_s` simulated seconds
+(1 / odom_rate_hz, 0.05 s by default) it
+1. drains the received velocity commands (decoded here; malformed ones are dropped and counted),
+   serves pending sim/reset and sim/snapshot requests,
+2. runs the watchdog, the drive's acceleration limits and `ArenaWorld.advance`, the wheel odometry,
+3. publishes odom (every tick), scan (every 1/scan_rate_hz), the marker and pose-estimation
+   detections and sim/state (every 1/camera_rate_hz), and last the clock, so a follower woken by a
+   clock value already has every sample stamped with it,
+4. sleeps until the wall clock catches up with the time factor.
+Zenoh callbacks only append raw bytes to bounded inboxes; queries are served from a worker thread
+that hands them to the main loop and waits for the answer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import struct
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from common.arena.laser import cast_scan
+from common.arena.noise import apply_noise
+from common.arena.observation import layout_for
+from common.arena.scenario import Scenario
+from common.arena.world import ArenaWorld
+from common.config import Config
+from deploy import ros
+from deploy.bridge.wire import RosWire
+from deploy.clock import NS_PER_S, SimClock, seconds_to_ns
+from deploy.robot import DiffDrive, DriveLimits, WheelOdometry
+
+log = logging.getLogger("deploy.bridge")
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+CMD_VEL_INBOX = 64  # received commands kept between ticks; older ones are dropped (counted): only the latest matters
+LATENCY_WINDOW = 10_000
+# Attachment the deploy agent puts on its cmd_vel (optional; a real ROS node sends none):
+# int64 control instant [sim ns], int64 stamp of the scan the command was computed from [sim ns].
+CONTROL_ATTACHMENT = struct.Struct("<qq")
+
+
+@dataclass
+class BridgeCounters:
+    ticks: int = 0
+    commands: int = 0
+    commands_dropped_backlog: int = 0  # superseded in the inbox before a tick read them
+    malformed_cmd_vel: int = 0
+    malformed_queries: int = 0
+    collisions: int = 0  # collision events (not-colliding -> colliding), this episode
+    episode: int = 0
+    late_commands: int = 0  # commands that arrived a full control period after their control instant
+    latencies_ms: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
+
+
+class Bridge:
+    """The simulated robot and its sensors, publishing and subscribing over one zenoh session.
+
+    Args:
+        config: the Config (`bridge` section: rates, limits, noise; `arena`: the world and laser).
+        session: an open zenoh session (the caller closes it).
+        rng: the generator of scenarios, sensor noise, odometry drift and dropouts.
+        scenario: the first world; None = a generated one of `config.arena.stage`.
+    """
+
+    def __init__(self, config: Config, session: zenoh.Session, rng: np.random.Generator,
+                 scenario: Scenario | None = None):
+        self.config = config
+        b = config.bridge
+        self.bcfg = b
+        self.arena = config.arena
+        self.rng = rng
+        self.topics = ros.topics(b.robot_namespace)
+        if b.cmd_vel_type not in ros.CMD_VEL_TYPES:
+            raise ValueError(f"bridge.cmd_vel_type must be one of {', '.join(ros.CMD_VEL_TYPES)}, "
+                             f"got {b.cmd_vel_type!r}")
+        self.cmd_vel_msgtype = ros.CMD_VEL_TYPES[b.cmd_vel_type]
+        self.layout = layout_for(self.arena.stage, self.arena.num_beams, self.arena.semantic_observation)
+        self.tick_s = 1.0 / b.odom_rate_hz
+        self.scan_every = max(1, round(b.odom_rate_hz / b.scan_rate_hz))
+        self.camera_every = max(1, round(b.odom_rate_hz / b.camera_rate_hz))
+        self.clock = SimClock(b.time_factor)
+        self.world = ArenaWorld(config, rng)
+        self.drive = DiffDrive(DriveLimits.from_config(b), b.watchdog_s)
+        self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, rng)
+        self.counters = BridgeCounters()
+        self.last_ranges: np.ndarray | None = None  # the last published scan, as the simulator computed it
+        self._scan_wall: dict[int, float] = {}  # scan stamp -> wall time published (latency)
+        self._inbox: deque = deque(maxlen=CMD_VEL_INBOX)
+        self._inbox_lock = threading.Lock()
+        self._requests: queue.Queue = queue.Queue(maxsize=16)
+        self.session = session
+        self.wire = RosWire(session)
+        self._load(scenario if scenario is not None else self._generate(None))
+
+        t = self.topics
+        for key, msgtype in ((t.scan, ros.LASER_SCAN), (t.odom, ros.ODOMETRY), (t.clock, ros.CLOCK),
+                             (t.goal, ros.POINT_STAMPED), (t.humans, ros.POSE_ARRAY), (t.robots, ros.POSE_ARRAY)):
+            self.wire.advertise(key, msgtype)
+        self.wire.advertise(t.sim_state, "json", JSON)
+        self._cmd_sub = session.declare_subscriber(t.cmd_vel, self._on_cmd_vel)
+        self._reset_queryable = session.declare_queryable(t.sim_reset)
+        self._snapshot_queryable = session.declare_queryable(t.sim_snapshot)
+        self._stop = threading.Event()
+        self._query_threads = [
+            threading.Thread(target=self._serve, args=(q, kind), name=f"bridge-{kind}", daemon=True)
+            for q, kind in ((self._reset_queryable, "reset"), (self._snapshot_queryable, "snapshot"))
+        ]
+        for th in self._query_threads:
+            th.start()
+
+    # ---- world ------------------------------------------------------------------------------
+    def _generate(self, seed: int | None) -> Scenario:
+        from common.arena.scenario import generate_scenario
+
+        rng = self.rng if seed is None else np.random.default_rng(seed)
+        return generate_scenario(self.config, rng)
+
+    def _load(self, scenario: Scenario) -> None:
+        self.world.load(scenario)
+        self.drive.stop_now()
+        self.odometry.reset()  # a fresh bring-up: odometry starts at the origin
+        self.counters.collisions = 0
+        self.counters.episode += 1
+        self.episode_start_ns = self.clock.now_ns
+        self.goal_reached_at_ns: int | None = None
+        self.min_clearance = {"human": math.inf, "robot": math.inf}
+        self._was_colliding = self.world.robot_in_collision()
+        log.info("episode %d: robot at (%.2f, %.2f, %.2f), goal at (%.2f, %.2f), %d obstacles, %d movers",
+                 self.counters.episode, *self.world.robot_pose, *self.world.goal, len(scenario.obstacles),
+                 len(scenario.movers))
+
+    # ---- zenoh callbacks and queries (never touch the world) --------------------------------
+    def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        with self._inbox_lock:
+            if len(self._inbox) == self._inbox.maxlen:
+                self.counters.commands_dropped_backlog += 1
+            self._inbox.append((sample.payload.to_bytes(), attachment, time.monotonic()))
+
+    def _serve(self, queryable: zenoh.Queryable, kind: str) -> None:
+        """Worker thread: hand each query to the main loop, wait for its answer, reply."""
+        while not self._stop.is_set():
+            try:
+                query = queryable.try_recv()
+            except Exception:  # undeclared at shutdown
+                return
+            if query is None:
+                self._stop.wait(0.01)
+                continue
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                done = threading.Event()
+                slot: dict = {}
+                try:
+                    self._requests.put_nowait((kind, payload, slot, done))
+                except queue.Full:
+                    query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
+                    continue
+                if not done.wait(10.0) or "reply" not in slot:
+                    query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
+                    continue
+                ok, body = slot["reply"]
+                if ok:
+                    query.reply(query.key_expr, json.dumps(body), encoding=JSON)
+                else:
+                    query.reply_err(json.dumps(body))
+
+    def _handle_request(self, kind: str, payload: bytes) -> tuple[bool, dict]:
+        if kind == "snapshot":
+            return True, self.world.snapshot()
+        # reset: {"scenario": {...}} | {"seed": int} | {} (the stage's next random world)
+        try:
+            request = json.loads(payload.decode("utf-8")) if payload.strip() else {}
+            if not isinstance(request, dict):
+                raise ValueError("the request must be a JSON object")
+            if "scenario" in request:
+                scenario = Scenario.from_dict(request["scenario"])
+            elif "seed" in request:
+                scenario = self._generate(int(request["seed"]))
+            else:
+                scenario = self._generate(None)
+        except (ValueError, TypeError, KeyError, UnicodeDecodeError) as e:
+            self.counters.malformed_queries += 1
+            log.warning("sim/reset rejected (%d so far): %s: %s", self.counters.malformed_queries,
+                        type(e).__name__, e)
+            return False, {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        self._load(scenario)
+        return True, {"ok": True, "episode": self.counters.episode, "time_ns": self.clock.now_ns,
+                      "scenario": scenario.to_dict()}
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration_s: float | None = None, progress_every_s: float = 5.0) -> None:
+        """Tick until `stop` is set (or `duration_s` of simulated time has passed)."""
+        wall_start = time.monotonic()
+        next_progress = wall_start + progress_every_s
+        try:
+            while not stop.is_set():
+                self.tick()
+                if duration_s is not None and self.clock.now_s >= duration_s:
+                    break
+                now = time.monotonic()
+                if now >= next_progress:
+                    next_progress = now + progress_every_s
+                    log.info(self.progress_line(now - wall_start))
+                self.clock.pace()
+        finally:
+            self._stop.set()
+            log.info("stopped: %s", self.progress_line(time.monotonic() - wall_start))
+
+    def tick(self) -> None:
+        b = self.bcfg
+        self._drain_commands()
+        while True:
+            try:
+                kind, payload, slot, done = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            slot["reply"] = self._handle_request(kind, payload)
+            done.set()
+
+        dt = self.tick_s
+        t_before = self.clock.now_s
+        if self.drive.watchdog_expired(t_before):
+            log.warning("watchdog: no cmd_vel for %.2f s of simulated time, stopping the robot", b.watchdog_s)
+        v, w = self.drive.step(dt)
+        colliding = self.world.advance(v, w, dt)
+        if colliding:
+            self.drive.v = self.drive.w = 0.0  # it stopped against the obstacle; the wheels did not turn
+            if not self._was_colliding:
+                self.counters.collisions += 1
+                log.info("collision %d at t=%.2f s (robot at %.2f, %.2f)", self.counters.collisions,
+                         self.clock.now_s + dt, *self.world.robot_pose[:2])
+            v = w = 0.0
+        self._was_colliding = colliding
+        self.odometry.update(v, w, dt)
+        now = self.clock.tick(dt)
+        self.counters.ticks += 1
+        if self.goal_reached_at_ns is None and self.world.goal_reached():
+            self.goal_reached_at_ns = now
+            log.info("goal reached (true position) at t=%.2f s, episode time %.2f s", now / NS_PER_S,
+                     (now - self.episode_start_ns) / NS_PER_S)
+        for kind in ("human", "robot"):
+            self.min_clearance[kind] = min(self.min_clearance[kind], self.world.nearest(kind)[0])
+
+        tick = self.counters.ticks
+        t = self.topics
+        if tick % self.scan_every == 0:
+            self._publish_scan(now)
+        self.wire.publish(t.odom, ros.encode_odometry(self.odometry.pose, (self.odometry.v, self.odometry.w), now),
+                          now)
+        if tick % self.camera_every == 0:
+            self._publish_camera(now)
+            self.wire.publish(t.sim_state, json.dumps(self.state(now)).encode(), now)
+        self.wire.publish(t.clock, ros.encode_clock(now), now)
+
+    def _drain_commands(self) -> None:
+        with self._inbox_lock:
+            pending = list(self._inbox)
+            self._inbox.clear()
+        now_s = self.clock.now_s
+        for payload, attachment, wall in pending:
+            try:
+                cmd = ros.decode_cmd_vel(payload, self.bcfg.cmd_vel_type)
+            except ros.RosDecodeError as e:
+                self.counters.malformed_cmd_vel += 1
+                if self.counters.malformed_cmd_vel <= 10 or self.counters.malformed_cmd_vel % 1000 == 0:
+                    log.warning("dropped malformed cmd_vel (%d so far): %s", self.counters.malformed_cmd_vel, e)
+                continue
+            was_stopped = self.drive.stopped_by_watchdog
+            v, w = self.drive.command(cmd.v, cmd.w, now_s)
+            self.counters.commands += 1
+            if (v, w) != (cmd.v, cmd.w) and self.drive.clamped <= 10:
+                log.info("cmd_vel (%.3f, %.3f) outside the limits, clamped to (%.3f, %.3f)", cmd.v, cmd.w, v, w)
+            if was_stopped:
+                log.info("cmd_vel resumed at t=%.2f s: driving again", now_s)
+            self.wire.received(self.topics.cmd_vel, self.cmd_vel_msgtype, payload, self.clock.now_ns)
+            self._record_latency(attachment, wall)
+
+    def _record_latency(self, attachment: bytes | None, wall: float) -> None:
+        if attachment is None or len(attachment) != CONTROL_ATTACHMENT.size:
+            return
+        control_ns, scan_ns = CONTROL_ATTACHMENT.unpack(attachment)
+        published = self._scan_wall.get(scan_ns)
+        if published is not None and scan_ns == control_ns:
+            # only a command computed at the instant of its scan measures scan -> command latency
+            self.counters.latencies_ms.append((wall - published) * 1e3)
+        if self.clock.now_ns - control_ns >= seconds_to_ns(self.arena.dt):
+            self.counters.late_commands += 1
+
+    def _publish_scan(self, now: int) -> None:
+        a = self.arena
+        segments, circles = self.world.geometry()
+        ranges = cast_scan(np.asarray(self.world.robot_pose, dtype=np.float64), segments, circles, a.num_beams,
+                           a.range_min, a.range_max)
+        ranges = apply_noise(ranges, a.noise, self.rng, a.range_min, a.range_max)
+        self.last_ranges = ranges
+        self.wire.publish(self.topics.scan, ros.encode_scan(ranges, now, a.range_min, a.range_max,
+                                                            1.0 / self.bcfg.scan_rate_hz), now)
+        self._scan_wall[now] = time.monotonic()
+        if len(self._scan_wall) > 64:
+            del self._scan_wall[min(self._scan_wall)]
+
+    def _publish_camera(self, now: int) -> None:
+        """The top-down camera's marker detection and the pose-estimation module's detections."""
+        b = self.bcfg
+        x, y, theta = self.world.robot_pose
+        c, s = math.cos(theta), math.sin(theta)
+
+        def to_robot(px: float, py: float) -> tuple[float, float]:
+            dx, dy = px - x, py - y
+            return c * dx + s * dy, -s * dx + c * dy
+
+        if self.rng.random() >= b.marker_dropout:
+            gx, gy = to_robot(*self.world.goal)
+            gx += self.rng.normal(0.0, b.marker_noise)
+            gy += self.rng.normal(0.0, b.marker_noise)
+            self.wire.publish(self.topics.goal, ros.encode_point(gx, gy, now), now)
+        half_fov = math.radians(b.detection_fov_deg) / 2
+        seen: dict[str, list[tuple[float, float]]] = {"human": [], "robot": []}
+        codes = self.world.mover_codes
+        for k, (cx, cy, _) in enumerate(self.world.mover_circles):
+            kind = ("obstacle", "human", "robot")[int(codes[k])]
+            if kind not in seen:
+                continue
+            rx, ry = to_robot(cx, cy)
+            if math.hypot(rx, ry) > b.detection_range or abs(math.atan2(ry, rx)) > half_fov:
+                continue
+            noise = self.rng.normal(0.0, b.detection_noise, size=2)
+            seen[kind].append((rx + noise[0], ry + noise[1]))
+        self.wire.publish(self.topics.humans, ros.encode_pose_array(np.array(seen["human"]).reshape(-1, 2), now), now)
+        self.wire.publish(self.topics.robots, ros.encode_pose_array(np.array(seen["robot"]).reshape(-1, 2), now), now)
+
+    # ---- reporting --------------------------------------------------------------------------
+    def state(self, now: int) -> dict:
+        """The true world state and episode outcome (published on sim/state)."""
+        x, y, theta = self.world.robot_pose
+        gd, _ = self.world.goal_distance_angle()
+        human, robot = self.world.nearest("human"), self.world.nearest("robot")
+        c = self.counters
+        return {
+            "time_ns": now,
+            "episode": c.episode,
+            "episode_time_s": (now - self.episode_start_ns) / NS_PER_S,
+            "stage": self.arena.stage,
+            "layout": self.layout.to_dict(),
+            "pose": [x, y, theta],
+            "velocity": [self.drive.v, self.drive.w],
+            "odom_pose": list(self.odometry.pose),
+            "goal": list(self.world.goal),
+            "goal_distance": gd,
+            "goal_reached": self.goal_reached_at_ns is not None,
+            "goal_reached_time_ns": self.goal_reached_at_ns,
+            "in_collision": self.world.robot_in_collision(),
+            "collisions": c.collisions,
+            "human_clearance": human[0],
+            "robot_clearance": robot[0],
+            "min_human_clearance": _finite_or_none(self.min_clearance["human"]),
+            "min_robot_clearance": _finite_or_none(self.min_clearance["robot"]),
+            "commands": c.commands,
+            "clamped_commands": self.drive.clamped,
+            "malformed_cmd_vel": c.malformed_cmd_vel,
+            "cmd_vel_backlog_dropped": c.commands_dropped_backlog,
+            "watchdog_stops": self.drive.watchdog_stops,
+            "stopped_by_watchdog": self.drive.stopped_by_watchdog,
+            "late_commands": c.late_commands,
+            "clock_overruns": self.clock.overruns,
+        }
+
+    def latency_summary(self) -> dict:
+        lat = np.asarray(self.counters.latencies_ms, dtype=np.float64)
+        if lat.size == 0:
+            return {"count": 0}
+        return {"count": int(lat.size), "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99))}
+
+    def progress_line(self, wall_s: float) -> str:
+        c = self.counters
+        x, y, theta = self.world.robot_pose
+        lat = self.latency_summary()
+        lat_text = ""
+        if lat["count"]:
+            lat_text = f", scan->cmd_vel median {lat['median_ms']:.1f} ms p99 {lat['p99_ms']:.1f} ms"
+        return (f"t={self.clock.now_s:.1f} s sim ({self.clock.now_s / max(wall_s, 1e-9):.1f}x wall), "
+                f"episode {c.episode}, robot ({x:.2f}, {y:.2f}, {theta:.2f}), "
+                f"v={self.drive.v:.2f} w={self.drive.w:.2f}, "
+                f"cmds {c.commands} (clamped {self.drive.clamped}, malformed {c.malformed_cmd_vel}, late "
+                f"{c.late_commands}), watchdog stops {self.drive.watchdog_stops}, collisions {c.collisions}, "
+                f"overruns {self.clock.overruns}{lat_text}")
+
+    def close(self) -> None:
+        """Undeclare everything (the caller closes the session)."""
+        self._stop.set()
+        for th in self._query_threads:
+            th.join(timeout=2.0)
+        for entity in (self._cmd_sub, self._reset_queryable, self._snapshot_queryable):
+            try:
+                entity.undeclare()
+            except Exception as e:
+                log.debug("undeclare: %s", e)
+        self.wire.close()
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None

@@ -1,0 +1,232 @@
+"""Dynamic Window Approach local planner (Fox, Burgard, Thrun 1997), vectorized in numpy.
+
+The search happens in velocity space, one control period at a time:
+
+1. Vs: the velocity limits (the agent's: |v| <= 0.15 m/s, |w| <= 1.5 rad/s).
+2. Vd: the dynamic window, the velocities reachable within one control period from the current
+   velocity given the acceleration limits.
+3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time`; all samples x
+   all time steps are computed at once (closed-form arcs, one (N, T, P) distance array).
+4. Va: a sample is admissible only if the robot can still brake before the first collision on its
+   arc: |v| <= sqrt(2 dist(v, w) a_v) and |w| <= sqrt(2 angle(v, w) a_w).
+5. The admissible samples are scored with normalised terms in [0, 1], weighted:
+   heading to the goal at the predicted pose (Fox's alpha), clearance along the arc (beta), forward
+   speed (gamma) and the goal-distance reduction over the horizon (the ROS goal_distance_bias term,
+   which stops the pure-heading planner from circling a goal it is already facing).
+6. Recovery when nothing is admissible: brake and rotate in place towards the goal (the robot is a
+   disc, so turning on the spot never sweeps into anything new).
+
+Obstacles come from the laser scan only: every beam that returned a hit becomes a point in the
+robot frame (the LaserScan convention: beam i at angle_min + i * angle_increment, CCW, 0 ahead).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.config import DwaConfig
+
+
+@dataclass(frozen=True)
+class DwaDecision:
+    """One planning step's outcome: the command and why it was chosen."""
+
+    v: float  # [m/s]
+    w: float  # [rad/s]
+    status: str  # "goal" (within tolerance, stop), "ok" (best admissible sample), "recovery"
+    admissible: int  # number of admissible samples
+    score: float  # best score, NaN when none
+
+
+def scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float) -> np.ndarray:
+    """Laser ranges -> (P, 2) hit points in the robot frame; beams that read range_max (no hit),
+    NaN or infinity are dropped."""
+    ranges = np.asarray(ranges, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    if ranges.shape != angles.shape:
+        raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
+    hit = np.isfinite(ranges) & (ranges < range_max - 1e-6) & (ranges > 0.0)
+    r = ranges[hit]
+    a = angles[hit]
+    return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+
+
+def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: float | None = None) -> np.ndarray:
+    """The beam angles of a LaserScan (default: the project's 360 beams, beam 0 ahead, CCW)."""
+    if angle_increment is None:
+        angle_increment = 2.0 * math.pi / num_beams
+    return angle_min + angle_increment * np.arange(num_beams, dtype=np.float64)
+
+
+class DWAPlanner:
+    """The DWA local planner. Stateless between calls except for the sample grid it precomputes.
+
+    Example::
+
+        planner = DWAPlanner(DwaConfig(), robot_radius=0.11)
+        v, w = planner.plan(scan, beam_angles(), goal_xy_in_robot_frame, (v_now, w_now))
+    """
+
+    def __init__(self, cfg: DwaConfig, robot_radius: float, range_max: float = 3.5):
+        if cfg.linear_samples < 2 or cfg.angular_samples < 2:
+            raise ValueError("dwa.linear_samples and dwa.angular_samples must be >= 2")
+        if cfg.sim_dt <= 0 or cfg.sim_time < cfg.sim_dt or cfg.control_rate_hz <= 0:
+            raise ValueError("dwa.sim_dt > 0, dwa.sim_time >= sim_dt and dwa.control_rate_hz > 0 are required")
+        if cfg.min_linear_velocity > cfg.max_linear_velocity or cfg.max_angular_velocity <= 0:
+            raise ValueError("dwa velocity limits are inconsistent")
+        self.cfg = cfg
+        self.robot_radius = float(robot_radius)
+        self.range_max = float(range_max)
+        self.period = 1.0 / cfg.control_rate_hz
+        steps = int(round(cfg.sim_time / cfg.sim_dt))
+        self.times = cfg.sim_dt * np.arange(1, steps + 1, dtype=np.float64)  # (T,)
+        # Obstacles farther than this cannot touch any arc nor change its (capped) clearance score.
+        max_reach = max(abs(cfg.max_linear_velocity), abs(cfg.min_linear_velocity)) * cfg.sim_time
+        self.relevant_range = max_reach + self.robot_radius + cfg.safety_margin + cfg.clearance_cap
+
+    # ---- the window -----------------------------------------------------------------------
+    def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays. The grid always contains
+        the velocities closest to the current one and (when reachable) v = 0 and w = 0 exactly."""
+        c = self.cfg
+        v0, w0 = float(velocity[0]), float(velocity[1])
+        dv = c.linear_acceleration * self.period
+        dw = c.angular_acceleration * self.period
+        v_lo = max(c.min_linear_velocity, v0 - dv)
+        v_hi = min(c.max_linear_velocity, v0 + dv)
+        w_lo = max(-c.max_angular_velocity, w0 - dw)
+        w_hi = min(c.max_angular_velocity, w0 + dw)
+        if v_lo > v_hi:  # current velocity outside the limits (e.g. pushed): come back as fast as allowed
+            v_lo = v_hi = min(max(v0, c.min_linear_velocity), c.max_linear_velocity)
+        if w_lo > w_hi:
+            w_lo = w_hi = min(max(w0, -c.max_angular_velocity), c.max_angular_velocity)
+        vs = np.linspace(v_lo, v_hi, c.linear_samples)
+        ws = np.linspace(w_lo, w_hi, c.angular_samples)
+        if v_lo <= 0.0 <= v_hi:
+            vs[np.argmin(np.abs(vs))] = 0.0
+        if w_lo <= 0.0 <= w_hi:
+            ws[np.argmin(np.abs(ws))] = 0.0
+        vv, ww = np.meshgrid(np.unique(vs), np.unique(ws), indexing="ij")
+        return vv.ravel(), ww.ravel()
+
+    # ---- rollouts -------------------------------------------------------------------------
+    def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closed-form constant-velocity arcs from the robot frame origin: x, y, theta, each (N, T)."""
+        t = self.times[None, :]
+        v = v[:, None]
+        w = w[:, None]
+        theta = w * t
+        straight = np.abs(w) < 1e-9
+        w_safe = np.where(straight, 1.0, w)
+        x = np.where(straight, v * t, v / w_safe * np.sin(theta))
+        y = np.where(straight, 0.0, v / w_safe * (1.0 - np.cos(theta)))
+        return x, y, theta
+
+    def plan(
+        self,
+        scan_ranges: np.ndarray,
+        angles: np.ndarray,
+        goal: tuple[float, float],
+        velocity: tuple[float, float],
+    ) -> tuple[float, float]:
+        """One control step: the (v, w) command; see `decide` for the reason as well."""
+        d = self.decide(scan_ranges, angles, goal, velocity)
+        return d.v, d.w
+
+    def decide(
+        self,
+        scan_ranges: np.ndarray,
+        angles: np.ndarray,
+        goal: tuple[float, float],
+        velocity: tuple[float, float],
+    ) -> DwaDecision:
+        """One control step with its reasons. `goal` is (x, y) in the robot frame [m], `velocity`
+        the current (v, w). Non-finite goal or velocity raise ValueError."""
+        c = self.cfg
+        gx, gy = float(goal[0]), float(goal[1])
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            raise ValueError(f"goal must be finite, got {goal!r}")
+        if not all(math.isfinite(float(x)) for x in velocity):
+            raise ValueError(f"velocity must be finite, got {velocity!r}")
+        goal_distance = math.hypot(gx, gy)
+        if goal_distance <= c.goal_tolerance:
+            return DwaDecision(0.0, 0.0, "goal", 0, float("nan"))
+
+        points = scan_to_points(scan_ranges, angles, self.range_max)
+        if len(points):
+            near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
+            # One point per 1 cm cell: close walls return many nearly identical hits.
+            points = np.unique(np.round(points[near] * 100.0), axis=0) / 100.0 if near.any() else points[near]
+
+        v, w = self.window(velocity)
+        x, y, theta = self.rollout(v, w)  # (N, T)
+        collide_radius = self.robot_radius + c.safety_margin
+
+        # Clearance (to the robot's disc) at every step of every arc, and right now.
+        if len(points):
+            # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b as one matrix product: (N*T, 2) @ (2, P).
+            poses = np.stack([x.ravel(), y.ravel()], axis=1)
+            sq = (poses * poses).sum(axis=1)[:, None] + (points * points).sum(axis=1)[None, :] - 2.0 * poses @ points.T
+            nearest_sq = np.maximum(sq.min(axis=1), 0.0).reshape(x.shape)
+            clearance = np.sqrt(nearest_sq) - self.robot_radius  # (N, T)
+            clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
+        else:
+            clearance = np.full(x.shape, np.inf)
+            clearance_now = math.inf
+
+        # First collision on each arc; a step only counts as a collision when it is inside the
+        # margin AND closer than now, so a robot already inside its margin may still back away.
+        margin = c.safety_margin
+        hits = (clearance < margin) & (clearance < clearance_now - 1e-9)
+        any_hit = hits.any(axis=1)
+        first = np.where(any_hit, hits.argmax(axis=1), len(self.times))
+        # Time to the last collision-free step (0 when the first step already collides).
+        # Arcs that hit nothing within the horizon get a free time far beyond any braking need.
+        t_free = np.where(any_hit, np.where(first > 0, self.times[np.maximum(first - 1, 0)], 0.0), 1e6)
+        dist = np.abs(v) * t_free
+        ang = np.abs(w) * t_free
+        with np.errstate(invalid="ignore"):
+            admissible = (np.abs(v) <= np.sqrt(2.0 * dist * c.linear_acceleration) + 1e-12) & (
+                (np.abs(w) <= np.sqrt(2.0 * ang * c.angular_acceleration) + 1e-12) | (np.abs(v) < 1e-9)
+            )
+        # A pure rotation never sweeps the (circular) footprint into anything new.
+        admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
+        count = int(admissible.sum())
+        if count == 0:
+            return self._recovery(gx, gy, velocity)
+
+        # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
+        ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
+        to_goal = np.arctan2(gy - ey, gx - ex) - eth
+        heading = 1.0 - np.abs(np.angle(np.exp(1j * to_goal))) / math.pi
+        goal_d = np.hypot(gx - x, gy - y)  # (N, T)
+        reached = goal_d.min(axis=1) <= max(c.goal_tolerance, 1e-3)
+        heading = np.where(reached, 1.0, heading)
+        best_reach = max(abs(c.max_linear_velocity), abs(c.min_linear_velocity)) * float(self.times[-1])
+        progress = np.clip((goal_distance - goal_d.min(axis=1)) / max(best_reach, 1e-9), -1.0, 1.0)
+        clear = np.clip(np.min(clearance, axis=1) - margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
+        speed = np.clip(v / max(c.max_linear_velocity, 1e-9), 0.0, 1.0)
+        score = c.heading_weight * heading + c.clearance_weight * clear + c.velocity_weight * speed
+        score = score + c.progress_weight * progress
+        score = np.where(admissible, score, -np.inf)
+        best = int(np.argmax(score))
+        bv, bw = float(v[best]), float(w[best])
+        if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
+            # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
+            # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
+            return self._recovery(gx, gy, velocity, count)
+        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+
+    def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
+        """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the
+        goal, no faster than the angular acceleration allows from the current turn rate."""
+        c = self.cfg
+        v0, w0 = float(velocity[0]), float(velocity[1])
+        v = math.copysign(max(abs(v0) - c.linear_acceleration * self.period, 0.0), v0)
+        direction = math.copysign(1.0, math.atan2(gy, gx) or 1.0)
+        w = w0 + direction * c.angular_acceleration * self.period
+        w = min(max(w, -c.max_angular_velocity), c.max_angular_velocity)
+        return DwaDecision(v, w, "recovery", admissible, float("nan"))

@@ -1,0 +1,287 @@
+"""The global planner of the traditional stack: an occupancy grid of the STATIC world and A*.
+
+The grid is the "pre-built map" of the Turtlebot3 navigation stack: it is made from the scenario's
+static obstacles and the arena walls before the run, never from the movers. Like a ROS costmap it
+has two layers derived from the exact distance of every cell centre to the nearest static shape:
+
+- lethal: distance < robot radius (the robot's centre cannot be there);
+- inflated: distance < robot radius + inflation; passable, at an extra cost falling linearly from
+  `inflation_cost` at the inscribed radius to 0 at the inflation edge, so paths keep away from walls
+  without closing narrow passages.
+
+A* searches the 8-connected grid (no corner cutting between two lethal cells); the raw cell path is
+then pruned by line of sight (a straight segment replaces cells it can skip without entering a lethal
+or costlier cell), so the local planner follows a few straight legs rather than a staircase.
+Extra obstacles seen by the laser can be marked on a copy of the grid (`with_points`) for replanning.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_SQRT2 = math.sqrt(2.0)
+_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A global plan: `path` (K, 2) world points from start to goal, or empty with a reason."""
+
+    path: np.ndarray
+    reason: str  # "ok", "no path", "goal in obstacle", "start in obstacle", "outside map"
+    cost: float = math.inf
+
+    @property
+    def ok(self) -> bool:
+        return self.reason == "ok"
+
+
+def _segment_distances(px: np.ndarray, py: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance of every point (px, py) to the nearest of `segments` (S, 4); inf when S == 0."""
+    best = np.full(px.shape, np.inf)
+    for x1, y1, x2, y2 in segments:
+        dx, dy = x2 - x1, y2 - y1
+        length_sq = dx * dx + dy * dy
+        if length_sq <= 0:
+            t = np.zeros_like(px)
+        else:
+            t = np.clip(((px - x1) * dx + (py - y1) * dy) / length_sq, 0.0, 1.0)
+        best = np.minimum(best, np.hypot(px - (x1 + t * dx), py - (y1 + t * dy)))
+    return best
+
+
+def _inside_polygon(px: np.ndarray, py: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Even-odd rule point-in-polygon for arrays of points."""
+    inside = np.zeros(px.shape, dtype=bool)
+    n = len(vertices)
+    for i in range(n):
+        x1, y1 = vertices[i]
+        x2, y2 = vertices[(i + 1) % n]
+        crosses = (y1 > py) != (y2 > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = x1 + (py - y1) * (x2 - x1) / (y2 - y1)
+        inside ^= crosses & (px < x_at)
+    return inside
+
+
+class GlobalPlanner:
+    """An inflated occupancy grid of the static world with A* on it.
+
+    Cells are indexed [row = y, col = x]; cell (i, j) has its centre at
+    (x_min + (j + 0.5) * resolution, y_min + (i + 0.5) * resolution).
+    """
+
+    def __init__(self, distance: np.ndarray, origin: tuple[float, float], resolution: float,
+                 robot_radius: float, inflation: float, inflation_cost: float = 5.0):
+        self.distance = distance  # (H, W) distance of each cell centre to the nearest static shape
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.resolution = float(resolution)
+        self.robot_radius = float(robot_radius)
+        self.inflation = float(inflation)
+        self.inflation_cost = float(inflation_cost)
+        self.lethal = distance < robot_radius
+        if inflation > 0:
+            excess = np.clip((robot_radius + inflation - distance) / inflation, 0.0, 1.0)
+        else:
+            excess = np.zeros_like(distance)
+        self.cell_cost = np.where(self.lethal, np.inf, 1.0 + inflation_cost * excess)
+
+    # ---- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_geometry(cls, bounds: tuple[float, float, float, float], polygons: list, circles: list,
+                      resolution: float, robot_radius: float, inflation: float,
+                      inflation_cost: float = 5.0) -> GlobalPlanner:
+        """Grid over `bounds` (x_min, y_min, x_max, y_max), walls on the bounds' border; `polygons` are
+        vertex lists [[x, y], ...], `circles` are [cx, cy, r]."""
+        x_min, y_min, x_max, y_max = (float(b) for b in bounds)
+        if not (x_max > x_min and y_max > y_min and resolution > 0):
+            raise ValueError(f"bad map bounds {bounds} or resolution {resolution}")
+        cols = int(math.ceil((x_max - x_min) / resolution))
+        rows = int(math.ceil((y_max - y_min) / resolution))
+        xs = x_min + (np.arange(cols) + 0.5) * resolution
+        ys = y_min + (np.arange(rows) + 0.5) * resolution
+        px, py = np.meshgrid(xs, ys)  # (rows, cols)
+        walls = np.array([[x_min, y_min, x_max, y_min], [x_max, y_min, x_max, y_max],
+                          [x_max, y_max, x_min, y_max], [x_min, y_max, x_min, y_min]], dtype=np.float64)
+        distance = _segment_distances(px, py, walls)
+        for poly in polygons:
+            v = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
+            if len(v) < 2:
+                continue
+            edges = np.concatenate([v, np.roll(v, -1, axis=0)], axis=1)
+            d = _segment_distances(px, py, edges)
+            if len(v) >= 3:
+                d = np.where(_inside_polygon(px, py, v), 0.0, d)
+            distance = np.minimum(distance, d)
+        for cx, cy, r in (np.asarray(c, dtype=np.float64) for c in circles):
+            distance = np.minimum(distance, np.maximum(np.hypot(px - cx, py - cy) - r, 0.0))
+        return cls(distance, (x_min, y_min), resolution, robot_radius, inflation, inflation_cost)
+
+    @classmethod
+    def from_scenario(cls, scenario, resolution: float, robot_radius: float, inflation: float,
+                      inflation_cost: float = 5.0) -> GlobalPlanner:
+        """The pre-built map of a `common.arena.scenario.Scenario`: its static obstacles only."""
+        bounds, polygons, circles = static_geometry(scenario)
+        return cls.from_geometry(bounds, polygons, circles, resolution, robot_radius, inflation, inflation_cost)
+
+    def with_points(self, points: np.ndarray, radius: float) -> GlobalPlanner:
+        """A copy with extra obstacles (e.g. laser hits in the map frame) of `radius` marked on it."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if not len(points):
+            return self
+        rows, cols = self.distance.shape
+        res = self.resolution
+        reach = self.robot_radius + self.inflation + radius
+        # Points that fall in the same cell mark the same disc (to within half a cell): one per cell.
+        cells = np.unique(np.floor((points - np.asarray(self.origin)) / res).astype(np.int64), axis=0)
+        k = int(math.ceil(reach / res)) + 1
+        di, dj = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+        di, dj = di.ravel(), dj.ravel()
+        ii = cells[:, 1:2] + di[None, :]
+        jj = cells[:, 0:1] + dj[None, :]
+        # Distance from each stencil cell's centre to the hit, taken at its cell's centre.
+        values = np.maximum(np.hypot(di, dj)[None, :] * res - radius, 0.0) + np.zeros_like(ii, dtype=np.float64)
+        inside = (ii >= 0) & (ii < rows) & (jj >= 0) & (jj < cols) & (values < reach)
+        distance = self.distance.copy()
+        np.minimum.at(distance, (ii[inside], jj[inside]), values[inside])
+        return GlobalPlanner(distance, self.origin, self.resolution, self.robot_radius, self.inflation,
+                             self.inflation_cost)
+
+    # ---- coordinates ---------------------------------------------------------------------------
+    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        j = int(math.floor((x - self.origin[0]) / self.resolution))
+        i = int(math.floor((y - self.origin[1]) / self.resolution))
+        rows, cols = self.distance.shape
+        if 0 <= i < rows and 0 <= j < cols:
+            return i, j
+        return None
+
+    def centre_of(self, i: int, j: int) -> tuple[float, float]:
+        return (self.origin[0] + (j + 0.5) * self.resolution, self.origin[1] + (i + 0.5) * self.resolution)
+
+    def is_free(self, x: float, y: float) -> bool:
+        cell = self.cell_of(x, y)
+        return cell is not None and not self.lethal[cell]
+
+    # ---- planning ------------------------------------------------------------------------------
+    def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> PlanResult:
+        """A* from `start` to `goal` (world x, y). The first and last points are start and goal
+        themselves. A start inside a lethal cell (e.g. the robot grazing an obstacle) starts from the
+        nearest free cell; a goal inside one cannot be planned to ("goal in obstacle")."""
+        s = self.cell_of(*start)
+        g = self.cell_of(*goal)
+        if s is None or g is None:
+            return PlanResult(np.empty((0, 2)), "outside map")
+        if self.lethal[g]:
+            return PlanResult(np.empty((0, 2)), "goal in obstacle")
+        if self.lethal[s]:
+            free = np.argwhere(~self.lethal)
+            if not len(free):
+                return PlanResult(np.empty((0, 2)), "start in obstacle")
+            s = tuple(free[np.argmin(np.hypot(free[:, 0] - s[0], free[:, 1] - s[1]))])
+        cells = self._astar(s, g)
+        if cells is None:
+            return PlanResult(np.empty((0, 2)), "no path")
+        pruned = self._prune(cells)
+        points = [start] + [self.centre_of(i, j) for i, j in pruned[1:-1]] + [goal]
+        path = np.asarray(points, dtype=np.float64)
+        return PlanResult(path, "ok", float(self._path_cost(cells)))
+
+    def _astar(self, s: tuple[int, int], g: tuple[int, int]) -> list[tuple[int, int]] | None:
+        rows, cols = self.cell_cost.shape
+        cost = self.cell_cost
+        lethal = self.lethal
+        best = {s: 0.0}
+        parent: dict[tuple[int, int], tuple[int, int]] = {}
+        gi, gj = g
+
+        def h(i: int, j: int) -> float:  # octile distance: admissible for unit-cost 8-connected moves
+            di, dj = abs(i - gi), abs(j - gj)
+            return (di + dj) + (_SQRT2 - 2.0) * min(di, dj)
+
+        heap = [(h(*s), 0.0, s)]
+        closed = set()
+        while heap:
+            _, d, cell = heapq.heappop(heap)
+            if cell in closed:
+                continue
+            if cell == g:
+                path = [cell]
+                while cell in parent:
+                    cell = parent[cell]
+                    path.append(cell)
+                return path[::-1]
+            closed.add(cell)
+            i, j = cell
+            for di, dj, step in _NEIGHBOURS:
+                ni, nj = i + di, j + dj
+                if not (0 <= ni < rows and 0 <= nj < cols) or lethal[ni, nj]:
+                    continue
+                if di and dj and (lethal[i, nj] or lethal[ni, j]):
+                    continue  # no corner cutting past a lethal cell
+                nd = d + step * 0.5 * (cost[i, j] + cost[ni, nj])
+                if nd < best.get((ni, nj), math.inf):
+                    best[(ni, nj)] = nd
+                    parent[(ni, nj)] = cell
+                    heapq.heappush(heap, (nd + h(ni, nj), nd, (ni, nj)))
+        return None
+
+    def _path_cost(self, cells: list[tuple[int, int]]) -> float:
+        total = 0.0
+        for (i, j), (k, m) in zip(cells, cells[1:], strict=False):
+            total += math.hypot(k - i, m - j) * 0.5 * (self.cell_cost[i, j] + self.cell_cost[k, m])
+        return total * self.resolution
+
+    def _line_ok(self, a: tuple[int, int], b: tuple[int, int]) -> bool:
+        """The straight segment between two cell centres stays out of lethal cells and never enters
+        a cell costlier than both ends (so pruning does not cut through the inflated margin)."""
+        n = int(max(abs(b[0] - a[0]), abs(b[1] - a[1])) * 2) + 1
+        ii = np.rint(np.linspace(a[0], b[0], n + 1)).astype(int)
+        jj = np.rint(np.linspace(a[1], b[1], n + 1)).astype(int)
+        c = self.cell_cost[ii, jj]
+        limit = max(self.cell_cost[a], self.cell_cost[b]) + 1e-9
+        return bool(np.all(np.isfinite(c)) and np.all(c <= limit))
+
+    def _prune(self, cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """Greedy line-of-sight pruning: from each kept cell jump to the farthest visible one."""
+        if len(cells) <= 2:
+            return cells
+        kept = [cells[0]]
+        k = 0
+        while k < len(cells) - 1:
+            nxt = k + 1
+            for m in range(len(cells) - 1, k + 1, -1):
+                if self._line_ok(cells[k], cells[m]):
+                    nxt = m
+                    break
+            kept.append(cells[nxt])
+            k = nxt
+        return kept
+
+
+def static_geometry(scenario) -> tuple[tuple[float, float, float, float], list, list]:
+    """(bounds, polygons, circles) of a scenario's static world, read from its JSON form so that this
+    module only depends on the documented fields of `Scenario.to_dict()`."""
+    data = scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario)
+    half = float(data["size"]) / 2.0 if "bounds" not in data else None
+    bounds = tuple(data["bounds"]) if half is None else (-half, -half, half, half)
+    polygons: list = []
+    circles: list = []
+    for obstacle in data.get("obstacles", data.get("static_obstacles", [])):
+        if "vertices" in obstacle:
+            polygons.append(obstacle["vertices"])
+        elif "radius" in obstacle:
+            centre = obstacle.get("center", obstacle.get("centre"))
+            circles.append([centre[0], centre[1], obstacle["radius"]])
+    return bounds, polygons, circles
+
+
+def path_length(path: np.ndarray) -> float:
+    """Length [m] of a polyline (K, 2)."""
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0

@@ -1,0 +1,191 @@
+"""The traditional navigation stack: a global A* plan on the pre-built static map, followed by DWA.
+
+As the Turtlebot3 navigation stack the paper compared against:
+
+- the map is made before the run from the static world only (`GlobalPlanner.from_scenario`);
+- the global planner runs at the start, every `replan_period_s`, and at once when the path ahead is
+  blocked (a laser point within the robot's radius of the path in the next `blocked_distance`);
+  replans mark the laser's current hits on a copy of the map (the costmap's obstacle layer), and fall
+  back to the static map alone when those hits close every way (a crowd is transient, walls are not);
+- DWA (`deploy/dwa.py`) follows the path: its goal is the point `lookahead` metres along the path
+  beyond the robot's projection on it (the final goal once that is closer), and it avoids whatever the
+  laser sees (moving obstacles, humans, robots);
+- no path on the static map (the goal walled in, or inside an obstacle) ends the run cleanly with
+  status "no path", as the paper's navigation stack shut down.
+
+Localization: the stack is given the robot's pose in the map frame. Through the bridge that is the
+bridge's odometry (`odom`, starting at the scenario's start pose, with its drift): the real stack would
+correct drift with AMCL on the same pre-built map; here the drift is small (1-2 %) and the choice is
+stated in the results.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.config import Config, DwaConfig, NavConfig
+from deploy.dwa import DWAPlanner, scan_to_points
+from deploy.global_planner import GlobalPlanner, PlanResult
+
+
+@dataclass(frozen=True)
+class NavCommand:
+    v: float
+    w: float
+    status: str  # "goal", "ok", "recovery" (from DWA), "no path" (the run fails)
+    reason: str = ""  # the planner's reason for "no path"
+
+
+def _rotate_to_map(pose: tuple[float, float, float], points: np.ndarray) -> np.ndarray:
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    return np.stack([x + c * points[:, 0] - s * points[:, 1], y + s * points[:, 0] + c * points[:, 1]], axis=1)
+
+
+def _to_robot(pose: tuple[float, float, float], point: tuple[float, float]) -> tuple[float, float]:
+    x, y, th = pose
+    dx, dy = point[0] - x, point[1] - y
+    c, s = math.cos(th), math.sin(th)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+class NavStack:
+    """Global plan + DWA. Call `start(pose, goal)` once per run, then `step(...)` every control period."""
+
+    def __init__(self, cfg: NavConfig, dwa_cfg: DwaConfig, global_planner: GlobalPlanner, robot_radius: float,
+                 range_max: float = 3.5):
+        self.cfg = cfg
+        self.static_map = global_planner
+        self.local = DWAPlanner(dwa_cfg, robot_radius, range_max)
+        self.robot_radius = robot_radius
+        self.range_max = range_max
+        self.path = np.empty((0, 2))
+        self.progress = 0  # index of the path segment the robot is on
+        self.goal: tuple[float, float] | None = None
+        self.last_plan_time = -math.inf
+        self.failed: PlanResult | None = None
+        self.replans = 0
+
+    @classmethod
+    def from_scenario(cls, config: Config, scenario) -> NavStack:
+        """The stack for one scenario: the pre-built map of its static obstacles."""
+        nav = config.nav
+        gp = GlobalPlanner.from_scenario(scenario, nav.grid_resolution, config.arena.robot_radius, nav.inflation,
+                                         nav.inflation_cost)
+        return cls(nav, config.dwa, gp, config.arena.robot_radius, config.arena.range_max)
+
+    # ---- planning ------------------------------------------------------------------------------
+    def start(self, pose: tuple[float, float, float], goal: tuple[float, float], now: float = 0.0) -> PlanResult:
+        """Plan the first path on the static map; a failure here fails the run ("no path")."""
+        self.goal = (float(goal[0]), float(goal[1]))
+        result = self.static_map.plan(pose[:2], self.goal)
+        self.last_plan_time = now
+        if not result.ok:
+            self.failed = result
+            self.path = np.empty((0, 2))
+            return result
+        self.failed = None
+        self._set_path(result.path)
+        return result
+
+    def _set_path(self, path: np.ndarray) -> None:
+        self.path = path
+        self.progress = 0
+
+    def replan(self, pose: tuple[float, float, float], map_points: np.ndarray, now: float) -> PlanResult:
+        """Plan again with the laser's hits marked; the static map alone if that finds nothing."""
+        self.last_plan_time = now
+        self.replans += 1
+        marked = self.static_map.with_points(map_points, self.cfg.laser_obstacle_radius)
+        result = marked.plan(pose[:2], self.goal)
+        if not result.ok:
+            result = self.static_map.plan(pose[:2], self.goal)
+        if result.ok:
+            self._set_path(result.path)
+        else:
+            self.failed = result
+        return result
+
+    def _blocked(self, pose: tuple[float, float, float], map_points: np.ndarray) -> bool:
+        """A laser point within the robot's radius of the path over the next `blocked_distance`."""
+        if not len(map_points) or len(self.path) < 2:
+            return False
+        ahead = self._path_ahead(pose, self.cfg.blocked_distance)
+        if len(ahead) < 2:
+            return False
+        a = ahead[:-1][:, None, :]
+        b = ahead[1:][:, None, :]
+        p = map_points[None, :, :]
+        ab = b - a
+        t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        d = np.hypot(*(a + t[..., None] * ab - p).transpose(2, 0, 1))
+        return bool((d < self.robot_radius).any())
+
+    # ---- following -----------------------------------------------------------------------------
+    def _project(self, xy: np.ndarray) -> tuple[int, np.ndarray]:
+        """The nearest point on the path from the current segment on (progress only moves forward)."""
+        best_k, best_p, best_d = self.progress, self.path[self.progress], math.inf
+        for k in range(self.progress, len(self.path) - 1):
+            a, b = self.path[k], self.path[k + 1]
+            ab = b - a
+            t = float(np.clip(np.dot(xy - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0))
+            p = a + t * ab
+            d = float(np.hypot(*(xy - p)))
+            if d < best_d - 1e-9:
+                best_k, best_p, best_d = k, p, d
+        return best_k, best_p
+
+    def _path_ahead(self, pose: tuple[float, float, float], distance: float) -> np.ndarray:
+        """The path from the robot's projection on for `distance` metres (a polyline)."""
+        xy = np.array(pose[:2], dtype=np.float64)
+        k, p = self._project(xy)
+        self.progress = k
+        points = [p]
+        left = distance
+        prev = p
+        for q in self.path[k + 1:]:
+            seg = float(np.hypot(*(q - prev)))
+            if seg >= left:
+                points.append(prev + (q - prev) * (left / max(seg, 1e-12)))
+                return np.asarray(points)
+            points.append(q)
+            left -= seg
+            prev = q
+        return np.asarray(points)
+
+    def local_goal(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """The lookahead point on the path (map frame)."""
+        ahead = self._path_ahead(pose, self.cfg.lookahead)
+        return float(ahead[-1, 0]), float(ahead[-1, 1])
+
+    def step(self, pose: tuple[float, float, float], velocity: tuple[float, float], ranges: np.ndarray,
+             angles: np.ndarray, now: float, goal: tuple[float, float] | None = None) -> NavCommand:
+        """One control step. `pose` in the map frame, `velocity` the current (v, w), the laser scan,
+        `now` the simulated time [s]; `goal` (map frame) when it moved (a new marker estimate far
+        from the old one triggers a replan)."""
+        if goal is not None and (self.goal is None or math.hypot(goal[0] - self.goal[0], goal[1] - self.goal[1]) > 0.1):
+            self.start(pose, goal, now)
+        if self.goal is None:
+            raise RuntimeError("NavStack.step before start()")
+        if self.failed is not None:
+            return NavCommand(0.0, 0.0, "no path", self.failed.reason)
+        points = scan_to_points(ranges, angles, self.range_max)
+        map_points = _rotate_to_map(pose, points) if len(points) else np.empty((0, 2))
+        since = now - self.last_plan_time
+        # Blocked paths replan at once, but at most twice per period (a human standing on the path
+        # would otherwise trigger a replan every step).
+        if since >= self.cfg.replan_period_s or (since >= 0.5 * self.cfg.replan_period_s
+                                                 and self._blocked(pose, map_points)):
+            result = self.replan(pose, map_points, now)
+            if not result.ok:
+                return NavCommand(0.0, 0.0, "no path", result.reason)
+        target = self.local_goal(pose)
+        d = self.local.decide(ranges, angles, _to_robot(pose, target), velocity)
+        at_goal = math.hypot(pose[0] - self.goal[0], pose[1] - self.goal[1]) <= self.local.cfg.goal_tolerance
+        if d.status == "goal" and not at_goal:
+            # At the lookahead point but not at the goal (the path ended short): aim at the goal itself.
+            d = self.local.decide(ranges, angles, _to_robot(pose, self.goal), velocity)
+        return NavCommand(d.v, d.w, d.status)

@@ -1,0 +1,123 @@
+"""The observation packer: ROS messages in, the model's observation vector out.
+
+As in the paper's deployment, the network's inputs come from several sources:
+- the laser scan (sensor_msgs/LaserScan), mapped to the layout's convention: NaN/inf ("no return")
+  read range_max, everything is clipped to [range_min, range_max];
+- the goal from the top-down camera's marker detection (PointStamped in the robot frame). Between
+  detections (they drop out) the goal is kept up to date from odometry: a detection is stored in the
+  odom frame and re-projected into the robot frame with the latest odometry pose;
+- the nearest human and nearest other robot from the pose-estimation module (PoseArray per class,
+  robot frame), turned into (clearance, angle) with clearance = distance minus both radii; nothing
+  detected (or a detection older than `detection_timeout_s`) reads NO_DETECTION_DISTANCE, 0.
+
+The vector itself is built by `ObservationLayout.pack`, the same function training uses.
+Bad input raises `PackerError` (the caller counts and logs it); the packer state is then unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.arena.observation import ObservationLayout, wrap_angle
+from deploy import ros
+
+
+class PackerError(ValueError):
+    """A message the packer cannot use (wrong beam count, wrong frame, ...); says why."""
+
+
+class ObservationPacker:
+    """Keeps the latest sensor state of one robot and packs observations in the model's layout."""
+
+    def __init__(self, layout: ObservationLayout, range_min: float, range_max: float, robot_radius: float,
+                 human_radius: float, other_robot_radius: float, detection_timeout_s: float = 1.0):
+        self.layout = layout
+        self.range_min = range_min
+        self.range_max = range_max
+        self.robot_radius = robot_radius
+        self.radius = {"human": human_radius, "robot": other_robot_radius}
+        self.detection_timeout_ns = int(detection_timeout_s * 1e9)
+        self.ranges: np.ndarray | None = None
+        self.scan_stamp_ns: int | None = None
+        self.odom: ros.Odom | None = None
+        self.goal_odom: tuple[float, float] | None = None  # goal position in the odom frame
+        self.goal_stamp_ns: int | None = None
+        self.marker_distance: float | None = None  # the goal distance the camera saw last
+        self.detections: dict[str, tuple[int, np.ndarray]] = {}  # class -> (stamp, (N, 2) robot frame)
+
+    # ---- inputs ---------------------------------------------------------------------------
+    def on_scan(self, scan: ros.Scan) -> None:
+        n = self.layout.num_beams
+        if scan.ranges.shape[0] != n:
+            raise PackerError(f"scan has {scan.ranges.shape[0]} beams, the model's layout needs {n}")
+        if abs(scan.angle_increment - 2 * math.pi / n) > 1e-4 or abs(wrap_angle(scan.angle_min)) > 1e-4:
+            raise PackerError(
+                f"scan geometry angle_min={scan.angle_min:.4f} increment={scan.angle_increment:.5f} is not "
+                f"the layout's (beam i at i*2pi/{n} from the heading)"
+            )
+        ranges = np.nan_to_num(scan.ranges.astype(np.float32), nan=self.range_max, posinf=self.range_max,
+                               neginf=self.range_min)
+        self.ranges = np.clip(ranges, self.range_min, self.range_max)
+        self.scan_stamp_ns = scan.stamp_ns
+
+    def on_odom(self, odom: ros.Odom) -> None:
+        self.odom = odom
+
+    def on_goal(self, point: ros.Point) -> None:
+        """A marker detection: the goal position relative to the robot (base frame)."""
+        if point.frame_id not in (ros.BASE_FRAME, "base_link"):
+            raise PackerError(f"goal marker in frame {point.frame_id!r}, expected {ros.BASE_FRAME!r}")
+        if self.odom is None:
+            raise PackerError("goal marker before any odometry: cannot anchor it yet")
+        ox, oy, oth = self.odom.x, self.odom.y, self.odom.theta
+        c, s = math.cos(oth), math.sin(oth)
+        self.goal_odom = (ox + c * point.x - s * point.y, oy + s * point.x + c * point.y)
+        self.goal_stamp_ns = point.stamp_ns
+        self.marker_distance = math.hypot(point.x, point.y)
+
+    def on_detections(self, cls: str, points: ros.Points) -> None:
+        """Pose-estimation detections of one class ("human" or "robot") in the robot frame."""
+        if cls not in self.radius:
+            raise PackerError(f"unknown detection class {cls!r}")
+        if points.frame_id not in (ros.BASE_FRAME, "base_link"):
+            raise PackerError(f"{cls} detections in frame {points.frame_id!r}, expected {ros.BASE_FRAME!r}")
+        self.detections[cls] = (points.stamp_ns, points.xy)
+
+    # ---- outputs --------------------------------------------------------------------------
+    @property
+    def ready(self) -> bool:
+        return self.ranges is not None and self.odom is not None and self.goal_odom is not None
+
+    def goal_relative(self) -> tuple[float, float]:
+        """(distance, angle relative to the heading) of the goal, from the odometry-tracked estimate."""
+        if self.goal_odom is None or self.odom is None:
+            raise PackerError("no goal estimate yet")
+        dx = self.goal_odom[0] - self.odom.x
+        dy = self.goal_odom[1] - self.odom.y
+        return math.hypot(dx, dy), float(wrap_angle(math.atan2(dy, dx) - self.odom.theta))
+
+    def nearest(self, cls: str, now_ns: int) -> tuple[float, float] | None:
+        """(clearance, angle) of the nearest detection of a class, None if nothing (recent) seen."""
+        entry = self.detections.get(cls)
+        if entry is None or now_ns - entry[0] > self.detection_timeout_ns or len(entry[1]) == 0:
+            return None
+        xy = entry[1]
+        d = np.hypot(xy[:, 0], xy[:, 1])
+        i = int(np.argmin(d))
+        clearance = float(d[i]) - self.robot_radius - self.radius[cls]
+        return clearance, float(math.atan2(xy[i, 1], xy[i, 0]))
+
+    def observation(self, now_ns: int) -> np.ndarray:
+        """The observation in the model's layout; raises PackerError until scan, odom and goal exist."""
+        if not self.ready:
+            missing = [n for n, v in (("scan", self.ranges), ("odom", self.odom), ("goal marker", self.goal_odom))
+                       if v is None]
+            raise PackerError(f"not ready: no {', '.join(missing)} yet")
+        distance, angle = self.goal_relative()
+        human = robot = None
+        if self.layout.semantic:
+            human = self.nearest("human", now_ns)
+            robot = self.nearest("robot", now_ns)
+        return self.layout.pack(self.ranges, distance, angle, human=human, robot=robot)

@@ -1,0 +1,128 @@
+"""The simulated Turtlebot3 Burger's drive: velocity and acceleration limits, watchdog, wheel odometry.
+
+`DiffDrive` turns velocity commands into the velocities the base actually executes: every command
+is clamped to the velocity limits (never executed out of range), the executed velocity approaches
+the command no faster than the acceleration limits allow, and without a command for `watchdog_s`
+of simulated time the base stops (and says so once; a new command resumes driving).
+`WheelOdometry` integrates the executed velocities with multiplicative noise, so the odometry
+pose drifts away from the true pose as a real robot's does. The world moves the true pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.config import BridgeConfig
+
+
+@dataclass
+class DriveLimits:
+    max_linear_velocity: float = 0.22  # [m/s]
+    max_angular_velocity: float = 2.84  # [rad/s]
+    max_linear_acceleration: float = 2.5  # [m/s^2]
+    max_angular_acceleration: float = 3.2  # [rad/s^2]
+
+    @classmethod
+    def from_config(cls, bridge: BridgeConfig) -> DriveLimits:
+        return cls(bridge.max_linear_velocity, bridge.max_angular_velocity,
+                   bridge.max_linear_acceleration, bridge.max_angular_acceleration)
+
+
+class DiffDrive:
+    """Commanded (v, w) -> executed (v, w) for one differential-drive base."""
+
+    def __init__(self, limits: DriveLimits, watchdog_s: float = 0.5):
+        self.limits = limits
+        self.watchdog_s = watchdog_s
+        self.v = 0.0  # executed velocities
+        self.w = 0.0
+        self.target_v = 0.0  # last accepted command, after clamping
+        self.target_w = 0.0
+        self.last_command_s: float | None = None
+        self.stopped_by_watchdog = False
+        self.commands = 0
+        self.clamped = 0  # commands that were outside the limits
+        self.watchdog_stops = 0
+
+    def command(self, v: float, w: float, now_s: float) -> tuple[float, float]:
+        """Accept a command at simulated time now_s; returns it as clamped. Raises on NaN/inf."""
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
+        lim = self.limits
+        cv = min(max(v, -lim.max_linear_velocity), lim.max_linear_velocity)
+        cw = min(max(w, -lim.max_angular_velocity), lim.max_angular_velocity)
+        if cv != v or cw != w:
+            self.clamped += 1
+        self.target_v, self.target_w = cv, cw
+        self.last_command_s = now_s
+        self.commands += 1
+        self.stopped_by_watchdog = False
+        return cv, cw
+
+    def watchdog_expired(self, now_s: float) -> bool:
+        """True once (per silence) when no command has come for watchdog_s; the target becomes 0."""
+        if self.stopped_by_watchdog or self.last_command_s is None:
+            return False
+        if now_s - self.last_command_s < self.watchdog_s:
+            return False
+        self.stopped_by_watchdog = True
+        self.watchdog_stops += 1
+        self.target_v = self.target_w = 0.0
+        return True
+
+    def step(self, dt: float) -> tuple[float, float]:
+        """Advance the executed velocities towards the target within the acceleration limits."""
+        lim = self.limits
+        self.v = _approach(self.v, self.target_v, lim.max_linear_acceleration * dt)
+        self.w = _approach(self.w, self.target_w, lim.max_angular_acceleration * dt)
+        return self.v, self.w
+
+    def stop_now(self) -> None:
+        """An immediate stop (a reset of the world), not a commanded deceleration."""
+        self.v = self.w = self.target_v = self.target_w = 0.0
+        self.last_command_s = None
+        self.stopped_by_watchdog = False
+
+
+def _approach(value: float, target: float, max_delta: float) -> float:
+    return value + min(max(target - value, -max_delta), max_delta)
+
+
+class WheelOdometry:
+    """Dead reckoning from the executed wheel velocities with relative noise (drift).
+
+    Each step's travelled distance and heading change are scaled by (1 + N(0, drift)), so the
+    error grows with the distance driven and is zero while the robot stands still.
+    """
+
+    def __init__(self, drift_linear: float, drift_angular: float, rng: np.random.Generator):
+        self.drift_linear = drift_linear
+        self.drift_angular = drift_angular
+        self.rng = rng
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = self.y = self.theta = 0.0
+        self.v = self.w = 0.0
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return self.x, self.y, self.theta
+
+    def update(self, v: float, w: float, dt: float) -> None:
+        ds = v * dt
+        dtheta = w * dt
+        if ds:
+            ds *= 1.0 + self.drift_linear * self.rng.standard_normal()
+        if dtheta:
+            dtheta *= 1.0 + self.drift_angular * self.rng.standard_normal()
+        # midpoint integration: exact enough for 0.05 s steps
+        mid = self.theta + 0.5 * dtheta
+        self.x += ds * math.cos(mid)
+        self.y += ds * math.sin(mid)
+        self.theta = math.atan2(math.sin(self.theta + dtheta), math.cos(self.theta + dtheta))
+        self.v = ds / dt if dt > 0 else 0.0
+        self.w = dtheta / dt if dt > 0 else 0.0

@@ -1,0 +1,68 @@
+"""`python -m learner`: distributed DQN training over zenoh (see learner/train.py)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from common.cli import add_common_arguments
+
+EXAMPLES = """\
+examples:
+  python -m learner --stage static --max-minutes 20
+      replay + one actor per CPU core as children, train until the success bound or 20 minutes
+  python -m learner --stage curriculum --actors-per-core 2
+      one network (semantic layout) through static -> dynamic -> semantic
+  python -m learner --stage static --num-actors 2 --max-env-steps 20000 --run-dir runs/smoke \\
+      --set replay.capacity=20000 --set actor.num_envs=4
+      a short smoke run
+  python -m learner --resume runs/smoke
+      continue a run (e.g. after SIGKILL): networks, optimizer, counters, epsilon schedule restored
+  python -m learner --no-spawn --listen tcp/127.0.0.1:7447 --run-id myrun
+      attach to `python -m replay --run-id myrun --connect tcp/127.0.0.1:7447 ...` and actors started
+      elsewhere with the same --run-id and --connect
+
+The run folder gets config.toml, checkpoints/, model.pt, metrics.jsonl, episodes.jsonl and logs/.
+Ctrl-C stops every child, writes a final checkpoint and model.pt, and exits 0.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m learner",
+        description="Train the ARENA2D DQN navigation agent: a replay service, N actor processes and this "
+        "learner, all talking over zenoh.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    run = parser.add_argument_group("the run")
+    run.add_argument("--stage", choices=["static", "dynamic", "semantic", "curriculum"], default=None,
+                     help="training stage (default: arena.stage of the config, i.e. static)")
+    run.add_argument("--actors-per-core", type=int, default=None, metavar="N",
+                     help="actor processes per CPU core (learner.actors_per_core, default 1)")
+    run.add_argument("--num-actors", type=int, default=None, metavar="N",
+                     help="actor processes in total; overrides --actors-per-core")
+    run.add_argument("--max-env-steps", type=int, default=None, metavar="N",
+                     help="stop after this many env steps of all actors together (0 = no limit)")
+    run.add_argument("--max-minutes", type=float, default=None, metavar="M",
+                     help="stop after M minutes of wall time, counting earlier sessions of a resumed run")
+    run.add_argument("--run-dir", default=None, metavar="DIR", help="run folder (default runs/<stage>-<time>)")
+    run.add_argument("--device", default=None, metavar="cpu|cuda", help="where the learner trains (default cpu)")
+    run.add_argument("--no-spawn", action="store_true",
+                     help="do not start replay and actors; attach to ones started elsewhere")
+    run.add_argument("--resume", default=None, metavar="RUN_DIR",
+                     help="continue the run in RUN_DIR from its newest checkpoint")
+    run.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    add_common_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from learner.train import train  # after parsing, so --help is quick
+
+    return train(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

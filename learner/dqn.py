@@ -1,0 +1,191 @@
+"""The DQN update, cleanrl-style: one readable `update` per batch.
+
+Targets (Mnih et al. 2015; van Hasselt et al. 2016 for double DQN), with n-step transitions built by
+the actors, so each transition already carries its discounted reward sum and its own discount:
+
+    reward   = r_t + gamma r_{t+1} + ... + gamma^{k-1} r_{t+k-1}
+    discount = gamma^k, or 0 where the episode terminated within those k steps
+    y        = reward + discount * Q_target(s', argmax_a Q_online(s', a))    (double DQN)
+    y        = reward + discount * max_a Q_target(s', a)                      (plain DQN)
+
+Truncated episodes (timeouts) keep their discount: the actors bootstrap from the final observation.
+The loss is MSE (the paper's) or Huber between Q_online(s, a) and y, weighted by the replay's
+importance-sampling weights (all ones for uniform sampling).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+LOSSES = ("mse", "huber")
+
+
+@dataclass
+class TensorBatch:
+    """A training batch as torch tensors on the learner's device (see `common.wire.Batch`).
+
+    Fields: obs (B, D) float32, action (B,) int64, reward (B,) float32 (n-step discounted sum),
+    discount (B,) float32 (gamma^k, 0 if terminal), next_obs (B, D) float32, is_weight (B,) float32,
+    indices (B,) int64 (replay slots, for priority updates).
+    """
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    discount: torch.Tensor
+    next_obs: torch.Tensor
+    is_weight: torch.Tensor
+    indices: torch.Tensor
+
+    @classmethod
+    def from_arrays(cls, batch, device: torch.device | str = "cpu", pin: bool = False) -> TensorBatch:
+        """Build from anything with the `common.wire.Batch` numpy fields."""
+        device = torch.device(device)
+
+        def convert(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+            # a copy: decoded wire arrays are read-only views into the received payload
+            tensor = torch.from_numpy(np.array(array, copy=True)).to(dtype)
+            if device.type == "cuda":
+                if pin:
+                    tensor = tensor.pin_memory()
+                return tensor.to(device, non_blocking=pin)
+            return tensor
+
+        return cls(
+            obs=convert(batch.obs, torch.float32),
+            action=convert(batch.action, torch.int64),
+            reward=convert(batch.reward, torch.float32),
+            discount=convert(batch.discount, torch.float32),
+            next_obs=convert(batch.next_obs, torch.float32),
+            is_weight=convert(batch.is_weight, torch.float32),
+            indices=convert(batch.indices, torch.int64),
+        )
+
+    def to(self, device: torch.device | str) -> TensorBatch:
+        return TensorBatch(**{name: getattr(self, name).to(device) for name in self.__dataclass_fields__})
+
+
+def compute_targets(
+    q_next_online: torch.Tensor,
+    q_next_target: torch.Tensor,
+    reward: torch.Tensor,
+    discount: torch.Tensor,
+    double: bool,
+) -> torch.Tensor:
+    """TD targets y (B,) from next-state Q-values (B, A) of the online and target networks.
+
+    `discount` is gamma^k per transition and already 0 for terminal ones, so no done mask is needed.
+    Double DQN picks the action with the online network and evaluates it with the target network.
+    """
+    if double:
+        best_action = q_next_online.argmax(dim=1, keepdim=True)
+        next_value = q_next_target.gather(1, best_action).squeeze(1)
+    else:
+        next_value = q_next_target.max(dim=1).values
+    return reward + discount * next_value
+
+
+class DQNLearner:
+    """Online + target Q-networks, Adam, and the DQN update with a periodic hard target sync.
+
+    `discount` is recorded for documentation only: n-step discounts come with each transition.
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        target_net: nn.Module,
+        *,
+        lr: float = 2.5e-4,
+        discount: float = 0.99,
+        double_dqn: bool = True,
+        loss: str = "mse",
+        grad_clip: float = 10.0,
+        target_sync_steps: int = 2000,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if loss not in LOSSES:
+            raise ValueError(f"unknown loss {loss!r}; allowed: {', '.join(LOSSES)}")
+        if target_sync_steps < 1:
+            raise ValueError("target_sync_steps must be >= 1")
+        self.device = torch.device(device)
+        self.net = net.to(self.device)
+        self.target_net = target_net.to(self.device)
+        self.target_net.load_state_dict(self.net.state_dict())
+        self.target_net.eval()
+        for p in self.target_net.parameters():
+            p.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr)
+        self.discount = discount
+        self.double_dqn = double_dqn
+        self.loss = loss
+        self.grad_clip = grad_clip
+        self.target_sync_steps = target_sync_steps
+        self.updates = 0  # optimizer steps so far
+        self.target_syncs = 0
+
+    def update(self, batch: TensorBatch) -> dict[str, float]:
+        """One gradient step on `batch`; returns namespaced metrics (floats)."""
+        self.net.train()
+        # ALGO LOGIC: TD targets from the target network, no gradient through them
+        with torch.no_grad():
+            q_next_target = self.target_net(batch.next_obs)
+            q_next_online = self.net(batch.next_obs) if self.double_dqn else q_next_target
+            target = compute_targets(q_next_online, q_next_target, batch.reward, batch.discount, self.double_dqn)
+        q_taken = self.net(batch.obs).gather(1, batch.action.unsqueeze(1)).squeeze(1)
+        if self.loss == "mse":
+            per_sample = F.mse_loss(q_taken, target, reduction="none")
+        else:
+            per_sample = F.smooth_l1_loss(q_taken, target, reduction="none")
+        loss = (per_sample * batch.is_weight).mean()
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = (
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.grad_clip) if self.grad_clip > 0 else None
+        )
+        self.optimizer.step()
+        self.updates += 1
+        # CRUCIAL: hard target sync counted in learner updates (the paper's 2000)
+        if self.updates % self.target_sync_steps == 0:
+            self.sync_target()
+        metrics = {
+            "losses/td_loss": float(loss.detach()),
+            "losses/mean_q": float(q_taken.detach().mean()),
+            "losses/mean_target": float(target.mean()),
+        }
+        if grad_norm is not None:
+            metrics["losses/grad_norm"] = float(grad_norm)
+        return metrics
+
+    def sync_target(self) -> None:
+        self.target_net.load_state_dict(self.net.state_dict())
+        self.target_syncs += 1
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue training: networks, optimizer and counters (tensors + ints)."""
+        return {
+            "net": self.net.state_dict(),
+            "target_net": self.target_net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+            "target_syncs": self.target_syncs,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.target_net.load_state_dict(state["target_net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+        self.target_syncs = int(state["target_syncs"])
+
+
+def default_torch_threads(device: str) -> None:
+    """One intra-op thread on CPU: the other core(s) run the actors and replay."""
+    if torch.device(device).type == "cpu":
+        torch.set_num_threads(1)

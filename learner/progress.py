@@ -1,0 +1,237 @@
+"""Training progress: aggregates what actors, replay and the learner report, logs it, prints it.
+
+Inputs (all fed from the learner's main thread, so no locks):
+  - episode results from the actors (`add_episode`): success rate and mean return over the last
+    `window` episodes (the paper's mean success bound is checked on this window);
+  - actor stats (`add_actor_stats`): total env steps, env steps/s, the weights version each acts with;
+  - replay stats (`add_replay_stats`): size, insert and sample rates;
+  - learner updates (`add_update`): loss, mean Q.
+
+Outputs in the run folder: `episodes.jsonl` (one line per episode) and `metrics.jsonl` (one line
+per report window, ~2 s), plus a one-line plain-text display printed every report (works in a
+non-tty log file).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+
+@dataclass
+class ActorView:
+    env_steps: int = 0
+    steps_per_s: float = 0.0
+    weights_version: int = -1
+    seen_at: float = 0.0
+
+
+@dataclass
+class Progress:
+    """Aggregates and logs progress; see the module docstring."""
+
+    run_dir: Path | None = None
+    window: int = 100
+    report_every_s: float = 2.0
+    out: TextIO | None = field(default=None)
+    # aggregates
+    episodes: int = 0
+    recent_success: deque = field(default_factory=deque)
+    recent_return: deque = field(default_factory=deque)
+    actors: dict[str, ActorView] = field(default_factory=dict)
+    replay: dict[str, Any] = field(default_factory=dict)
+    updates: int = 0
+    env_steps_offset: int = 0  # env steps of earlier stages / before a restart of all actors
+    _window_updates: int = 0
+    _loss_sum: float = 0.0
+    _q_sum: float = 0.0
+    _last_report: float = field(default_factory=time.monotonic)
+    _start: float = field(default_factory=time.monotonic)
+    elapsed_offset_s: float = 0.0  # wall time of the run before a --resume
+    _episodes_file: TextIO | None = None
+    _metrics_file: TextIO | None = None
+
+    def __post_init__(self) -> None:
+        self.recent_success = deque(self.recent_success, maxlen=self.window)
+        self.recent_return = deque(self.recent_return, maxlen=self.window)
+        if self.run_dir is not None:
+            self.run_dir = Path(self.run_dir)
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self._episodes_file = open(self.run_dir / "episodes.jsonl", "a", buffering=1)
+            self._metrics_file = open(self.run_dir / "metrics.jsonl", "a", buffering=1)
+
+    # ---- inputs ---------------------------------------------------------------------------
+    def add_episode(self, result: Any, stage: str = "") -> None:
+        """One `common.wire.EpisodeResult`."""
+        self.episodes += 1
+        self.recent_success.append(1.0 if result.success else 0.0)
+        self.recent_return.append(float(result.episode_return))
+        if self._episodes_file is not None:
+            record = {
+                "episode": self.episodes,
+                "time_s": round(self.elapsed_s, 3),
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "actor": result.actor,
+                "env": result.env,
+                "return": float(result.episode_return),
+                "length": int(result.length),
+                "success": bool(result.success),
+                "collisions": int(result.collisions),
+                "timeout": bool(result.timeout),
+                "human_violations": int(result.human_violations),
+                "robot_violations": int(result.robot_violations),
+                "weights_version": int(result.weights_version),
+                "stage": result.stage or stage,
+            }
+            self._episodes_file.write(json.dumps(record) + "\n")
+
+    def add_actor_stats(self, stats: Any) -> None:
+        """One `common.wire.ActorStats` (the latest per actor wins)."""
+        previous = self.actors.get(stats.actor)
+        if previous is not None and int(stats.env_steps) < previous.env_steps:
+            self.env_steps_offset += previous.env_steps  # the actor was restarted: keep its steps
+        self.actors[stats.actor] = ActorView(
+            env_steps=int(stats.env_steps),
+            steps_per_s=float(stats.steps_per_s),
+            weights_version=int(stats.weights_version),
+            seen_at=time.monotonic(),
+        )
+
+    def add_replay_stats(self, stats: Any) -> None:
+        self.replay = {
+            "size": int(stats.size),
+            "inserted": int(stats.inserted),
+            "sampled": int(stats.sampled),
+            "insert_rate": float(stats.insert_rate),
+            "sample_rate": float(stats.sample_rate),
+            "capacity": int(stats.capacity),
+        }
+
+    def add_update(self, metrics: dict[str, float]) -> None:
+        self.updates += 1
+        self._window_updates += 1
+        self._loss_sum += metrics.get("losses/td_loss", 0.0)
+        self._q_sum += metrics.get("losses/mean_q", 0.0)
+
+    def forget_actors(self) -> None:
+        """Actors restarted from zero env steps (a new curriculum stage): keep the total."""
+        self.env_steps_offset = self.env_steps
+        self.actors.clear()
+
+    def reset_window(self) -> None:
+        """Start the success window afresh (a new curriculum stage)."""
+        self.recent_success.clear()
+        self.recent_return.clear()
+
+    # ---- aggregates ------------------------------------------------------------------------
+    @property
+    def elapsed_s(self) -> float:
+        return self.elapsed_offset_s + time.monotonic() - self._start
+
+    @property
+    def env_steps(self) -> int:
+        return self.env_steps_offset + sum(a.env_steps for a in self.actors.values())
+
+    @property
+    def env_steps_per_s(self) -> float:
+        stale = time.monotonic() - 5.0
+        return sum(a.steps_per_s for a in self.actors.values() if a.seen_at >= stale)
+
+    @property
+    def success_rate(self) -> float:
+        return sum(self.recent_success) / len(self.recent_success) if self.recent_success else 0.0
+
+    @property
+    def mean_return(self) -> float:
+        return sum(self.recent_return) / len(self.recent_return) if self.recent_return else math.nan
+
+    def window_full(self) -> bool:
+        return len(self.recent_success) >= self.window
+
+    def version_lag(self, latest_version: int) -> int | None:
+        """Latest broadcast version minus the oldest version an actor acts with."""
+        versions = [a.weights_version for a in self.actors.values() if a.weights_version >= 0]
+        return latest_version - min(versions) if versions else None
+
+    # ---- outputs ---------------------------------------------------------------------------
+    def maybe_report(self, *, epsilon: float, weights_version: int, stage: str, force: bool = False) -> dict | None:
+        """Every `report_every_s`: one metrics.jsonl record and one printed line. Returns the record."""
+        now = time.monotonic()
+        dt = now - self._last_report
+        if not force and dt < self.report_every_s:
+            return None
+        n = self._window_updates
+        record = {
+            "time_s": round(self.elapsed_s, 3),
+            "stage": stage,
+            "updates": self.updates,
+            "updates_per_s": round(n / dt, 2) if dt > 0 else 0.0,
+            "loss": self._loss_sum / n if n else None,
+            "mean_q": self._q_sum / n if n else None,
+            "env_steps": self.env_steps,
+            "env_steps_per_s": round(self.env_steps_per_s, 1),
+            "episodes": self.episodes,
+            "success_rate": round(self.success_rate, 4),
+            "mean_return": None if math.isnan(self.mean_return) else round(self.mean_return, 3),
+            "epsilon": round(epsilon, 4),
+            "weights_version": weights_version,
+            "actor_versions": {k: v.weights_version for k, v in sorted(self.actors.items())},
+            "version_lag": self.version_lag(weights_version),
+            "replay": dict(self.replay),
+        }
+        if self._metrics_file is not None:
+            self._metrics_file.write(json.dumps(record) + "\n")
+        print(format_line(record), file=self.out or sys.stdout, flush=True)
+        self._last_report = now
+        self._window_updates = 0
+        self._loss_sum = 0.0
+        self._q_sum = 0.0
+        return record
+
+    def state_dict(self) -> dict:
+        return {
+            "episodes": self.episodes,
+            "recent_success": list(self.recent_success),
+            "recent_return": list(self.recent_return),
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "elapsed_s": self.elapsed_s,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.episodes = int(state["episodes"])
+        self.recent_success.extend(float(x) for x in state["recent_success"])
+        self.recent_return.extend(float(x) for x in state["recent_return"])
+        self.updates = int(state["updates"])
+        self.env_steps_offset = int(state["env_steps"])
+        self.elapsed_offset_s = float(state["elapsed_s"])
+
+    def close(self) -> None:
+        for f in (self._episodes_file, self._metrics_file):
+            if f is not None:
+                f.close()
+        self._episodes_file = self._metrics_file = None
+
+
+def format_line(r: dict) -> str:
+    """The live one-line display."""
+    loss = f"{r['loss']:.3f}" if r["loss"] is not None else "-"
+    mean_q = f"{r['mean_q']:.2f}" if r["mean_q"] is not None else "-"
+    ret = f"{r['mean_return']:.1f}" if r["mean_return"] is not None else "-"
+    lag = r["version_lag"] if r["version_lag"] is not None else "-"
+    replay = r["replay"]
+    replay_text = f"{replay['size']}" if replay else "?"
+    minutes = r["time_s"] / 60.0
+    return (
+        f"[{minutes:6.1f} min {r['stage']}] env {r['env_steps']} ({r['env_steps_per_s']:.0f}/s) | "
+        f"upd {r['updates']} ({r['updates_per_s']:.0f}/s) loss {loss} q {mean_q} | "
+        f"ep {r['episodes']} succ {r['success_rate']:.2f} ret {ret} | eps {r['epsilon']:.3f} | "
+        f"replay {replay_text} | w v{r['weights_version']} lag {lag}"
+    )

@@ -1,0 +1,281 @@
+"""Child processes of a training run: the replay service and the actors, kept alive.
+
+Each child is started with `subprocess.Popen` (fork + exec, so no zenoh state is inherited) as
+`python -m replay ...` or `python -m actors ...`, connected to the learner's own loopback listen
+endpoint, with the run id and the resolved config file of the run folder. Its stdout and stderr go
+to `<run_dir>/logs/<name>.log` (appended across restarts).
+
+A watcher thread restarts a child within about a second when
+  - its process exited (crash, SIGKILL), or
+  - its liveliness token `alive/<role>/<id>` disappeared and did not come back within
+    `token_grace_s` (a hung or partitioned process: it is killed, then restarted).
+A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
+not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
+
+`stop()`: publish `control/stop`, wait, SIGTERM, wait, SIGKILL the stragglers.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from common import wire
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Child:
+    """One supervised process."""
+
+    name: str  # replay, actor-0, ...
+    role: str  # replay | actor
+    ident: str  # liveliness id: "0" for replay, "actor-<i>" for actors
+    argv_fn: object  # callable(restarts) -> argv list
+    process: subprocess.Popen | None = None
+    restarts: int = 0
+    started_at: float = 0.0
+    alive_token: bool = False
+    token_lost_at: float | None = None
+    failures_in_row: int = 0
+    next_start_at: float = 0.0
+    wanted: bool = True
+    log_file: object = field(default=None, repr=False)
+
+
+class Supervisor:
+    """Starts the replay service and the actors and restarts whichever dies. See the module docstring."""
+
+    def __init__(
+        self,
+        session,
+        keys,
+        run: str,
+        run_dir: str | Path,
+        config_path: str | Path,
+        connect: str,
+        *,
+        namespace: str,
+        token_grace_s: float = 3.0,
+        python: str = sys.executable,
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.run = run
+        self.run_dir = Path(run_dir)
+        self.logs_dir = self.run_dir / "logs"
+        self.logs_dir.mkdir(parents=True, exist_ok=True)
+        self.config_path = str(config_path)
+        self.connect = connect
+        self.namespace = namespace
+        self.token_grace_s = token_grace_s
+        self.python = python
+        self.children: dict[str, Child] = {}
+        self.total_restarts = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._liveliness = session.liveliness().declare_subscriber(
+            keys.alive_all, zenoh.handlers.FifoChannel(1024), history=True
+        )
+        self._token_keys: dict[str, str] = {}  # liveliness key -> child name
+        self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
+
+    # ---- children ---------------------------------------------------------------------------
+    def _common_args(self) -> list[str]:
+        return [
+            "--run-id", self.run,
+            "--namespace", self.namespace,
+            "--connect", self.connect,
+            "--config", self.config_path,
+        ]  # fmt: skip
+
+    def add_replay(self, extra: list[str] | None = None) -> None:
+        def argv(restarts: int) -> list[str]:
+            return [self.python, "-m", "replay", "--run-dir", str(self.run_dir), *self._common_args(), *(extra or [])]
+
+        self._add(Child(name="replay", role="replay", ident="0", argv_fn=argv))
+
+    def add_actors(self, num_actors: int, stage: str, seed: int, extra: list[str] | None = None) -> None:
+        for index in range(num_actors):
+
+            def argv(restarts: int, index: int = index) -> list[str]:
+                # a restarted actor gets fresh seeds so it does not replay the episodes it already sent
+                actor_seed = seed + 1000 * index + 100_000 * restarts
+                return [
+                    self.python, "-m", "actors",
+                    "--actor-index", str(index), "--num-actors", str(num_actors),
+                    "--stage", stage, "--seed", str(actor_seed),
+                    *self._common_args(), *(extra or []),
+                ]  # fmt: skip
+
+            self._add(Child(name=f"actor-{index}", role="actor", ident=f"actor-{index}", argv_fn=argv))
+
+    def _add(self, child: Child) -> None:
+        with self._lock:
+            self.children[child.name] = child
+            self._token_keys[str(self.keys.alive(child.role, child.ident))] = child.name
+
+    def start(self) -> Supervisor:
+        with self._lock:
+            for child in self.children.values():
+                if child.process is None:
+                    self._spawn(child)
+        if not self._thread.is_alive():
+            self._thread.start()
+        return self
+
+    def _spawn(self, child: Child) -> None:
+        argv = child.argv_fn(child.restarts)
+        if child.log_file is None:
+            child.log_file = open(self.logs_dir / f"{child.name}.log", "ab", buffering=0)
+        child.log_file.write(f"\n=== {time.strftime('%H:%M:%S')} start {' '.join(argv)}\n".encode())
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        child.process = subprocess.Popen(
+            argv, stdout=child.log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+        )
+        child.started_at = time.monotonic()
+        child.token_lost_at = None
+        child.alive_token = False
+        log.info("started %s (pid %d)", child.name, child.process.pid)
+
+    def alive(self, role: str | None = None) -> list[str]:
+        """Names of children whose liveliness token is present."""
+        with self._lock:
+            return [c.name for c in self.children.values() if c.alive_token and (role is None or c.role == role)]
+
+    def pid(self, name: str) -> int | None:
+        child = self.children.get(name)
+        return child.process.pid if child and child.process else None
+
+    def restarts(self, name: str) -> int:
+        return self.children[name].restarts
+
+    # ---- watching -------------------------------------------------------------------------
+    def _watch(self) -> None:
+        while not self._stop.is_set():
+            self._drain_liveliness()
+            now = time.monotonic()
+            with self._lock:
+                for child in self.children.values():
+                    if child.wanted and not self._stop.is_set():
+                        self._check(child, now)
+            self._stop.wait(0.1)
+
+    def _drain_liveliness(self) -> None:
+        while True:
+            try:
+                sample = self._liveliness.try_recv()
+            except Exception:  # channel closed at shutdown
+                return
+            if sample is None:
+                return
+            name = self._token_keys.get(str(sample.key_expr))
+            if name is None:
+                continue
+            with self._lock:
+                child = self.children.get(name)
+                if child is None:
+                    continue
+                if sample.kind == zenoh.SampleKind.PUT:
+                    child.alive_token = True
+                    child.token_lost_at = None
+                else:
+                    child.alive_token = False
+                    child.token_lost_at = time.monotonic()
+
+    def _check(self, child: Child, now: float) -> None:
+        process = child.process
+        if process is None:
+            if now >= child.next_start_at:
+                self._spawn(child)
+            return
+        code = process.poll()
+        if code is None and child.token_lost_at is not None and now - child.token_lost_at > self.token_grace_s:
+            log.warning("%s lost its liveliness token %.1f s ago: killing it", child.name, now - child.token_lost_at)
+            process.kill()
+            code = process.wait()
+        if code is None:
+            if now - child.started_at > 60.0:
+                child.failures_in_row = 0
+            return
+        # the child is gone: restart, with a delay if it keeps failing
+        child.process = None
+        child.alive_token = False
+        child.restarts += 1
+        self.total_restarts += 1
+        delay = 0.0 if child.failures_in_row == 0 else min(30.0, 2.0 ** (child.failures_in_row - 1))
+        child.failures_in_row += 1
+        child.next_start_at = now + delay
+        log.warning(
+            "%s exited with code %s; restart #%d in %.0f s (log: %s)",
+            child.name, code, child.restarts, delay, self.logs_dir / f"{child.name}.log",
+        )  # fmt: skip
+        if delay == 0.0:
+            self._spawn(child)
+
+    # ---- stopping -------------------------------------------------------------------------
+    def stop_children(self, role: str, timeout_s: float = 10.0) -> None:
+        """Stop (SIGTERM, then SIGKILL) and forget every child of `role` (e.g. actors between stages)."""
+        with self._lock:
+            victims = [c for c in self.children.values() if c.role == role]
+            for child in victims:
+                child.wanted = False
+        _terminate([c.process for c in victims if c.process], timeout_s)
+        with self._lock:
+            for child in victims:
+                self._forget(child)
+
+    def _forget(self, child: Child) -> None:
+        self.children.pop(child.name, None)
+        self._token_keys = {k: v for k, v in self._token_keys.items() if v != child.name}
+        if child.log_file is not None:
+            child.log_file.close()
+            child.log_file = None
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Ask every child to stop (control/stop), then SIGTERM, then SIGKILL; stop watching."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+        try:
+            self.session.put(self.keys.control, wire.encode(wire.Control(command="stop"), self.run))
+        except Exception as e:  # the session may already be closing; signals still work
+            log.debug("control/stop not sent: %s", e)
+        with self._lock:
+            processes = [c.process for c in self.children.values() if c.process]
+        deadline = time.monotonic() + timeout_s / 2
+        while time.monotonic() < deadline and any(p.poll() is None for p in processes):
+            time.sleep(0.05)
+        _terminate(processes, timeout_s / 2)
+        with self._lock:
+            for child in list(self.children.values()):
+                self._forget(child)
+        try:
+            self._liveliness.undeclare()
+        except Exception as e:
+            log.debug("liveliness subscriber undeclare failed: %s", e)
+
+
+def _terminate(processes: list[subprocess.Popen], timeout_s: float) -> None:
+    """SIGTERM every live process, wait up to `timeout_s`, then SIGKILL the stragglers."""
+    for p in processes:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    for p in processes:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("pid %d ignored SIGTERM: SIGKILL", p.pid)
+            p.kill()
+            p.wait()

@@ -1,0 +1,477 @@
+"""The training run: replay + actors as children, the DQN loop, weights out, progress, checkpoints.
+
+One call of `train(options)`:
+
+1. resolve the config (defaults < --config < --set < the learner's own flags), pick the run folder
+   and run id, write `<run_dir>/config.toml` first (children read exactly that file);
+2. open a zenoh session listening on a loopback endpoint (a free port unless --listen is given),
+   start `python -m replay` and N x `python -m actors` connected to it (unless --no-spawn);
+3. loop: take a prefetched batch, update, broadcast the weights every `learner.weights_every`
+   updates, fold in episode/actor/replay reports, print progress, checkpoint periodically;
+4. stop when the mean success of the last `learner.success_window` episodes reaches
+   `learner.success_bound` (on the last stage of a curriculum), or on --max-env-steps /
+   --max-minutes, or on SIGINT/SIGTERM; then stop the children and write a final checkpoint and
+   `model.pt`.
+
+Curriculum (`--stage curriculum`): one network with the semantic observation layout throughout,
+trained on static, then dynamic, then semantic; when the bound is met on a stage the actors are
+restarted on the next one. The replay service (and its contents) is kept across stages: the older
+stages' transitions are pushed out first-in-first-out as new ones arrive, which eases the switch
+instead of starting the new stage from an empty buffer. The success window restarts per stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import zenoh
+
+from common import wire
+from common.arena.observation import layout_for
+from common.cli import config_from_args
+from common.config import STAGES, Config, ConfigError
+from common.keys import Keys, new_run_id
+from common.network import build_q_network, save_model
+from common.policy import linear_epsilon
+from common.transport import close_session, free_loopback_endpoint, install_signal_handlers, open_session
+from learner.broadcast import WeightsBroadcaster
+from learner.checkpoint import (
+    MODEL_FILE,
+    CheckpointError,
+    PeriodicCheckpointer,
+    git_commit,
+    latest_checkpoint,
+    load_checkpoint,
+)
+from learner.dqn import DQNLearner, default_torch_threads
+from learner.progress import Progress
+from learner.sampler import BatchPrefetcher
+from learner.supervisor import Supervisor
+
+log = logging.getLogger("learner")
+
+CURRICULUM = "curriculum"
+REPLAY_PATIENCE_S = 30.0  # seconds without an answer from replay before saying what to do
+ENDPOINT_FILE = "endpoint.txt"  # the learner's listen endpoint, reused by --resume
+
+
+@dataclass
+class RunSetup:
+    """Everything resolved before training starts."""
+
+    config: Config
+    stages: list[str]
+    run_dir: Path
+    run_id: str
+    listen: list[str]
+    connect: list[str]
+    spawn: bool
+    num_actors: int
+    resume_from: Path | None
+
+
+# ---- setup ------------------------------------------------------------------------------------
+def resolve(args: argparse.Namespace) -> RunSetup:
+    """Turn the command line into a RunSetup; raises ConfigError with a helpful message."""
+    if args.resume:
+        run_dir = Path(args.resume)
+        config_file = run_dir / "config.toml"
+        if not config_file.is_file():
+            raise ConfigError(f"--resume {run_dir}: no config.toml there; is it a run folder of `python -m learner`?")
+        if args.config:
+            raise ConfigError("--resume takes the config of the run folder; drop --config (--set still applies)")
+        args.config = str(config_file)
+        resume_from = latest_checkpoint(run_dir)
+        if resume_from is None:
+            raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / 'checkpoints'} (nothing to resume)")
+    else:
+        resume_from = None
+    config = config_from_args(args, exit_on_error=False)  # --config, --set, --connect/--listen/--namespace/--run-id
+    stage_arg = args.stage or (_stage_of(config) if resume_from else config.arena.stage)
+    learner = config.learner
+    if args.max_env_steps is not None:
+        learner.max_env_steps = args.max_env_steps
+    if args.max_minutes is not None:
+        learner.max_minutes = args.max_minutes
+    if args.device:
+        learner.device = args.device
+    if args.actors_per_core is not None:
+        learner.actors_per_core = args.actors_per_core
+    if args.num_actors is not None:
+        learner.num_actors = args.num_actors
+    if stage_arg == CURRICULUM:
+        stages = list(STAGES)
+        config.arena.semantic_observation = True  # one network, one layout for every stage
+        config.learner.curriculum = True
+    elif stage_arg in STAGES:
+        stages = [stage_arg]
+    else:
+        raise ConfigError(f"unknown stage {stage_arg!r}; allowed: {', '.join(STAGES)}, {CURRICULUM}")
+    config.arena.stage = stages[0]
+    if learner.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("--device cuda asked for, but torch sees no CUDA device here; use --device cpu")
+
+    if resume_from is None:
+        run_dir = Path(args.run_dir or learner.run_dir or f"runs/{stage_arg}-{time.strftime('%Y%m%d-%H%M%S')}")
+        if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+            raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or pick another --run-dir")
+    learner.run_dir = str(run_dir)
+    run_id = config.zenoh.run_id or new_run_id()
+    config.zenoh.run_id = run_id
+
+    listen = list(args.listen) if args.listen else _default_listen(config, run_dir if resume_from else None)
+    connect = list(config.zenoh.connect)
+    # the written config is the children's: they listen on a free loopback port and get --connect
+    config.zenoh.listen = ["tcp/127.0.0.1:0"]
+    num_actors = learner.num_actors or max(1, learner.actors_per_core * (os.cpu_count() or 1))
+    if args.no_spawn and stage_arg == CURRICULUM:
+        raise ConfigError("--stage curriculum restarts the actors at every stage, so it needs them as children; "
+                          "drop --no-spawn")
+    return RunSetup(config.validate(), stages, run_dir, run_id, listen, connect, not args.no_spawn, num_actors,
+                    resume_from)
+
+
+def _stage_of(config: Config) -> str:
+    return CURRICULUM if config.learner.curriculum else config.arena.stage
+
+
+def _default_listen(config: Config, previous_run_dir: Path | None) -> list[str]:
+    """A concrete loopback endpoint (children need a port to connect to); reuse the old one on --resume.
+
+    Reusing it lets children orphaned by a killed learner reconnect, so the new learner can stop them.
+    """
+    if previous_run_dir is not None:
+        saved = previous_run_dir / ENDPOINT_FILE
+        if saved.is_file():
+            endpoint = saved.read_text().strip()
+            if endpoint and _port_free(endpoint):
+                return [endpoint]
+    configured = [ep for ep in config.zenoh.listen if not ep.endswith(":0")]
+    return configured or [free_loopback_endpoint()]
+
+
+def _port_free(endpoint: str) -> bool:
+    import socket
+
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind((host.strip("[]"), int(port)))
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+# ---- the run ----------------------------------------------------------------------------------
+class Training:
+    """The state of one run; `run()` is the loop. Built by `train()`."""
+
+    def __init__(self, setup: RunSetup, session, stop_event: threading.Event) -> None:
+        self.setup = setup
+        self.config = config = setup.config
+        self.session = session
+        self.stop_event = stop_event
+        self.keys = Keys(config.zenoh.namespace, setup.run_id)
+        self.run_id = setup.run_id
+        self.stage_index = 0
+        self.layout = layout_for(setup.stages[0], config.arena.num_beams, config.arena.semantic_observation)
+        lc = config.learner
+        torch.manual_seed(lc.seed)
+        default_torch_threads(lc.device)
+        self.dqn = DQNLearner(
+            build_q_network(self.layout, config.network),
+            build_q_network(self.layout, config.network),
+            lr=lc.learning_rate,
+            discount=lc.discount,
+            double_dqn=lc.double_dqn,
+            loss=lc.loss,
+            grad_clip=lc.grad_clip,
+            target_sync_steps=lc.target_sync_steps,
+            device=lc.device,
+        )
+        self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window)
+        self.checkpointer = PeriodicCheckpointer(setup.run_dir, lc.checkpoint_every_s)
+        self.weights_version = 0
+        self.stop_reason = ""
+        self.solved = False
+        if setup.resume_from is not None:
+            self._restore(setup.resume_from)
+        self.broadcaster = WeightsBroadcaster(session, self.keys, self.run_id, self.layout.name, config.network.hidden)
+        self.prefetcher = BatchPrefetcher(
+            session, self.keys, self.run_id, lc.batch_size, lc.batches_per_request, lc.prefetch_batches,
+            obs_size=self.layout.size, device=lc.device,
+        )
+        self.episodes_sub = session.declare_subscriber(self.keys.episodes_all, zenoh.handlers.FifoChannel(4096))
+        self.actor_stats_sub = session.declare_subscriber(self.keys.actor_stats_all, zenoh.handlers.RingChannel(256))
+        self.replay_stats_sub = session.declare_subscriber(self.keys.replay_stats, zenoh.handlers.RingChannel(16))
+        self.rejected = 0
+        self.supervisor: Supervisor | None = None
+
+    @property
+    def stage(self) -> str:
+        return self.setup.stages[self.stage_index]
+
+    @property
+    def epsilon(self) -> float:
+        ac = self.config.actor
+        return linear_epsilon(self.progress.env_steps, ac.epsilon_start, ac.epsilon_end, ac.epsilon_decay_steps)
+
+    # ---- children -------------------------------------------------------------------------
+    def start_children(self) -> None:
+        endpoint = self.setup.listen[0]
+        (self.setup.run_dir / ENDPOINT_FILE).write_text(endpoint + "\n")
+        self._stop_orphans()
+        self.supervisor = Supervisor(
+            self.session, self.keys, self.run_id, self.setup.run_dir, self.setup.run_dir / "config.toml", endpoint,
+            namespace=self.config.zenoh.namespace,
+        )
+        self.supervisor.add_replay()
+        self._add_actors()
+        self.supervisor.start()
+        print(f"started replay + {self.setup.num_actors} actors (logs in {self.setup.run_dir / 'logs'})", flush=True)
+
+    def _add_actors(self) -> None:
+        extra = ["--set", "arena.semantic_observation=true"] if self.config.arena.semantic_observation else []
+        self.supervisor.add_actors(self.setup.num_actors, self.stage, self.config.learner.seed + 17 * self.stage_index,
+                                   extra)
+
+    def _stop_orphans(self) -> None:
+        """Children of a killed earlier learner of this run may still be up: stop them before spawning."""
+        if self.setup.resume_from is None:
+            return
+        deadline = time.monotonic() + 3.0  # give orphans time to reconnect to the reused endpoint
+        while time.monotonic() < deadline:
+            if _alive_tokens(self.session, self.keys):
+                break
+            time.sleep(0.2)
+        tokens = _alive_tokens(self.session, self.keys)
+        if not tokens:
+            return
+        print(f"stopping {len(tokens)} process(es) left over from the earlier run: {', '.join(tokens)}", flush=True)
+        self.session.put(self.keys.control, wire.encode(wire.Control(command="stop"), self.run_id))
+        deadline = time.monotonic() + 15.0
+        while _alive_tokens(self.session, self.keys) and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+    def next_stage(self) -> None:
+        """Curriculum: restart the actors on the next stage; keep replay, network and counters."""
+        self.stage_index += 1
+        print(f"success bound met: moving on to stage {self.stage}", flush=True)
+        self.supervisor.stop_children("actor")
+        self.progress.forget_actors()
+        self.progress.reset_window()
+        self._add_actors()
+        self.supervisor.start()
+
+    # ---- resume -----------------------------------------------------------------------------
+    def checkpoint_state(self) -> dict:
+        ac = self.config.actor
+        return {
+            "learner": self.dqn.state_dict(),
+            "counters": {
+                "updates": self.dqn.updates,
+                "env_steps": self.progress.env_steps,
+                "episodes": self.progress.episodes,
+                "weights_version": self.weights_version,
+                "stage_index": self.stage_index,
+                "elapsed_s": self.progress.elapsed_s,
+            },
+            "epsilon": {
+                "start": ac.epsilon_start,
+                "end": ac.epsilon_end,
+                "decay_steps": ac.epsilon_decay_steps,
+                "env_steps": self.progress.env_steps,
+                "value": self.epsilon,
+            },
+            "progress": self.progress.state_dict(),
+            "stages": list(self.setup.stages),
+            "layout": self.layout.name,
+        }
+
+    def _restore(self, path: Path) -> None:
+        state = load_checkpoint(path, map_location=self.dqn.device)
+        if state.get("layout") != self.layout.name:
+            raise CheckpointError(
+                f"{path} was trained with layout {state.get('layout')}, this run uses {self.layout.name}"
+            )
+        self.dqn.load_state_dict(state["learner"])
+        self.progress.load_state_dict(state["progress"])
+        counters = state["counters"]
+        self.weights_version = int(counters["weights_version"])
+        self.stage_index = min(int(counters.get("stage_index", 0)), len(self.setup.stages) - 1)
+        print(
+            f"resumed from {path}: {self.dqn.updates} updates, {self.progress.env_steps} env steps, "
+            f"{self.progress.episodes} episodes, weights v{self.weights_version}, stage {self.stage}",
+            flush=True,
+        )
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self) -> None:
+        lc = self.config.learner
+        self.prefetcher.start()
+        self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
+        last_patience_note = time.monotonic()
+        while not self.stop_event.is_set():
+            self._drain_reports()
+            batch = self.prefetcher.get(timeout=0.05)
+            if batch is not None:
+                metrics = self.dqn.update(batch)
+                self.progress.add_update(metrics)
+                if self.dqn.updates % lc.weights_every == 0:
+                    self.weights_version += 1
+                    self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
+            elif self.prefetcher.seconds_without_reply > REPLAY_PATIENCE_S:
+                if time.monotonic() - last_patience_note > REPLAY_PATIENCE_S:
+                    last_patience_note = time.monotonic()
+                    print(self._replay_advice(), file=sys.stderr, flush=True)
+            self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version, stage=self.stage)
+            if self.checkpointer.due():
+                self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
+            if self._should_stop():
+                break
+        if self.stop_event.is_set() and not self.stop_reason:
+            self.stop_reason = "interrupted"
+
+    def _should_stop(self) -> bool:
+        lc = self.config.learner
+        p = self.progress
+        if p.window_full() and p.success_rate >= lc.success_bound:
+            if self.stage_index + 1 < len(self.setup.stages):
+                self.next_stage()
+                return False
+            self.stop_reason = f"success bound {lc.success_bound} reached ({p.success_rate:.2f} over {p.window})"
+            self.solved = True
+            return True
+        if lc.max_env_steps and p.env_steps >= lc.max_env_steps:
+            self.stop_reason = f"--max-env-steps {lc.max_env_steps} reached"
+            return True
+        if lc.max_minutes and p.elapsed_s >= lc.max_minutes * 60.0:
+            self.stop_reason = f"--max-minutes {lc.max_minutes} reached"
+            return True
+        return False
+
+    def _drain_reports(self) -> None:
+        for sub, kind, handle in (
+            (self.episodes_sub, wire.Episodes, self._on_episodes),
+            (self.actor_stats_sub, wire.ActorStats, self.progress.add_actor_stats),
+            (self.replay_stats_sub, wire.ReplayStats, self.progress.add_replay_stats),
+        ):
+            for _ in range(1000):  # bounded per loop turn, so updates keep going under a flood
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                try:
+                    handle(wire.decode(sample.payload.to_bytes(), kind, self.run_id))
+                except wire.WireError as e:
+                    self.rejected += 1
+                    log.warning("rejected a message on %s: %s", sample.key_expr, e)
+
+    def _on_episodes(self, message) -> None:
+        for result in message.results:
+            self.progress.add_episode(result, stage=self.stage)
+
+    def _replay_advice(self) -> str:
+        ep = self.setup.listen[0] if self.setup.listen else "<endpoint>"
+        if self.setup.spawn:
+            return (f"no answer from the replay service for {self.prefetcher.seconds_without_reply:.0f} s "
+                    f"({self.prefetcher.state}); see {self.setup.run_dir / 'logs' / 'replay.log'}")
+        return (f"no answer from the replay service for {self.prefetcher.seconds_without_reply:.0f} s: start "
+                f"`python -m replay --run-id {self.run_id} --run-dir {self.setup.run_dir} --connect {ep}` "
+                f"(and the actors with the same --run-id/--connect), or drop --no-spawn")
+
+    # ---- the end ----------------------------------------------------------------------------
+    def finish(self, started: float) -> Path:
+        """Stop the children and threads, write the final checkpoint and the model; returns the model path."""
+        if self.supervisor is not None:
+            self.supervisor.stop()
+        self.prefetcher.stop()
+        self._drain_reports()
+        self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version, stage=self.stage,
+                                   force=True)
+        self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
+        model_path = self.setup.run_dir / MODEL_FILE
+        save_model(model_path, self.dqn.net.to("cpu"), {
+            "layout": self.layout,
+            "stage": CURRICULUM if len(self.setup.stages) > 1 else self.stage,
+            "stages_done": self.setup.stages[: self.stage_index + (1 if self.solved else 0)],
+            "config": self.config.to_dict(),
+            "training_time_s": self.progress.elapsed_s,
+            "this_session_s": time.monotonic() - started,
+            "env_steps": self.progress.env_steps,
+            "updates": self.dqn.updates,
+            "episodes": self.progress.episodes,
+            "success_rate": self.progress.success_rate,
+            "weights_version": self.weights_version,
+            "stop_reason": self.stop_reason,
+            "git_commit": git_commit() or "",
+            "run_id": self.run_id,
+        })
+        return model_path
+
+    def close(self) -> None:
+        for sub in (self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub):
+            try:
+                sub.undeclare()
+            except Exception as e:
+                log.debug("undeclare failed: %s", e)
+        self.broadcaster.close()
+        self.progress.close()
+
+
+def _alive_tokens(session, keys: Keys) -> list[str]:
+    try:
+        replies = session.liveliness().get(keys.alive_all, timeout=1.0)
+        return sorted(str(r.ok.key_expr).split("/alive/", 1)[-1] for r in replies if r.ok is not None)
+    except Exception:
+        return []
+
+
+def train(args: argparse.Namespace) -> int:
+    """Run `python -m learner` with parsed arguments; returns the exit code."""
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    try:
+        setup = resolve(args)
+    except (ConfigError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    setup.run_dir.mkdir(parents=True, exist_ok=True)
+    (setup.run_dir / "config.toml").write_text(setup.config.to_toml())
+    print(f"run {setup.run_id} in {setup.run_dir} ({' -> '.join(setup.stages)}), listening on "
+          f"{', '.join(setup.listen)}", flush=True)
+    stop_event = threading.Event()
+    install_signal_handlers(stop_event)
+    started = time.monotonic()
+    try:
+        session = open_session(setup.config.zenoh, listen=setup.listen, connect=setup.connect)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    training = None
+    try:
+        training = Training(setup, session, stop_event)
+        if setup.spawn:
+            training.start_children()
+        training.run()
+        model_path = training.finish(started)
+        print(f"stopped: {training.stop_reason}; model written to {model_path}", flush=True)
+        return 0
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if training is not None:
+            if training.supervisor is not None:
+                training.supervisor.stop()  # idempotent: nothing left after finish()
+            training.prefetcher.stop()
+            training.close()
+        close_session(session)
+

@@ -1,0 +1,343 @@
+"""The replay service: a `ReplayBuffer` served over zenoh.
+
+Keys (all under `<namespace>/<run_id>/`, see `common.keys.Keys`):
+
+| key             | how                          | payload                                   |
+|-----------------|------------------------------|-------------------------------------------|
+| `replay/insert` | queryable                    | `Chunk` -> `Ack` (stored/duplicate/rejected) |
+| `replay/sample` | queryable                    | `SampleRequest` -> `Batches` (ok / wait)  |
+| `replay/stats`  | put every `stats_period_s`   | `ReplayStats`                             |
+| `control/stop`  | subscriber                   | `Control("stop")` ends the service        |
+| `alive/replay/0`| liveliness token             | -                                         |
+
+Threads and queues (every queue bounded):
+* insert queries wait in a zenoh `FifoChannel(replay.insert_queue)` served by one worker thread;
+  when it is full zenoh's receive path blocks, which is back-pressure on the actors (policy: block,
+  nothing dropped; actors hold their chunks until acknowledged anyway).
+* sample queries wait in a `FifoChannel(replay.sample_queue)` served by another worker thread
+  (policy: block; the learner has at most a few requests in flight).
+* control messages go to a `RingChannel(4)` polled by the main loop (policy: drop oldest).
+* stats are latest-only: the main loop publishes the current counters (congestion control DROP).
+
+Every payload is decoded inside `try/except WireError`; bad input is answered (Ack "rejected",
+Batches "wait" with the reason), counted per reason and logged at most once per 10 s per reason.
+The service stops on SIGINT/SIGTERM (the caller's stop event) or a control stop message: it closes
+the session (which ends the workers), joins them and closes the buffer (header written).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common.arena.observation import layout_for
+from common.config import Config, ConfigError
+from common.keys import Keys
+from common.transport import close_session, open_session
+from common.wire import (
+    MAX_MESSAGE_BYTES,
+    Ack,
+    Batches,
+    Chunk,
+    Control,
+    ReplayStats,
+    SampleRequest,
+    WireError,
+    decode,
+    encode,
+)
+from replay.buffer import ChunkRejected, Geometry, ReplayBuffer
+from replay.limiter import SampleToInsertLimiter
+
+log = logging.getLogger("replay")
+
+REJECT_LOG_PERIOD_S = 10.0
+
+
+def obs_size_for(config: Config) -> int:
+    """The observation size D this run's actors send (from the arena config)."""
+    layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
+    return layout.size
+
+
+def storage_dir_for(config: Config, run_dir: str | Path | None) -> Path:
+    """`replay.storage_dir`, else `<run_dir>/replay` (run_dir: the argument, else learner.run_dir)."""
+    if config.replay.storage_dir:
+        return Path(config.replay.storage_dir)
+    run_dir = run_dir or config.learner.run_dir
+    if not run_dir:
+        raise ConfigError("the replay service needs --run-dir (or replay.storage_dir) for its storage")
+    return Path(run_dir) / "replay"
+
+
+def open_buffer(config: Config, storage_dir: str | Path) -> ReplayBuffer:
+    """Open the storage in `storage_dir` if present (geometry must match the config), else create it."""
+    rc = config.replay
+    geometry = Geometry.for_capacity(rc.capacity, obs_size_for(config), rc.obs_dtype, rc.obs_capacity_factor,
+                                     rc.max_actors)
+    return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync, prioritized=rc.prioritized,
+                                       priority_alpha=rc.priority_alpha, priority_beta=rc.priority_beta)
+
+
+class RejectLog:
+    """Counts rejects per (what, reason); logs the first at once, then at most once per period."""
+
+    def __init__(self, period_s: float = REJECT_LOG_PERIOD_S):
+        self.period_s = period_s
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self._last_logged: dict[tuple[str, str], tuple[float, int]] = {}
+        self._lock = threading.Lock()
+
+    def reject(self, what: str, reason: str, detail: str) -> None:
+        key = (what, reason)
+        now = time.monotonic()
+        with self._lock:
+            self.counts[key] += 1
+            last = self._last_logged.get(key)
+            if last is not None and now - last[0] < self.period_s:
+                return
+            since = self.counts[key] - (last[1] if last else 0)
+            self._last_logged[key] = (now, self.counts[key])
+        log.warning("rejected %s (%s): %s [%d in the last period, %d in total]", what, reason, detail[:200],
+                    since, self.counts[key])
+
+
+@dataclass
+class _RateWindow:
+    t: float
+    inserted: int
+    sampled: int
+
+
+class ReplayService:
+    """The zenoh side of the replay service; owns neither the session nor the buffer.
+
+    `start()` declares the queryables, the stats publisher, the control subscriber and the
+    liveliness token and starts the worker threads; `run(stop_event)` publishes stats and logs
+    progress until the event is set or a control stop arrives. The caller closes the session
+    (that ends the workers), then calls `join()`, then closes the buffer; `serve` does all of it.
+    """
+
+    def __init__(self, config: Config, buffer: ReplayBuffer, session: zenoh.Session, *, seed: int = 0,
+                 log_period_s: float = 5.0):
+        self.config = config
+        self.buffer = buffer
+        self.session = session
+        self.keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
+        self.run_id = config.zenoh.run_id
+        self.obs_size = buffer.geometry.obs_size
+        rc = config.replay
+        self.limiter = SampleToInsertLimiter(rc.samples_per_insert, rc.min_size, rc.samples_per_insert_tolerance)
+        self.rejects = RejectLog()
+        self.waits: Counter[str] = Counter()  # sample requests answered "wait", by cause
+        self.stats_period_s = rc.stats_period_s
+        self.log_period_s = log_period_s
+        self._rng = np.random.default_rng(seed)
+        self._threads: list[threading.Thread] = []
+        self._control = None
+        self._stats_pub = None
+        self._token = None
+        self.stop_requested = threading.Event()
+        stats = buffer.stats()
+        self._window = _RateWindow(time.monotonic(), stats.inserted, stats.sampled)
+        self.insert_rate = 0.0
+        self.sample_rate = 0.0
+
+    # ---- lifecycle ---------------------------------------------------------------------
+    def start(self) -> None:
+        rc = self.config.replay
+        insert_q = self.session.declare_queryable(self.keys.replay_insert, zenoh.handlers.FifoChannel(rc.insert_queue))
+        sample_q = self.session.declare_queryable(self.keys.replay_sample, zenoh.handlers.FifoChannel(rc.sample_queue))
+        self._control = self.session.declare_subscriber(self.keys.control, zenoh.handlers.RingChannel(4))
+        self._stats_pub = self.session.declare_publisher(self.keys.replay_stats,
+                                                         congestion_control=zenoh.CongestionControl.DROP)
+        self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0"))
+        for name, queue, handler in (("replay-insert", insert_q, self._handle_insert),
+                                     ("replay-sample", sample_q, self._handle_sample)):
+            t = threading.Thread(target=self._serve, args=(queue, handler), name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def run(self, stop_event: threading.Event) -> None:
+        """Publish stats and log progress until `stop_event` is set or a control stop arrives."""
+        next_stats = time.monotonic()
+        next_log = time.monotonic() + self.log_period_s
+        while not stop_event.is_set():
+            if self._poll_control():
+                self.stop_requested.set()
+                break
+            now = time.monotonic()
+            if now >= next_stats:
+                self.publish_stats()
+                next_stats = now + self.stats_period_s
+            if now >= next_log:
+                self.log_progress()
+                next_log = now + self.log_period_s
+            stop_event.wait(min(0.1, max(0.0, min(next_stats, next_log) - time.monotonic())))
+
+    def join(self, timeout: float = 10.0) -> None:
+        """Wait for the worker threads (they end once the session is closed)."""
+        for t in self._threads:
+            t.join(timeout)
+            if t.is_alive():
+                log.error("replay worker %s did not stop within %.0f s", t.name, timeout)
+
+    def _serve(self, queue, handler) -> None:
+        while True:
+            try:
+                query = queue.recv()
+            except Exception:  # "channel is empty and closed": the session was closed
+                return
+            try:
+                with query:
+                    handler(query)
+            except Exception as e:  # a reply to a vanished querier, a closed session, a bug: keep serving
+                log.debug("replay query failed: %s", e)
+
+    # ---- inserting ---------------------------------------------------------------------
+    def _handle_insert(self, query: zenoh.Query) -> None:
+        ack = self.insert_payload(_payload(query))
+        query.reply(query.key_expr, encode(ack, self.run_id))
+
+    def insert_payload(self, payload: bytes | None) -> Ack:
+        """Decode and store one chunk payload; the Ack to send back (never raises on bad input)."""
+        if payload is None:
+            self.rejects.reject("chunk", "empty", "query without payload")
+            return Ack("?", 0, "rejected", "empty: query without payload")
+        try:
+            chunk = decode(payload, Chunk, self.run_id, obs_size=self.obs_size)
+        except WireError as e:
+            self.rejects.reject("chunk", e.reason, str(e))
+            return Ack("?", 0, "rejected", str(e)[:1000])
+        try:
+            status = self.buffer.insert(chunk)
+        except ChunkRejected as e:
+            self.rejects.reject("chunk", "buffer", f"{chunk.actor}#{chunk.seq}: {e.reason}")
+            return Ack(chunk.actor, chunk.seq, "rejected", e.reason)
+        return Ack(chunk.actor, chunk.seq, status)
+
+    # ---- sampling ----------------------------------------------------------------------
+    def _handle_sample(self, query: zenoh.Query) -> None:
+        reply = self.sample_payload(_payload(query))
+        query.reply(query.key_expr, encode(reply, self.run_id))
+
+    def sample_payload(self, payload: bytes | None) -> Batches:
+        """Decode one sample request; "ok" with the batches, or "wait" with a reason."""
+        if payload is None:
+            self.rejects.reject("sample_request", "empty", "query without payload")
+            return Batches(0, "wait", [], "rejected: query without payload")
+        try:
+            request = decode(payload, SampleRequest, self.run_id)
+        except WireError as e:
+            self.rejects.reject("sample_request", e.reason, str(e))
+            return Batches(0, "wait", [], f"rejected: {str(e)[:900]}")
+        n = request.batch_size * request.num_batches
+        reply_bytes = n * (2 * self.obs_size * 4 + 32)
+        if request.num_batches > self.config.replay.max_batches_per_request or reply_bytes > MAX_MESSAGE_BYTES // 2:
+            self.rejects.reject("sample_request", "size", f"{request.num_batches} x {request.batch_size}")
+            return Batches(request.request_id, "wait", [],
+                           f"rejected: {request.num_batches} batches of {request.batch_size} is too large a reply")
+        stats = self.buffer.stats()
+        ok, reason = self.limiter.can_sample(n, size=stats.size, inserted=stats.inserted, sampled=stats.sampled)
+        if not ok:
+            self.waits["min_size" if stats.size < self.limiter.min_size else "ratio"] += 1
+            return Batches(request.request_id, "wait", [], reason)
+        batches = [self.buffer.sample(request.batch_size, self._rng) for _ in range(request.num_batches)]
+        return Batches(request.request_id, "ok", batches)
+
+    # ---- stats, control ----------------------------------------------------------------
+    def replay_stats(self) -> ReplayStats:
+        s = self.buffer.stats()
+        now = time.monotonic()
+        dt = now - self._window.t
+        if dt >= 0.5 * self.stats_period_s:
+            self.insert_rate = (s.inserted - self._window.inserted) / dt
+            self.sample_rate = (s.sampled - self._window.sampled) / dt
+            self._window = _RateWindow(now, s.inserted, s.sampled)
+        return ReplayStats(size=s.size, inserted=s.inserted, sampled=s.sampled, insert_rate=self.insert_rate,
+                           sample_rate=self.sample_rate, duplicates=s.duplicates,
+                           rejected=self.total_rejected(), capacity=s.capacity)
+
+    def total_rejected(self) -> int:
+        """Chunks refused by the buffer plus every payload refused by decoding (any key)."""
+        decoded = sum(n for (_, reason), n in self.rejects.counts.items() if reason != "buffer")
+        return self.buffer.stats().rejected + decoded
+
+    def publish_stats(self) -> None:
+        try:
+            self._stats_pub.put(encode(self.replay_stats(), self.run_id))
+        except Exception as e:  # the session is closing
+            log.debug("stats put failed: %s", e)
+
+    def log_progress(self) -> None:
+        s = self.buffer.stats()
+        log.info("replay: size %d/%d, %.0f inserted/s, %.0f sampled/s, %d chunks from %d actors, "
+                 "%d duplicates, %d rejected, waits %s", s.size, s.capacity, self.insert_rate, self.sample_rate,
+                 s.inserted_chunks, s.actors, s.duplicates, self.total_rejected(),
+                 dict(self.waits) or "{}")
+
+    def _poll_control(self) -> bool:
+        while True:
+            try:
+                sample = self._control.try_recv()
+            except Exception:
+                return False
+            if sample is None:
+                return False
+            try:
+                message = decode(sample.payload.to_bytes(), Control, self.run_id)
+            except WireError as e:
+                self.rejects.reject("control", e.reason, str(e))
+                continue
+            if message.command == "stop":
+                log.info("replay: stop requested on %s", self.keys.control)
+                return True
+
+
+def _payload(query: zenoh.Query) -> bytes | None:
+    payload = query.payload
+    return None if payload is None else payload.to_bytes()
+
+
+def serve(config: Config, storage_dir: str | Path, stop_event: threading.Event, *,
+          listen: list[str] | None = None, connect: list[str] | None = None,
+          ready: threading.Event | None = None, log_period_s: float = 5.0) -> dict:
+    """Run the replay service until `stop_event` (or a control stop); returns final counters.
+
+    Opens (or creates) the storage, opens a zenoh session, serves, and on every exit path closes
+    the session, joins the workers and closes the buffer. `ready` is set once queries are served.
+    """
+    if not config.zenoh.run_id:
+        raise ConfigError("the replay service needs a run id (--run-id or zenoh.run_id)")
+    buffer = open_buffer(config, storage_dir)
+    stats = buffer.stats()
+    log.info("replay: storage %s, %d/%d transitions, %d chunks from %d actors (%.0f bytes per transition)",
+             storage_dir, stats.size, stats.capacity, stats.inserted_chunks, stats.actors,
+             buffer.geometry.bytes_per_transition())
+    session = None
+    service = None
+    try:
+        session = open_session(config.zenoh, listen=listen, connect=connect)
+        service = ReplayService(config, buffer, session, log_period_s=log_period_s)
+        service.start()
+        if ready is not None:
+            ready.set()
+        service.run(stop_event)
+    finally:
+        close_session(session)
+        if service is not None:
+            service.join()
+        final = buffer.stats()
+        rejected = service.total_rejected() if service else final.rejected
+        buffer.close()
+    log.info("replay: stopped with %d transitions (%d chunks stored, %d duplicates, %d rejected)",
+             final.size, final.inserted_chunks, final.duplicates, rejected)
+    return {"size": final.size, "inserted_chunks": final.inserted_chunks, "duplicates": final.duplicates,
+            "rejects": dict(service.rejects.counts) if service else {}}

@@ -1,0 +1,159 @@
+"""ChunkSender against a real replay-like zenoh queryable served from a worker thread."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from actors.nstep import ChunkPayload
+from actors.sender import ChunkSender
+from common import wire
+from common.config import ZenohConfig
+from common.keys import Keys
+from common.transport import close_session, free_loopback_endpoint, open_session
+
+RUN = "sendertest"
+ACTOR = "actor-0"
+
+
+def payload(k: int = 4, d: int = 5, value: float = 0.0) -> ChunkPayload:
+    return ChunkPayload(env=0, obs=np.full((k + 1, d), value, np.float32), obs_index=np.arange(k, dtype=np.int32),
+                        next_obs_index=np.arange(1, k + 1, dtype=np.int32), action=np.zeros(k, np.int64),
+                        reward=np.ones(k, np.float32), discount=np.full(k, 0.99, np.float32))
+
+
+def wait_for(cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+class FakeReplay:
+    """A replay-like queryable: `policy(chunk, attempt)` says how to answer ("drop" = no reply)."""
+
+    def __init__(self, session, key: str, policy):
+        self.policy = policy
+        self.stored: dict[int, wire.Chunk] = {}
+        self.queries: dict[int, int] = {}  # seq -> queries seen
+        self.lock = threading.Lock()
+        self.queryable = session.declare_queryable(key)
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        try:
+            for query in self.queryable:
+                with query:
+                    chunk = wire.decode(query.payload.to_bytes(), wire.Chunk, RUN)
+                    with self.lock:
+                        attempt = self.queries.get(chunk.seq, 0)
+                        self.queries[chunk.seq] = attempt + 1
+                    answer = self.policy(chunk, attempt)
+                    if answer == "drop":
+                        continue
+                    if answer == "stored":
+                        with self.lock:
+                            if chunk.seq in self.stored:
+                                answer = "duplicate"
+                            self.stored[chunk.seq] = chunk
+                    if answer == "garbage":
+                        query.reply(query.key_expr, b"\x00not an ack")
+                        continue
+                    reply = wire.Ack(chunk.actor, chunk.seq, answer, "test says no" if answer == "rejected" else "")
+                    query.reply(query.key_expr, wire.encode(reply, RUN))
+        except Exception:  # the queryable is undeclared at the end of the test
+            pass
+
+    def close(self):
+        self.queryable.undeclare()
+        self.thread.join(5)
+
+
+@pytest.fixture
+def sessions():
+    hub = free_loopback_endpoint()
+    zcfg = ZenohConfig()
+    a = open_session(zcfg, listen=[hub])
+    b = open_session(zcfg, connect=[hub])
+    try:
+        yield a, b
+    finally:
+        close_session(b)
+        close_session(a)
+
+
+def test_acks_resends_duplicates_and_rejections(sessions):
+    replay_session, actor_session = sessions
+    key = Keys("arenaz", RUN).replay_insert
+
+    def policy(chunk, attempt):
+        if chunk.seq == 1 and attempt == 0:
+            return "drop"  # lost answer: the sender must resend
+        if chunk.seq == 2 and attempt == 0:
+            return "garbage"  # an undecodable reply counts as a bad ack and is retried
+        if chunk.seq == 3:
+            return "duplicate"  # e.g. stored before a replay restart
+        if chunk.seq == 4:
+            return "rejected"
+        return "stored"
+
+    replay = FakeReplay(replay_session, key, policy)
+    sender = ChunkSender(actor_session, key, RUN, ACTOR, ack_timeout_s=1.0, max_unacked=16)
+    try:
+        assert sender.submit(payload(value=-1), 7) == 0
+        seqs = [sender.submit(payload(value=i), 7) for i in range(1, 10)]
+        assert seqs == list(range(1, 10))
+        assert sender.wait_idle(20)
+        c = sender.counters()
+        assert c.acked == 9 and c.rejected == 1 and c.unacked == 0
+        assert c.resent >= 2 and c.sent == 10
+        assert c.duplicates == 1 and c.bad_acks >= 1
+        assert sorted(replay.stored) == [0, 1, 2, 5, 6, 7, 8, 9]
+        assert replay.queries[1] >= 2 and replay.queries[2] >= 2
+        got = replay.stored[6]
+        assert got.actor == ACTOR and got.weights_version == 7
+        np.testing.assert_array_equal(got.obs, payload(value=6).obs)
+    finally:
+        assert sender.close(1.0) == 0
+        replay.close()
+
+
+def test_keeps_chunks_while_replay_is_down_and_blocks_at_max_unacked(sessions):
+    replay_session, actor_session = sessions
+    key = Keys("arenaz", RUN).replay_insert
+    sender = ChunkSender(actor_session, key, RUN, ACTOR, ack_timeout_s=0.3, max_unacked=3)
+    replay = None
+    try:
+        for i in range(3):
+            assert sender.submit(payload(value=i), 0) == i
+        # Nobody answers: the fourth submit blocks (backpressure) until `abort` is set.
+        abort = threading.Event()
+        threading.Timer(0.3, abort.set).start()
+        assert sender.submit(payload(value=3), 0, abort=abort) is None
+        assert wait_for(lambda: sender.counters().resent >= 3)
+        assert sender.counters().unacked == 3
+        # The replay comes (back) up: everything kept is delivered exactly once into its store.
+        replay = FakeReplay(replay_session, key, lambda chunk, attempt: "stored")
+        assert sender.wait_idle(20)
+        assert sorted(replay.stored) == [0, 1, 2]
+        assert sender.submit(payload(value=3), 0) == 3
+        assert sender.wait_idle(20)
+        assert sorted(replay.stored) == [0, 1, 2, 3]
+    finally:
+        assert sender.close(1.0) == 0
+        if replay is not None:
+            replay.close()
+
+
+def test_close_reports_chunks_left_unacknowledged(sessions):
+    _, actor_session = sessions
+    sender = ChunkSender(actor_session, Keys("arenaz", RUN).replay_insert, RUN, ACTOR, ack_timeout_s=0.2)
+    sender.submit(payload(), 0)
+    assert sender.close(0.3) == 1
+    assert sender.submit(payload(), 0) is None  # closed: nothing more is taken

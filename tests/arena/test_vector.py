@@ -1,0 +1,90 @@
+"""VectorArena: equal to N single envs, auto-reset, reset rules, bad input."""
+
+import numpy as np
+import pytest
+
+from common.arena.env import ArenaEnv
+from common.arena.vector import VectorArena
+from common.config import Config
+
+
+def _config(stage="semantic", noise="low", timeout_s=4.0) -> Config:
+    config = Config()
+    config.arena.stage = stage
+    config.arena.noise = noise
+    config.arena.timeout_s = timeout_s  # short episodes, so the test crosses many auto-resets
+    return config
+
+
+@pytest.mark.parametrize("stage", ["static", "semantic"])
+def test_vectorized_equals_n_singles_bit_for_bit(stage):
+    config = _config(stage, timeout_s=6.0)
+    n, seed = 3, 20
+    vector = VectorArena(config, n, seed=seed)
+    obs, _ = vector.reset()
+    singles = [ArenaEnv(config) for _ in range(n)]
+    for i, env in enumerate(singles):
+        first, _ = env.reset(seed=seed + i)
+        assert first.tobytes() == obs[i].tobytes()
+    rng = np.random.default_rng(0)
+    ends = {"goal": 0, "collision": 0, "timeout": 0}
+    for _ in range(300):
+        actions = rng.choice(7, size=n, p=[0.7, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05])  # mostly ahead: crashes
+        obs, rewards, terminated, truncated, infos = vector.step(actions)
+        for i, env in enumerate(singles):
+            o, r, term, trunc, info = env.step(int(actions[i]))
+            assert o.tobytes() == infos["final_obs"][i].tobytes()
+            assert (r, term, trunc) == (rewards[i], terminated[i], truncated[i])
+            assert info["events"] == {k: bool(v[i]) for k, v in infos["events"].items()}
+            assert info["human_clearance"] == infos["human_clearance"][i]
+            if term or trunc:
+                for name in ends:
+                    ends[name] += info["events"][name]
+                assert env.reset()[0].tobytes() == obs[i].tobytes()
+            else:
+                assert o.tobytes() == obs[i].tobytes()
+    assert ends["collision"] > 0 and ends["timeout"] > 0
+
+
+def test_auto_reset_info_and_shapes():
+    vector = VectorArena(_config("dynamic", "none", timeout_s=0.5), 4, seed=1)
+    obs, _ = vector.reset()
+    assert obs.shape == (4, 362) and obs.dtype == np.float32
+    for step in range(5):
+        obs, rewards, terminated, truncated, infos = vector.step(np.full(4, 2))  # stop: nobody crashes
+        assert rewards.shape == (4,) and rewards.dtype == np.float32
+        assert terminated.dtype == bool and truncated.dtype == bool
+        assert infos["final_obs"].shape == (4, 362)
+    assert truncated.all() and not terminated.any()
+    assert infos["episode_length"].tolist() == [5, 5, 5, 5]
+    assert not np.array_equal(infos["final_obs"], obs)  # next episodes' first observations
+    for world in vector.worlds:
+        assert world.robot_pose[:2] == (0.0, 0.0)
+    obs, *_ , infos = vector.step(np.full(4, 2))
+    assert infos["episode_length"].tolist() == [1, 1, 1, 1]
+
+
+def test_env_i_is_seeded_with_seed_plus_i():
+    a = VectorArena(_config(), 3, seed=5)
+    b = VectorArena(_config(), 2, seed=6)
+    obs_a, _ = a.reset()
+    obs_b, _ = b.reset()
+    assert obs_a[1].tobytes() == obs_b[0].tobytes()
+    assert obs_a[2].tobytes() == obs_b[1].tobytes()
+    again, _ = a.reset(seed=5)
+    assert again.tobytes() == VectorArena(_config(), 3, seed=5).reset()[0].tobytes()
+
+
+def test_bad_input():
+    vector = VectorArena(_config(), 2, seed=0)
+    with pytest.raises(RuntimeError, match="reset"):
+        vector.step(np.array([0, 0]))
+    vector.reset()
+    with pytest.raises(ValueError, match="allowed 0..6"):
+        vector.step(np.array([0, 9]))
+    with pytest.raises(ValueError, match="expected 2 actions"):
+        vector.step(np.array([0, 1, 2]))
+    with pytest.raises(ValueError, match="integers"):
+        vector.step(np.array([0.5, 1.0]))
+    with pytest.raises(ValueError, match="allowed: static, dynamic, semantic"):
+        VectorArena(_config(stage="corridor"), 2)

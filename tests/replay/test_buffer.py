@@ -1,0 +1,291 @@
+"""ReplayBuffer: sampling correctness, FIFO eviction, dedup, sentinels, reopening and crash safety.
+
+Test chunks carry their own ground truth: every observation row holds its id (seq * 1000 + row) in
+all columns, `reward` is the id of the transition's observation and `action` the id distance to its
+next observation, so any sampled transition can be checked for pairing and staleness.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.wire import Chunk
+from replay.buffer import ChunkRejected, Geometry, ReplayBuffer, ReplayStorageError
+
+D = 8
+ROWS_PER_SEQ = 1000
+
+
+def make_chunk(actor: str, seq: int, k: int = 16, d: int = D, layout: str = "nstep", n: int = 2) -> Chunk:
+    """A chunk of k transitions; layout "nstep": M = k + n rows, next = obs + n (one env's segment);
+    "pairs": M = 2k rows, next = obs + 1 (observations dominate, the obs ring binds first)."""
+    if layout == "nstep":
+        m, obs_index, delta = k + n, np.arange(k, dtype=np.int32), n
+    else:
+        m, obs_index, delta = 2 * k, 2 * np.arange(k, dtype=np.int32), 1
+    ids = seq * ROWS_PER_SEQ + np.arange(m, dtype=np.float32)
+    obs = np.repeat(ids[:, None], d, axis=1).astype(np.float32)
+    return Chunk(actor=actor, seq=seq, weights_version=0, obs=obs, obs_index=obs_index,
+                 next_obs_index=(obs_index + delta).astype(np.int32), action=np.full(k, delta, dtype=np.int64),
+                 reward=ids[obs_index].astype(np.float32), discount=np.full(k, 0.98, dtype=np.float32))
+
+
+def check_batch(batch, live_seqs: set[int] | None = None) -> None:
+    """Every sampled transition pairs its own observations, and comes from a live chunk."""
+    assert batch.obs.dtype == np.float32 and batch.next_obs.dtype == np.float32
+    assert not np.isnan(batch.obs).any() and not np.isnan(batch.next_obs).any()
+    assert (batch.obs == batch.obs[:, :1]).all()  # a whole row, not a mix of rows
+    np.testing.assert_array_equal(batch.obs[:, 0], batch.reward)
+    np.testing.assert_array_equal(batch.next_obs[:, 0], batch.obs[:, 0] + batch.action)
+    np.testing.assert_array_equal(batch.discount, np.float32(0.98))
+    if live_seqs is not None:
+        assert set((batch.obs[:, 0] // ROWS_PER_SEQ).astype(int)) <= live_seqs
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+def new_buffer(path: Path, capacity: int = 500, **kw) -> ReplayBuffer:
+    geometry = Geometry.for_capacity(capacity, D, kw.pop("obs_dtype", "float32"), max_actors=kw.pop("max_actors", 8))
+    return ReplayBuffer.create(path, geometry, **kw)
+
+
+def test_sampled_next_obs_is_n_steps_later(tmp_path, rng):
+    buf = new_buffer(tmp_path / "r", capacity=500)
+    for seq in range(20):
+        assert buf.insert(make_chunk("a0", seq, k=16, n=2)) == "stored"
+    assert len(buf) == 320
+    batch = buf.sample(256, rng)
+    check_batch(batch, set(range(20)))
+    assert (batch.action == 2).all()
+    np.testing.assert_array_equal(batch.is_weight, 1.0)
+    assert buf.stats().sampled == 256
+
+
+@pytest.mark.parametrize("layout", ["nstep", "pairs"])
+def test_fifo_eviction_never_returns_stale_observations(tmp_path, rng, layout):
+    buf = new_buffer(tmp_path / "r", capacity=200)
+    sizes = [1 + (7 * s) % 30 for s in range(120)]
+    for seq, k in enumerate(sizes):
+        assert buf.insert(make_chunk("a0", seq, k=k, layout=layout)) == "stored"
+        live = buf.live_chunks()
+        seqs = [s for _, s in live]
+        assert seqs == list(range(seqs[0], seq + 1))  # FIFO: the newest chunks, in order
+        assert len(buf) == sum(sizes[s] for s in seqs) <= 200
+        check_batch(buf.sample(64, rng), set(seqs))
+    # the ring is well used: at least the capacity minus the largest chunk (the obs ring may bind first)
+    obs_per_transition = 2 if layout == "pairs" else 1.2
+    assert len(buf) >= min(200, 220 / obs_per_transition) - 60
+    transitions = buf.live_transitions()
+    assert not np.isnan(transitions["obs"]).any() and not np.isnan(transitions["next_obs"]).any()
+
+
+def test_dedup_out_of_order_resends_and_window(tmp_path):
+    buf = new_buffer(tmp_path / "r")
+    statuses = [buf.insert(make_chunk("a0", s, k=2)) for s in (0, 2, 1, 1, 0, 5, 3, 4, 2)]
+    assert statuses == ["stored", "stored", "stored", "duplicate", "duplicate", "stored", "stored", "stored",
+                        "duplicate"]
+    assert buf.insert(make_chunk("a1", 0, k=2)) == "stored"  # seqs are per actor
+    assert buf.stored_seqs("a0") == [0, 2, 1, 5, 3, 4]
+    assert buf.stats().duplicates == 3 and buf.stats().inserted_chunks == 7
+    assert buf.contains("a0", 4) and not buf.contains("a0", 6) and not buf.contains("nobody", 0)
+    # a seq far ahead slides the window: the gap is given up for good (and counted)
+    assert buf.insert(make_chunk("a0", 2000, k=2)) == "stored"
+    assert buf.insert(make_chunk("a0", 10, k=2)) == "duplicate"
+    assert buf.insert(make_chunk("a0", 1999, k=2)) == "stored"
+    assert buf.stats().window_slides == 1
+
+
+def test_invalid_chunks_are_rejected_and_not_stored(tmp_path):
+    buf = new_buffer(tmp_path / "r", capacity=100, max_actors=2)
+    good = make_chunk("a0", 0, k=4)
+    bad = {
+        "obs size": Chunk(**{**good.__dict__, "obs": np.zeros((6, D + 1), np.float32)}),
+        "index": Chunk(**{**good.__dict__, "next_obs_index": np.array([1, 2, 3, 6], np.int32)}),
+        "nan": Chunk(**{**good.__dict__, "reward": np.array([0, np.nan, 0, 0], np.float32)}),
+        "too big": make_chunk("a0", 1, k=101),
+        "negative seq": make_chunk("a0", -1, k=4),
+        "length": Chunk(**{**good.__dict__, "discount": np.ones(3, np.float32)}),
+    }
+    for name, chunk in bad.items():
+        with pytest.raises(ChunkRejected):
+            buf.insert(chunk)
+        assert len(buf) == 0, name
+    assert buf.stats().rejected == len(bad)
+    assert buf.insert(make_chunk("a0", 0, k=4)) == "stored"
+    assert buf.insert(make_chunk("a1", 0, k=4)) == "stored"
+    with pytest.raises(ChunkRejected, match="dedup table full"):
+        buf.insert(make_chunk("a2", 0, k=4))
+    assert buf.insert(make_chunk("a1", 0, k=4)) == "duplicate"
+
+
+def test_unwritten_slots_hold_sentinels(tmp_path):
+    buf = new_buffer(tmp_path / "r", capacity=100)
+    buf.insert(make_chunk("a0", 0, k=10))  # 12 observation rows, 10 transitions
+    buf.close()
+    g = buf.geometry
+    obs = np.memmap(tmp_path / "r" / "obs.bin", dtype=np.float32, mode="r", shape=(g.obs_capacity, D))
+    assert not np.isnan(obs[:12]).any() and np.isnan(obs[12:]).all()
+    reward = np.memmap(tmp_path / "r" / "reward.bin", dtype=np.float32, mode="r", shape=(g.capacity,))
+    assert not np.isnan(reward[:10]).any() and np.isnan(reward[10:]).all()
+    slots = np.memmap(tmp_path / "r" / "obs_slot.bin", dtype=np.int32, mode="r", shape=(g.capacity,))
+    assert (slots[10:] == -1).all()
+
+
+def test_reopen_after_close_carries_on(tmp_path, rng):
+    buf = new_buffer(tmp_path / "r", capacity=300)
+    for seq in range(30):
+        buf.insert(make_chunk("a0", seq, k=16))
+    before = buf.live_transitions()
+    stats = buf.stats()
+    buf.close()
+    again = ReplayBuffer.open(tmp_path / "r", buf.geometry)
+    assert again.stats() == stats
+    after = again.live_transitions()
+    for key in before:
+        np.testing.assert_array_equal(before[key], after[key])
+    assert again.insert(make_chunk("a0", 29)) == "duplicate"
+    assert again.insert(make_chunk("a0", 30)) == "stored"
+    check_batch(again.sample(128, rng), set(range(30 - 300 // 16, 31)))
+    again.close()
+
+
+def test_reopen_with_other_geometry_is_a_clear_error(tmp_path):
+    new_buffer(tmp_path / "r", capacity=100).close()
+    with pytest.raises(ReplayStorageError, match="capacity: stored 100 vs requested 200"):
+        ReplayBuffer.open(tmp_path / "r", Geometry.for_capacity(200, D, max_actors=8))
+    with pytest.raises(ReplayStorageError, match="no replay buffer"):
+        ReplayBuffer.open(tmp_path / "empty")
+    with pytest.raises(ReplayStorageError, match="already holds"):
+        new_buffer(tmp_path / "r", capacity=100)
+
+
+class _Crash(Exception):
+    pass
+
+
+@pytest.mark.parametrize("crash_at_commit", [1, 2])
+def test_insert_interrupted_before_its_commit_is_not_stored(tmp_path, crash_at_commit):
+    """A process dying inside insert (before the header commit) reopens as if the insert never began."""
+    buf = new_buffer(tmp_path / "r", capacity=100)
+    for seq in range(8):  # 8 x 16 > 100: the next insert evicts, so it commits twice
+        buf.insert(make_chunk("a0", seq))
+    committed_chunks = buf.live_chunks()
+    calls = {"n": 0}
+    real_commit = buf._commit
+
+    def dying_commit():
+        calls["n"] += 1
+        if calls["n"] == crash_at_commit:
+            raise _Crash
+        real_commit()
+
+    buf._commit = dying_commit
+    with pytest.raises(_Crash):
+        buf.insert(make_chunk("a0", 8))
+    # reopen beside the "dead" instance (never closed, like a SIGKILLed process)
+    again = ReplayBuffer.open(tmp_path / "r")
+    expected = committed_chunks[1:] if crash_at_commit == 2 else committed_chunks  # eviction committed or not
+    assert again.live_chunks() == expected
+    assert not again.contains("a0", 8)
+    assert again.insert(make_chunk("a0", 8)) == "stored"
+    assert again.stored_seqs("a0").count(8) == 1
+    check_batch(again.sample(200, np.random.default_rng(1)), {s for _, s in again.live_chunks()})
+
+
+def test_torn_header_falls_back_to_the_previous_commit(tmp_path):
+    buf = new_buffer(tmp_path / "r", capacity=200)
+    for seq in range(5):
+        buf.insert(make_chunk("a0", seq))
+    gen = buf._h.gen
+    # damage the newest header slot as a half-finished write would
+    header = np.memmap(tmp_path / "r" / "header.bin", dtype=np.uint8, mode="r+")
+    header[(gen % 2) * 128 + 20] ^= 0xFF
+    header.flush()
+    again = ReplayBuffer.open(tmp_path / "r")
+    assert [s for _, s in again.live_chunks()] == [0, 1, 2, 3]
+    assert not again.contains("a0", 4)
+    assert again.insert(make_chunk("a0", 4)) == "stored"
+
+
+def test_float16_storage(tmp_path, rng):
+    buf = new_buffer(tmp_path / "r", capacity=100, obs_dtype="float16")
+    buf.insert(make_chunk("a0", 1, k=20))  # ids 1000..1021 are exact in float16
+    check_batch(buf.sample(64, rng), {1})
+
+
+def test_prioritized_sampling_follows_priorities(tmp_path, rng):
+    buf = new_buffer(tmp_path / "r", capacity=64, prioritized=True, priority_alpha=1.0, priority_beta=1.0)
+    for seq in range(4):
+        buf.insert(make_chunk("a0", seq, k=16))  # 64 transitions; the obs ring is 71 rows: 3 chunks fit
+    live = buf.live_chunks()
+    batch = buf.sample(512, rng)
+    check_batch(batch, {s for _, s in live})
+    assert buf.update_priorities(batch.indices[:1], np.array([1000.0])) == 1
+    hot = batch.indices[0]
+    batch = buf.sample(512, rng)
+    check_batch(batch, {s for _, s in live})
+    assert (batch.indices == hot).mean() > 0.5
+    assert batch.is_weight.max() == pytest.approx(1.0) and batch.is_weight.min() > 0
+    # stale indices (evicted since) are skipped
+    for seq in range(4, 8):
+        buf.insert(make_chunk("a0", seq, k=16))
+    assert buf.update_priorities(np.array([hot]), np.array([5.0])) == 0
+
+
+CHILD = textwrap.dedent("""
+    import sys
+    from replay.buffer import Geometry, ReplayBuffer
+    from tests.replay.test_buffer import make_chunk, D
+    buf = ReplayBuffer.create(sys.argv[1], Geometry.for_capacity(100_000, D, max_actors=8))
+    seq = 0
+    while True:
+        status = buf.insert(make_chunk("a%d" % (seq % 3), seq // 3, k=8))
+        print("ack", seq % 3, seq // 3, status, flush=True)
+        seq += 1
+""")
+
+
+def test_sigkill_mid_run_loses_no_acknowledged_chunk(tmp_path):
+    storage = tmp_path / "r"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(storage)], stdout=subprocess.PIPE, text=True,
+                             cwd=Path(__file__).resolve().parents[2])
+    acked: list[tuple[str, int]] = []
+    deadline = time.monotonic() + 30
+    try:
+        while len(acked) < 600 and time.monotonic() < deadline:
+            line = child.stdout.readline()
+            if not line:
+                break
+            _, actor, seq, status = line.split()
+            assert status == "stored"
+            acked.append((f"a{actor}", int(seq)))
+        os.kill(child.pid, signal.SIGKILL)  # mid-run: the child is inserting as fast as it can
+        for line in child.stdout:  # acks already written before the kill count too
+            _, actor, seq, _ = line.split()
+            acked.append((f"a{actor}", int(seq)))
+    finally:
+        child.kill()
+        child.wait(10)
+    assert len(acked) >= 600
+    buf = ReplayBuffer.open(storage)
+    live = buf.live_chunks()
+    assert len(live) == len(set(live)), "a chunk is stored twice"
+    assert set(acked) <= set(live), "an acknowledged chunk is lost"
+    assert len(live) - len(acked) <= 1  # at most the one in flight was stored without its ack
+    # the actors resend what they had not seen acknowledged: nothing is stored twice
+    for actor, seq in acked[-5:]:
+        assert buf.insert(make_chunk(actor, seq, k=8)) == "duplicate"
+    check_batch(buf.sample(256, np.random.default_rng(2)))
+    buf.close()

@@ -1,0 +1,72 @@
+"""End to end on loopback: `python -m learner` with a real replay service and 2 real actors over zenoh.
+
+Checks that transitions reach the learner (updates > 0), that the actors act with weights versions
+that advance, that the run folder holds config, metrics, episodes, checkpoint and a loadable model,
+and that `--resume` continues the counters where the first run stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from common.network import load_model
+
+SMALL_RUN = [
+    "--stage", "static", "--num-actors", "2",
+    "--set", "replay.capacity=20000", "--set", "actor.num_envs=4",
+    "--set", "learner.weights_every=10", "--set", "network.hidden=[64,64]",
+]  # fmt: skip
+
+
+def _learner(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "learner", *args], capture_output=True, text=True, timeout=timeout,
+                          check=False)
+
+
+def _records(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _checkpoint_counters(run_dir: Path) -> dict:
+    newest = sorted((run_dir / "checkpoints").glob("step-*.pt"))[-1]
+    return torch.load(newest, weights_only=True)["counters"]
+
+
+@pytest.mark.timeout(300)
+def test_training_run_on_loopback_then_resume(tmp_path):
+    run_dir = tmp_path / "run"
+    first = _learner(*SMALL_RUN, "--max-env-steps", "40000", "--run-dir", str(run_dir))
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert "model written" in first.stdout
+
+    assert (run_dir / "config.toml").is_file()
+    metrics = _records(run_dir / "metrics.jsonl")
+    episodes = _records(run_dir / "episodes.jsonl")
+    assert metrics[-1]["updates"] > 0  # transitions reached the learner
+    assert metrics[-1]["env_steps"] >= 40000
+    assert episodes, "no episode results arrived"
+    # the actors acted with broadcast weights whose version advanced beyond the initial one
+    assert max(e["weights_version"] for e in episodes) >= 1
+    assert max(v for r in metrics for v in r["actor_versions"].values()) >= 1
+
+    net, meta = load_model(run_dir / "model.pt")
+    assert meta["stage"] == "static" and meta["env_steps"] >= 40000 and meta["updates"] == metrics[-1]["updates"]
+    assert net.hidden == [64, 64]
+    counters = _checkpoint_counters(run_dir)
+    assert counters["updates"] == metrics[-1]["updates"]
+
+    # --resume: same run folder, counters continue, the replay reopens its storage
+    second = _learner("--resume", str(run_dir), "--max-env-steps", "60000")
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "resumed from" in second.stdout
+    resumed = _checkpoint_counters(run_dir)
+    assert resumed["updates"] > counters["updates"]
+    assert resumed["env_steps"] >= 60000
+    assert resumed["episodes"] > counters["episodes"]
+    assert resumed["weights_version"] > counters["weights_version"]
