@@ -183,12 +183,16 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     sender = follower = token = None
     episodes_pub = control_sub = None
     try:
+        control_rejected = [0]
+
         def on_control(sample: zenoh.Sample) -> None:
             # A zenoh callback: decode the tiny message and set the event, nothing else.
             try:
                 msg = wire.decode(sample.payload.to_bytes(), wire.Control, run)
             except wire.WireError as e:
-                log.warning("control message rejected: %s", e)
+                control_rejected[0] += 1
+                if control_rejected[0] <= 10 or control_rejected[0] % 1000 == 0:
+                    log.warning("control message rejected (%d so far): %s", control_rejected[0], e)
                 return
             if msg.command == "stop":
                 log.info("control/stop received")

@@ -8,7 +8,8 @@ The search happens in velocity space, one control period at a time:
 3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time`; all samples x
    all time steps are computed at once (closed-form arcs, one (N, T, P) distance array).
 4. Va: a sample is admissible only if the robot can still brake before the first collision on its
-   arc: |v| <= sqrt(2 dist(v, w) a_v) and |w| <= sqrt(2 angle(v, w) a_w).
+   arc: Fox's |v| <= sqrt(2 dist(v, w) a_v) and |w| <= sqrt(2 angle(v, w) a_w), with one control
+   period of travel at the commanded velocity added (the command holds until the next decision).
 5. The admissible samples are scored with normalised terms in [0, 1], weighted:
    heading to the goal at the predicted pose (Fox's alpha), clearance along the arc (beta), forward
    speed (gamma) and the goal-distance reduction over the horizon (the ROS goal_distance_bias term,
@@ -188,10 +189,13 @@ class DWAPlanner:
         t_free = np.where(any_hit, np.where(first > 0, self.times[np.maximum(first - 1, 0)], 0.0), 1e6)
         dist = np.abs(v) * t_free
         ang = np.abs(w) * t_free
-        with np.errstate(invalid="ignore"):
-            admissible = (np.abs(v) <= np.sqrt(2.0 * dist * c.linear_acceleration) + 1e-12) & (
-                (np.abs(w) <= np.sqrt(2.0 * ang * c.angular_acceleration) + 1e-12) | (np.abs(v) < 1e-9)
-            )
+        # Fox's v <= sqrt(2 dist a) says the robot can brake from v within dist. The command is held
+        # for one control period before the next decision can brake, so that period's travel counts too:
+        # v T + v^2 / (2 a) <= dist (the same for w and the angle swept before the collision).
+        speed, turn = np.abs(v), np.abs(w)
+        stop_dist = speed * self.period + speed * speed / (2.0 * c.linear_acceleration)
+        stop_angle = turn * self.period + turn * turn / (2.0 * c.angular_acceleration)
+        admissible = (stop_dist <= dist + 1e-12) & ((stop_angle <= ang + 1e-12) | (speed < 1e-9))
         # A pure rotation never sweeps the (circular) footprint into anything new.
         admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
         count = int(admissible.sum())

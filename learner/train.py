@@ -76,6 +76,7 @@ class RunSetup:
     spawn: bool
     num_actors: int
     resume_from: Path | None
+    reused_endpoint: bool = False  # --resume after an unclean end: the old endpoint, orphans may reconnect
 
 
 # ---- setup ------------------------------------------------------------------------------------
@@ -135,8 +136,10 @@ def resolve(args: argparse.Namespace) -> RunSetup:
     if args.no_spawn and stage_arg == CURRICULUM:
         raise ConfigError("--stage curriculum restarts the actors at every stage, so it needs them as children; "
                           "drop --no-spawn")
+    saved = run_dir / ENDPOINT_FILE
+    reused = bool(resume_from and saved.is_file() and listen == [saved.read_text().strip()])
     return RunSetup(config.validate(), stages, run_dir, run_id, listen, connect, not args.no_spawn, num_actors,
-                    resume_from)
+                    resume_from, reused)
 
 
 def _stage_of(config: Config) -> str:
@@ -227,8 +230,8 @@ class Training:
     # ---- children -------------------------------------------------------------------------
     def start_children(self) -> None:
         endpoint = self.setup.listen[0]
-        (self.setup.run_dir / ENDPOINT_FILE).write_text(endpoint + "\n")
         self._stop_orphans()
+        (self.setup.run_dir / ENDPOINT_FILE).write_text(endpoint + "\n")
         self.supervisor = Supervisor(
             self.session, self.keys, self.run_id, self.setup.run_dir, self.setup.run_dir / "config.toml", endpoint,
             namespace=self.config.zenoh.namespace,
@@ -244,8 +247,11 @@ class Training:
                                    extra)
 
     def _stop_orphans(self) -> None:
-        """Children of a killed earlier learner of this run may still be up: stop them before spawning."""
-        if self.setup.resume_from is None:
+        """Children of a killed earlier learner of this run may still be up: stop them before spawning.
+
+        Only after an unclean end: a learner that finished removes its endpoint file.
+        """
+        if self.setup.resume_from is None or not self.setup.reused_endpoint:
             return
         deadline = time.monotonic() + 3.0  # give orphans time to reconnect to the reused endpoint
         while time.monotonic() < deadline:
@@ -392,6 +398,7 @@ class Training:
         """Stop the children and threads, write the final checkpoint and the model; returns the model path."""
         if self.supervisor is not None:
             self.supervisor.stop()
+            (self.setup.run_dir / ENDPOINT_FILE).unlink(missing_ok=True)  # a clean end: no orphans to look for
         self.prefetcher.stop()
         self._drain_reports()
         self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version, stage=self.stage,

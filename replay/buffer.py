@@ -387,6 +387,8 @@ class ReplayBuffer:
             raise ChunkRejected("action out of range")
         if not (np.isfinite(obs).all() and np.isfinite(chunk.reward).all() and np.isfinite(chunk.discount).all()):
             raise ChunkRejected("non-finite values")
+        if g.obs_dtype == "float16" and np.abs(obs).max() > np.finfo(np.float16).max:
+            raise ChunkRejected("observation values beyond the float16 storage range")
         return m, k
 
     def _register_actor(self, name: str) -> _ActorDedup:

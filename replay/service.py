@@ -34,6 +34,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -42,6 +43,7 @@ from common.config import Config, ConfigError
 from common.keys import Keys
 from common.transport import close_session, open_session
 from common.wire import (
+    MAX_ID_CHARS,
     MAX_MESSAGE_BYTES,
     Ack,
     Batches,
@@ -215,7 +217,8 @@ class ReplayService:
             chunk = decode(payload, Chunk, self.run_id, obs_size=self.obs_size)
         except WireError as e:
             self.rejects.reject("chunk", e.reason, str(e))
-            return Ack("?", 0, "rejected", str(e)[:1000])
+            actor, seq = _claimed_sender(payload)
+            return Ack(actor, seq, "rejected", str(e)[:1000])
         try:
             status = self.buffer.insert(chunk)
         except ChunkRejected as e:
@@ -299,6 +302,18 @@ class ReplayService:
             if message.command == "stop":
                 log.info("replay: stop requested on %s", self.keys.control)
                 return True
+
+
+def _claimed_sender(payload: bytes) -> tuple[str, int]:
+    """(actor, seq) as a rejected chunk claims them, so its sender can match the ack; ("?", 0) if unreadable."""
+    try:
+        m = msgpack.unpackb(payload, raw=False, max_bin_len=len(payload), max_str_len=4096, max_ext_len=0)
+        actor, seq = m["actor"], m["seq"]
+        if type(actor) is str and 0 < len(actor) <= MAX_ID_CHARS and type(seq) is int and 0 <= seq < 2**63:
+            return actor, seq
+    except Exception:  # anything at all: this is only a courtesy to the sender
+        pass
+    return "?", 0
 
 
 def _payload(query: zenoh.Query) -> bytes | None:

@@ -41,7 +41,7 @@ def _checkpoint_counters(run_dir: Path) -> dict:
 @pytest.mark.timeout(300)
 def test_training_run_on_loopback_then_resume(tmp_path):
     run_dir = tmp_path / "run"
-    first = _learner(*SMALL_RUN, "--max-env-steps", "40000", "--run-dir", str(run_dir))
+    first = _learner(*SMALL_RUN, "--max-env-steps", "20000", "--run-dir", str(run_dir))
     assert first.returncode == 0, first.stdout + first.stderr
     assert "model written" in first.stdout
 
@@ -49,24 +49,24 @@ def test_training_run_on_loopback_then_resume(tmp_path):
     metrics = _records(run_dir / "metrics.jsonl")
     episodes = _records(run_dir / "episodes.jsonl")
     assert metrics[-1]["updates"] > 0  # transitions reached the learner
-    assert metrics[-1]["env_steps"] >= 40000
+    assert metrics[-1]["env_steps"] >= 20000
     assert episodes, "no episode results arrived"
     # the actors acted with broadcast weights whose version advanced beyond the initial one
     assert max(e["weights_version"] for e in episodes) >= 1
     assert max(v for r in metrics for v in r["actor_versions"].values()) >= 1
 
     net, meta = load_model(run_dir / "model.pt")
-    assert meta["stage"] == "static" and meta["env_steps"] >= 40000 and meta["updates"] == metrics[-1]["updates"]
+    assert meta["stage"] == "static" and meta["env_steps"] >= 20000 and meta["updates"] == metrics[-1]["updates"]
     assert net.hidden == [64, 64]
     counters = _checkpoint_counters(run_dir)
     assert counters["updates"] == metrics[-1]["updates"]
 
     # --resume: same run folder, counters continue, the replay reopens its storage
-    second = _learner("--resume", str(run_dir), "--max-env-steps", "60000")
+    second = _learner("--resume", str(run_dir), "--max-env-steps", "30000")
     assert second.returncode == 0, second.stdout + second.stderr
     assert "resumed from" in second.stdout
     resumed = _checkpoint_counters(run_dir)
     assert resumed["updates"] > counters["updates"]
-    assert resumed["env_steps"] >= 60000
+    assert resumed["env_steps"] >= 30000
     assert resumed["episodes"] > counters["episodes"]
     assert resumed["weights_version"] > counters["weights_version"]

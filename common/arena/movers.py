@@ -7,11 +7,13 @@ obstacles and other movers. A mover's randomness comes from its own generator se
 deterministic function of its seeds, the same for every planner (the robot is a sensor shape the movers
 pass through, so it never pushes them; touching one is a collision for the robot).
 
-| kind       | motion |
-|------------|--------|
-| `obstacle` | random walk at constant speed: each step, with probability `turn_rate`, the heading turns by U(+-30 deg); blocked (moved less than half the commanded distance) -> a new uniform heading |
-| `human`    | walks to random waypoints inside the arena; with probability `stop_rate` per step it stops where it is for `stop_duration` s; a waypoint reached (within 0.1 m) or blocked -> a new waypoint |
-| `robot`    | drives like a differential-drive robot at constant speed with turn rate U(+-1 rad/s), redrawn with probability `turn_change_rate` per step; blocked -> turns around by pi + U(+-0.5) rad |
+- `obstacle`: a random walk at constant speed. Each step, with probability `turn_rate`, the heading
+  turns by U(+-30 deg); when blocked (it moved less than half the commanded distance) it takes a new
+  uniform heading.
+- `human`: walks to random waypoints inside the arena. With probability `stop_rate` per step it stops
+  where it is for `stop_duration` s; a waypoint reached (within 0.1 m) or being blocked gives a new one.
+- `robot`: drives like a differential-drive robot at constant speed with a turn rate U(+-1 rad/s),
+  redrawn with probability `turn_change_rate` per step; when blocked it turns around by pi + U(+-0.5).
 """
 
 from __future__ import annotations

@@ -177,7 +177,8 @@ class VectorArena:
             raise ValueError(f"expected {self.num_envs} actions (shape ({self.num_envs},)), got shape {actions.shape}")
         v, w = action_velocities(actions)
         dt = self.dt
-        collided = [world.advance(vi, wi, dt) for world, vi, wi in zip(self.worlds, v.tolist(), w.tolist())]
+        commands = zip(self.worlds, v.tolist(), w.tolist(), strict=True)
+        collided = [world.advance(vi, wi, dt) for world, vi, wi in commands]
         self._poses[:] = [(world.x, world.y, world.theta) for world in self.worlds]
         collided = np.array(collided, dtype=bool)
 

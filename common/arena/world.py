@@ -115,6 +115,7 @@ class ArenaWorld:
             [[m.position[0], m.position[1], m.radius] for m in scenario.movers], dtype=np.float64
         ).reshape(-1, 3)
         self.mover_velocities = np.zeros((len(scenario.movers), 2), dtype=np.float64)
+        self._mover_xy = [(m.position[0], m.position[1]) for m in scenario.movers]
         self._space = space
         self.x, self.y, self.theta = (float(v) for v in scenario.robot_pose)
         self.theta = wrap_scalar(self.theta)
@@ -149,23 +150,18 @@ class ArenaWorld:
             raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
         v = min(max(v, -0.22), 0.22)
         w = min(max(w, -2.84), 2.84)
-        movers = self.movers
-        if movers:
+        if self.movers:
+            # Plain Python floats in the loop (numpy scalar access costs more than the maths here).
             bodies = self._mover_bodies
-            circles = self.mover_circles
-            velocities = self.mover_velocities
-            for k, model in enumerate(movers):
-                vx, vy = model.command(circles[k, 0], circles[k, 1], dt)
-                bodies[k].velocity = (vx, vy)
-                velocities[k, 0] = vx
-                velocities[k, 1] = vy
+            commands = [model.command(x, y, dt) for model, (x, y) in zip(self.movers, self._mover_xy, strict=True)]
+            for body, command in zip(bodies, commands, strict=True):
+                body.velocity = command
             h = dt / self.substeps
             for _ in range(self.substeps):
                 self._space.step(h)
-            for k, body in enumerate(bodies):
-                px, py = body.position
-                circles[k, 0] = px
-                circles[k, 1] = py
+            self._mover_xy = [body.position for body in bodies]
+            self.mover_circles[:, :2] = self._mover_xy
+            self.mover_velocities[:] = commands
 
         # Exact arc of a differential drive with constant (v, w) over dt.
         x, y, theta = self.x, self.y, self.theta

@@ -8,6 +8,7 @@ import json
 import logging
 import sys
 import threading
+import time
 
 import numpy as np
 
@@ -88,9 +89,12 @@ def main(argv: list[str] | None = None) -> int:
             log.info("bridge up: stage %s, cmd_vel %s on %s, scan on %s, clock on %s, time factor %g, listening on %s",
                      config.arena.stage, config.bridge.cmd_vel_type, t.cmd_vel, t.scan, t.clock,
                      config.bridge.time_factor, ", ".join(config.zenoh.listen))
+            wall_start = time.monotonic()
             bridge.run(stop, duration_s=args.duration, progress_every_s=args.progress_every)
+            wall_s = time.monotonic() - wall_start
             lat = bridge.latency_summary()
-            print(json.dumps({"bridge": "stopped", "sim_time_s": bridge.clock.now_s, "latency": lat,
+            print(json.dumps({"bridge": "stopped", "sim_time_s": bridge.clock.now_s, "wall_s": wall_s,
+                              "achieved_factor": bridge.clock.now_s / max(wall_s, 1e-9), "latency": lat,
                               **{k: v for k, v in bridge.state(bridge.clock.now_ns).items()
                                  if k in ("collisions", "commands", "clamped_commands", "malformed_cmd_vel",
                                           "watchdog_stops", "late_commands", "clock_overruns", "goal_reached")}}),

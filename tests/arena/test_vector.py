@@ -50,7 +50,7 @@ def test_auto_reset_info_and_shapes():
     vector = VectorArena(_config("dynamic", "none", timeout_s=0.5), 4, seed=1)
     obs, _ = vector.reset()
     assert obs.shape == (4, 362) and obs.dtype == np.float32
-    for step in range(5):
+    for _ in range(5):
         obs, rewards, terminated, truncated, infos = vector.step(np.full(4, 2))  # stop: nobody crashes
         assert rewards.shape == (4,) and rewards.dtype == np.float32
         assert terminated.dtype == bool and truncated.dtype == bool

@@ -105,7 +105,8 @@ def test_movers_stay_inside_and_their_motion_depends_only_on_the_scenario():
         a.advance(0.0, 0.0, 0.1)  # different robot commands, same mover motion
         b.advance(0.0, 1.5 if step % 2 else -1.5, 0.1)
         assert np.array_equal(a.mover_circles, b.mover_circles)
-        assert np.all(np.abs(a.mover_circles[:, :2]) + a.mover_circles[:, 2:] <= 2.0 + 0.01)  # contacts resolve within a step or two
+        # Inside the walls, up to the small overlap that contacts resolve within a step or two.
+        assert np.all(np.abs(a.mover_circles[:, :2]) + a.mover_circles[:, 2:] <= 2.0 + 0.01)
     assert not np.allclose(a.mover_circles[:, :2], [m.position for m in scenario.movers])
 
 

@@ -305,3 +305,28 @@ def test_agent_loads_a_model_and_refuses_a_mismatched_layout(bridge, tmp_path):
     assert rc == 0, err[-3000:]
     assert json.loads(out.strip().splitlines()[-1])["steps"] >= 5
     assert probe.state()["commands"] >= commands_before + 5
+
+
+def test_agent_survives_garbage_on_its_inputs(bridge):
+    endpoint, probe = bridge
+    probe.reset({"scenario": empty_world(goal=(1.6, 1.6), pose=(-1.6, -1.6, 0.0))})
+    proc = agent(endpoint, "--policy", "scripted")
+    try:
+        probe.wait_state(lambda s: s["velocity"][0] > 0.1, timeout=30.0, what="the agent driving")
+        rng = np.random.default_rng(3)
+        bad = [b"", b"\x00\x01\x00\x00", ros.encode_scan(np.ones(90), 0, 0.12, 3.5, 0.2),
+               ros.encode_odometry((math.nan, 0.0, 0.0), (0.0, 0.0), 0), ros.encode_point(math.inf, 0.0, 0),
+               ros.encode_point(0.0, 0.0, 0, frame_id="map"), b"\x00\x01\x00\x00" + bytes(200_000)]
+        bad += [bytes(rng.integers(0, 256, int(n), dtype=np.uint8)) for n in rng.integers(1, 300, 50)]
+        for key in (TOPICS.scan, TOPICS.odom, TOPICS.goal, TOPICS.humans, TOPICS.robots):
+            for payload in bad:
+                probe.session.put(key, payload)
+        commands = probe.state()["commands"]
+        probe.wait_state(lambda s: s["commands"] >= commands + 20 and s["velocity"][0] > 0.1, timeout=30.0,
+                         what="the agent still driving")
+    finally:
+        rc, out, err = finish(proc)
+    assert rc == 0, err[-3000:]
+    rejected = json.loads(out.strip().splitlines()[-1])["rejected"]
+    for key in (TOPICS.scan, TOPICS.odom, TOPICS.goal, TOPICS.humans, TOPICS.robots):
+        assert rejected.get(key, 0) >= 50, rejected

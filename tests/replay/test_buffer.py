@@ -223,6 +223,8 @@ def test_float16_storage(tmp_path, rng):
     buf = new_buffer(tmp_path / "r", capacity=100, obs_dtype="float16")
     buf.insert(make_chunk("a0", 1, k=20))  # ids 1000..1021 are exact in float16
     check_batch(buf.sample(64, rng), {1})
+    with pytest.raises(ChunkRejected, match="float16"):
+        buf.insert(make_chunk("a0", 100, k=20))  # ids near 100000 overflow float16
 
 
 def test_prioritized_sampling_follows_priorities(tmp_path, rng):

@@ -145,7 +145,10 @@ def test_bad_payloads_are_rejected_and_the_service_keeps_running(service):
     for name, payload in bad.items():
         raw = query(client, keys.replay_insert, payload)
         assert raw is not None, name
-        assert decode(raw, Ack, RUN).status == "rejected", name
+        ack = decode(raw, Ack, RUN)
+        assert ack.status == "rejected", name
+        if name in ("nan", "wrong dtype", "index out of range", "oversize", "other run"):
+            assert (ack.actor, ack.seq) == ("a0", 0), name  # the sender can tell which chunk was refused
     for payload in (b"\x81\xa1v", encode(SampleRequest(0, 1, 1), RUN), None,
                     encode(SampleRequest(64, 4, 1), "someone-else")):
         reply = decode(query(client, keys.replay_sample, payload), Batches, RUN)

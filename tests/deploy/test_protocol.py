@@ -1,0 +1,46 @@
+"""The protocols: deterministic, identical for every planner, the paper's shape."""
+
+import json
+import math
+
+from common.config import Config
+from deploy.protocol import build_cases
+
+
+def _dump(cases) -> str:
+    return json.dumps([(c.case_id, c.scenario.to_dict()) for c in cases], sort_keys=True)
+
+
+def test_paper_protocol_shape():
+    config = Config()
+    cases = build_cases(config, "paper")
+    assert len(cases) == 30
+    distances = sorted({round(c.goal_distance, 6) for c in cases})
+    assert len(distances) == 10 and math.isclose(distances[0], 0.2) and math.isclose(distances[-1], 2.5)
+    starts = {tuple(c.scenario.robot_pose) for c in cases}
+    assert len(starts) == 1  # one fixed start
+    layouts = {json.dumps([o.to_dict() for o in c.scenario.obstacles]) for c in cases}
+    assert len(layouts) == 1  # one static world
+    kinds = {m.kind for m in cases[0].scenario.movers}
+    assert kinds == {"obstacle", "human", "robot"}  # static + all dynamic components
+    seeds = {tuple(m.seed for m in c.scenario.movers) for c in cases}
+    assert len(seeds) == 30  # every run has its own mover motion
+
+
+def test_two_planners_get_identical_scenarios():
+    # Each planner's evaluation builds its list from the same config: the lists are identical.
+    first = build_cases(Config(), "paper") + build_cases(Config(), "seeded", ["static", "semantic"], 5)
+    second = build_cases(Config(), "paper") + build_cases(Config(), "seeded", ["static", "semantic"], 5)
+    assert _dump(first) == _dump(second)
+    other = Config()
+    other.evaluation.seed = 1
+    assert _dump(build_cases(other, "seeded", ["static"], 5)) != _dump(build_cases(Config(), "seeded", ["static"], 5))
+
+
+def test_seeded_protocol_goal_distances():
+    config = Config()
+    cases = build_cases(config, "seeded", ["dynamic"], 20)
+    assert len(cases) == 20 and len({c.case_id for c in cases}) == 20
+    for c in cases:
+        assert config.evaluation.goal_distance_min - 1e-9 <= c.goal_distance <= config.evaluation.goal_distance_max + 1e-9
+        assert all(m.kind == "obstacle" for m in c.scenario.movers)
