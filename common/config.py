@@ -73,7 +73,8 @@ class ArenaConfig:
     dynamic_obstacle_radius: float = 0.15  # [m]
     dynamic_obstacle_speed: float = 0.08  # [m/s]
     dynamic_obstacle_turn_rate: float = 0.1  # probability per control step of a heading change of U(+-30 deg)
-    # semantic stage
+    # semantic stage: humans (0.1 m/s) and robots (0.1 m/s) are slower than the robot. A human's 0.7 m
+    # safety clearance is a 1.01 m centre-distance zone, so 3 humans leave room to pass between them.
     num_humans: int = 3
     human_radius: float = 0.2  # [m]
     human_speed: float = 0.1  # [m/s]
@@ -269,8 +270,9 @@ class EvaluationConfig:
 class ViewConfig:
     """Rerun live view."""
 
-    max_rate_hz: float = 10.0
-    web_port: int = 9090
+    max_rate_hz: float = 10.0  # arena frames per second of wall time (the rest are skipped); 0 = every call
+    web_port: int = 9090  # HTTP port of the web viewer (--web), on 127.0.0.1
+    dashboard_rate_hz: float = 2.0  # training dashboard points per second of wall time
 
 
 @dataclass

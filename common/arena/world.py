@@ -148,6 +148,8 @@ class ArenaWorld:
         """
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
+        if self.scenario is None:
+            raise RuntimeError("load() a scenario (or reset_stage()) before advance()")
         v = min(max(v, -0.22), 0.22)
         w = min(max(w, -2.84), 2.84)
         if self.movers:

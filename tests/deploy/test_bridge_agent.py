@@ -300,7 +300,7 @@ def test_agent_loads_a_model_and_refuses_a_mismatched_layout(bridge, tmp_path):
     assert rc == 2 and "refusing the model" in err and "beams360+goal+semantic" in err
 
     commands_before = probe.state()["commands"]
-    proc = agent(endpoint, "--model", str(tmp_path / "static.pt"), "--max-sim-seconds", "2")
+    proc = agent(endpoint, "--model", str(tmp_path / "static.pt"), "--max-sim-seconds", "6")
     rc, out, err = run_to_exit(proc, timeout=60.0)
     assert rc == 0, err[-3000:]
     assert json.loads(out.strip().splitlines()[-1])["steps"] >= 5

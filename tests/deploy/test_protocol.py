@@ -41,6 +41,7 @@ def test_seeded_protocol_goal_distances():
     config = Config()
     cases = build_cases(config, "seeded", ["dynamic"], 20)
     assert len(cases) == 20 and len({c.case_id for c in cases}) == 20
+    ev = config.evaluation
     for c in cases:
-        assert config.evaluation.goal_distance_min - 1e-9 <= c.goal_distance <= config.evaluation.goal_distance_max + 1e-9
+        assert ev.goal_distance_min - 1e-9 <= c.goal_distance <= ev.goal_distance_max + 1e-9
         assert all(m.kind == "obstacle" for m in c.scenario.movers)
