@@ -50,10 +50,11 @@ class TensorBatch:
         def convert(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
             # a copy: decoded wire arrays are read-only views into the received payload
             tensor = torch.from_numpy(np.array(array, copy=True)).to(dtype)
+            pinned = pin and torch.cuda.is_available()
+            if pinned:  # page-locked host memory: the copy to the GPU can overlap with compute
+                tensor = tensor.pin_memory()
             if device.type == "cuda":
-                if pin:
-                    tensor = tensor.pin_memory()
-                return tensor.to(device, non_blocking=pin)
+                return tensor.to(device, non_blocking=pinned)
             return tensor
 
         return cls(
