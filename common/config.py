@@ -161,6 +161,7 @@ class LearnerConfig:
     actors_per_core: int = 1
     num_actors: int = 0  # 0 = actors_per_core x CPU cores
     run_dir: str = ""  # empty = runs/<stage>-<timestamp>
+    actor_niceness: int = 10  # actor processes run at this nice level above the learner's, so updates get the CPU first
     curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
 
 
@@ -243,7 +244,7 @@ class NavConfig:
     grid_resolution: float = 0.05  # [m] cell size of the pre-built map (TB3 map resolution)
     inflation: float = 0.05  # [m] beyond the robot radius: cells there cost more, but stay passable
     inflation_cost: float = 5.0  # extra cost factor at the inscribed radius, falling linearly to 0
-    replan_period_s: float = 1.0  # [s] global replanning period (TB3 planner_frequency 1 Hz... ish)
+    replan_period_s: float = 1.0  # [s] global replanning period (move_base planner_frequency 1 Hz)
     lookahead: float = 0.4  # [m] local goal distance along the path
     blocked_distance: float = 0.6  # [m] laser points on the path within this distance ahead => blocked
     laser_obstacle_radius: float = 0.05  # [m] laser points marked on the map (around the hit) on replans

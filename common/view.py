@@ -126,7 +126,7 @@ class ViewerProcess:
             raise ViewError(f"view mode must be one of {', '.join(VIEW_MODES)}, got {mode!r}")
         if mode == "save" and not path:
             raise ViewError("view mode save needs a file path (--save FILE.rrd)")
-        exe = shutil.which("rerun") or _venv_rerun()
+        exe = _rerun_executable()
         if exe is None:
             raise ViewError("the `rerun` executable (rerun-sdk) is not on PATH")
         self.mode = mode
@@ -187,11 +187,18 @@ class ViewerProcess:
         self.close()
 
 
-def _venv_rerun() -> str | None:
-    import sys
+def _rerun_executable() -> str | None:
+    """The Rust `rerun` binary itself: the `rerun` on PATH is a Python wrapper that would leave its
+    child running when terminated, so prefer the binary shipped in the rerun_cli package."""
+    try:
+        import rerun_cli
 
-    candidate = Path(sys.executable).parent / "rerun"
-    return str(candidate) if candidate.exists() else None
+        binary = Path(rerun_cli.__file__).parent / "rerun"
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return str(binary)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
 
 
 def open_recording(url: str | None = None, path: str | None = None, recording_id: str | None = None,
@@ -273,7 +280,8 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
                    help="serve Rerun's web viewer on 127.0.0.1:<view.web_port> (implies --view)")
     g.add_argument("--view-connect", metavar="URL", default=None,
                    help="log into a running viewer (rerun+http://127.0.0.1:PORT/proxy; set by the learner)")
-    g.add_argument("--view-recording-id", metavar="ID", default=None, help="recording id to log into (with --view-connect)")
+    g.add_argument("--view-recording-id", metavar="ID", default=None,
+                   help="recording id to log into (with --view-connect)")
     return parser
 
 
@@ -340,18 +348,19 @@ class ArenaView:
         rewards: the safety distances drawn around humans and robots.
         entity: the root entity path, e.g. `arena` or `actor0/env0`.
         range_max: laser readings at or beyond this are "no hit" (drawn as rays only).
+        rays: draw the 360 rays as well as the hit points (about 2x the cost of a frame).
         clock: wall clock for the rate limit (injected by tests).
 
-    Per logged frame: walls, static obstacles, movers by class with velocity arrows, safety circles,
-    the robot (pose, heading, trail), the goal (disc and reached-distance circle), the laser (hits
-    and rays, if `ranges` are given; beam i at i*2pi/B from the heading, CCW), and the time series
-    `<entity>/reward`, `<entity>/return`, `<entity>/action` (index) with the action name as the
-    robot's label. Timelines: `step` (the caller's counter) and `sim_time` (the world's time).
+    Entities: `static/outlines` (walls, polygons), `static/circles`, `goal` (logged when they change),
+    and per frame `movers/bodies` (coloured by class), `movers/velocity`, `movers/safety`, the robot
+    (`robot/body` labelled with the action, `robot/heading`, `robot/trail`), the laser (`laser/hits`,
+    `laser/rays`, if `ranges` are given; beam i at i*2pi/B from the heading, CCW), and the time series
+    `reward`, `return` and `command` (v, w). Timelines: `step` (the caller's counter) and `sim_time`.
     """
 
     def __init__(self, recording: rr.RecordingStream, config: ViewConfig | None = None,
                  rewards: RewardConfig | None = None, entity: str = "arena", range_max: float = 3.5,
-                 clock: Callable[[], float] = time.monotonic):
+                 rays: bool = False, clock: Callable[[], float] = time.monotonic):
         self.rec = recording
         self.config = config or ViewConfig()
         self.rewards = rewards or RewardConfig()
@@ -361,6 +370,9 @@ class ArenaView:
         self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
         self.episode: int | None = None
         self.episode_return = 0.0
+        self.rays = rays
+        self._layout: tuple | None = None
+        self._had_movers = False
         self.frames = 0
         self.errors = 0
 
@@ -406,27 +418,12 @@ class ArenaView:
         if "time" in snap:
             rec.set_time("sim_time", duration=float(snap["time"]))
 
-        walls = [_xy(np.asarray(w, dtype=np.float64).reshape(2, 2)) for w in snap.get("walls", [])]
-        rec.log(f"{e}/walls", rr.LineStrips2D(walls, colors=COLORS["wall"], radii=0.02, draw_order=10.0))
-
-        polys, circles = [], []
-        for ob in snap.get("obstacles", []):
-            if ob.get("kind") == "circle":
-                circles.append((*ob["center"], ob["radius"]))
-            else:
-                v = np.asarray(ob["vertices"], dtype=np.float64)
-                polys.append(_xy(np.vstack([v, v[:1]])))
-        if circles:
-            c = np.asarray(circles, dtype=np.float64)
-            rec.log(f"{e}/obstacles/circles", rr.Points2D(_xy(c[:, :2]), radii=c[:, 2].astype(np.float32),
-                                                          colors=COLORS["static"], draw_order=20.0))
-        else:
-            rec.log(f"{e}/obstacles/circles", rr.Clear(recursive=False))
-        if polys:
-            rec.log(f"{e}/obstacles/polygons", rr.LineStrips2D(polys, colors=COLORS["static"], radii=0.015,
-                                                               draw_order=20.0))
-        else:
-            rec.log(f"{e}/obstacles/polygons", rr.Clear(recursive=False))
+        # walls, static obstacles and the goal change only with the episode: log them when they do
+        # (each rr.log call costs ~0.1 ms, the main cost of a frame)
+        layout = (snap.get("walls"), snap.get("obstacles"), snap.get("goal"))
+        if layout != self._layout:
+            self._layout = layout
+            self._log_layout(snap)
 
         self._log_movers(snap.get("movers", []))
 
@@ -443,13 +440,6 @@ class ArenaView:
         if len(self.trail) >= 2:
             rec.log(f"{e}/robot/trail", rr.LineStrips2D([_xy(list(self.trail))], colors=COLORS["trail"], radii=0.01,
                                                         draw_order=30.0))
-
-        goal = snap.get("goal")
-        if goal is not None:
-            gx, gy = float(goal["x"]), float(goal["y"])
-            rec.log(f"{e}/goal", rr.Points2D(_xy([gx, gy]), radii=max(float(goal.get("radius", 0.05)), 0.03),
-                                             colors=COLORS["goal"], labels=["goal"], draw_order=35.0))
-
         if ranges is not None:
             self._log_laser(np.asarray(ranges, dtype=np.float64), x, y, theta)
 
@@ -457,31 +447,64 @@ class ArenaView:
             rec.log(f"{e}/reward", rr.Scalars([float(reward)]))
         rec.log(f"{e}/return", rr.Scalars([self.episode_return]))
         if action is not None:
-            v, w = _action_vw(action)
-            rec.log(f"{e}/command/v", rr.Scalars([v]))
-            rec.log(f"{e}/command/w", rr.Scalars([w]))
+            rec.log(f"{e}/command", rr.Scalars(list(_action_vw(action))))  # two series: v [m/s], w [rad/s]
         if text:
             rec.log(f"{e}/events", rr.TextLog(text))
 
-    def _log_movers(self, movers: list[dict]) -> None:
+    def _log_layout(self, snap: dict) -> None:
         rec, e = self.rec, self.entity
+        walls = [_xy(np.asarray(w, dtype=np.float64).reshape(2, 2)) for w in snap.get("walls", [])]
+        outlines = [(w, COLORS["wall"]) for w in walls]
+        circles = []
+        for ob in snap.get("obstacles", []):
+            if ob.get("kind") == "circle":
+                circles.append((*ob["center"], ob["radius"]))
+            else:
+                v = np.asarray(ob["vertices"], dtype=np.float64)
+                outlines.append((_xy(np.vstack([v, v[:1]])), COLORS["static"]))
+        if outlines:
+            rec.log(f"{e}/static/outlines", rr.LineStrips2D([o for o, _ in outlines], colors=[c for _, c in outlines],
+                                                            radii=0.02, draw_order=20.0))
+        else:
+            rec.log(f"{e}/static/outlines", rr.Clear(recursive=False))
+        if circles:
+            c = np.asarray(circles, dtype=np.float64)
+            rec.log(f"{e}/static/circles", rr.Points2D(_xy(c[:, :2]), radii=c[:, 2].astype(np.float32),
+                                                       colors=COLORS["static"], draw_order=20.0))
+        else:
+            rec.log(f"{e}/static/circles", rr.Clear(recursive=False))
+        goal = snap.get("goal")
+        if goal is not None:
+            gx, gy = float(goal["x"]), float(goal["y"])
+            rec.log(f"{e}/goal", rr.Points2D(_xy([gx, gy]), radii=max(float(goal.get("radius", 0.05)), 0.03),
+                                             colors=COLORS["goal"], labels=["goal"], draw_order=35.0))
+
+    def _log_movers(self, movers: list[dict]) -> None:
+        """All movers in three calls: bodies (coloured by class), velocity arrows, safety circles."""
+        rec, e = self.rec, self.entity
+        if not movers:
+            if self._had_movers:
+                rec.log(f"{e}/movers", rr.Clear(recursive=True))
+                self._had_movers = False
+            return
+        self._had_movers = True
         safety = {"human": self.rewards.human_safety_distance, "robot": self.rewards.robot_safety_distance}
-        for cls in ("obstacle", "human", "robot"):
-            group = [m for m in movers if m.get("class") == cls]
-            path = f"{e}/movers/{cls}s"
-            if not group:
-                rec.log(path, rr.Clear(recursive=True))
-                continue
-            pos = np.asarray([m["position"] for m in group], dtype=np.float64)
-            vel = np.asarray([m.get("velocity", [0.0, 0.0]) for m in group], dtype=np.float64)
-            radius = np.asarray([m["radius"] for m in group], dtype=np.float32)
-            rec.log(f"{path}/body", rr.Points2D(_xy(pos), radii=radius, colors=COLORS[cls], draw_order=25.0))
-            # the arrow shows where the mover will be in 2 s
-            rec.log(f"{path}/velocity", rr.Arrows2D(origins=_xy(pos), vectors=_xy(2.0 * vel), colors=COLORS[cls],
+        pos = np.asarray([m["position"] for m in movers], dtype=np.float64).reshape(-1, 2)
+        vel = np.asarray([m.get("velocity", [0.0, 0.0]) for m in movers], dtype=np.float64).reshape(-1, 2)
+        radius = np.asarray([m["radius"] for m in movers], dtype=np.float32)
+        classes = [m.get("class", "obstacle") for m in movers]
+        colors = [COLORS.get(c, COLORS["obstacle"]) for c in classes]
+        rec.log(f"{e}/movers/bodies", rr.Points2D(_xy(pos), radii=radius, colors=colors, draw_order=25.0))
+        # the arrow shows where the mover will be in 2 s
+        rec.log(f"{e}/movers/velocity", rr.Arrows2D(origins=_xy(pos), vectors=_xy(2.0 * vel), colors=colors,
                                                     radii=0.008, draw_order=26.0))
-            if cls in safety:
-                rings = [_circle(p[0], p[1], float(rad) + safety[cls]) for p, rad in zip(pos, radius, strict=True)]
-                rec.log(f"{path}/safety", rr.LineStrips2D(rings, colors=COLORS[cls], radii=0.005, draw_order=24.0))
+        rings = [(_circle(p[0], p[1], float(rad) + safety[c]), COLORS[c])
+                 for p, rad, c in zip(pos, radius, classes, strict=True) if c in safety]
+        if rings:
+            rec.log(f"{e}/movers/safety", rr.LineStrips2D([r for r, _ in rings], colors=[c for _, c in rings],
+                                                          radii=0.005, draw_order=24.0))
+        else:
+            rec.log(f"{e}/movers/safety", rr.Clear(recursive=False))
 
     def _log_laser(self, ranges: np.ndarray, x: float, y: float, theta: float) -> None:
         rec, e = self.rec, self.entity
@@ -492,11 +515,13 @@ class ArenaView:
         hit = finite < self.range_max - 1e-6
         rec.log(f"{e}/laser/hits", rr.Points2D(_xy(ends[hit]), radii=0.015, colors=COLORS["laser_hit"],
                                                draw_order=50.0))
-        origin = _xy([x, y])[0]
-        strips = np.empty((n, 2, 2), dtype=np.float32)
-        strips[:, 0] = origin
-        strips[:, 1] = _xy(ends)
-        rec.log(f"{e}/laser/rays", rr.LineStrips2D(strips, colors=COLORS["laser_ray"], radii=0.002, draw_order=5.0))
+        if self.rays:
+            origin = _xy([x, y])[0]
+            strips = np.empty((n, 2, 2), dtype=np.float32)
+            strips[:, 0] = origin
+            strips[:, 1] = _xy(ends)
+            rec.log(f"{e}/laser/rays", rr.LineStrips2D(strips, colors=COLORS["laser_ray"], radii=0.002,
+                                                       draw_order=5.0))
 
 
 def _action_vw(action: int | tuple[float, float]) -> tuple[float, float]:

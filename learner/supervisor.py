@@ -50,6 +50,7 @@ class Child:
     failures_in_row: int = 0
     next_start_at: float = 0.0
     wanted: bool = True
+    niceness: int = 0  # added to the learner's nice level (actors yield the CPU to the learner)
     log_file: object = field(default=None, repr=False)
 
 
@@ -105,7 +106,8 @@ class Supervisor:
 
         self._add(Child(name="replay", role="replay", ident="0", argv_fn=argv))
 
-    def add_actors(self, num_actors: int, stage: str, seed: int, extra: list[str] | None = None) -> None:
+    def add_actors(self, num_actors: int, stage: str, seed: int, extra: list[str] | None = None,
+                   niceness: int = 0) -> None:
         for index in range(num_actors):
 
             def argv(restarts: int, index: int = index) -> list[str]:
@@ -118,7 +120,8 @@ class Supervisor:
                     *self._common_args(), *(extra or []),
                 ]  # fmt: skip
 
-            self._add(Child(name=f"actor-{index}", role="actor", ident=f"actor-{index}", argv_fn=argv))
+            self._add(Child(name=f"actor-{index}", role="actor", ident=f"actor-{index}", argv_fn=argv,
+                            niceness=niceness))
 
     def _add(self, child: Child) -> None:
         with self._lock:
@@ -143,6 +146,11 @@ class Supervisor:
         child.process = subprocess.Popen(
             argv, stdout=child.log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
         )
+        if child.niceness > 0:
+            try:  # from the parent, after exec: no code runs between fork and exec
+                os.setpriority(os.PRIO_PROCESS, child.process.pid, os.getpriority(os.PRIO_PROCESS, 0) + child.niceness)
+            except OSError as e:
+                log.warning("could not lower the priority of %s: %s", child.name, e)
         child.started_at = time.monotonic()
         child.token_lost_at = None
         child.alive_token = False

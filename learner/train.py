@@ -243,8 +243,9 @@ class Training:
 
     def _add_actors(self) -> None:
         extra = ["--set", "arena.semantic_observation=true"] if self.config.arena.semantic_observation else []
-        self.supervisor.add_actors(self.setup.num_actors, self.stage, self.config.learner.seed + 17 * self.stage_index,
-                                   extra)
+        lc = self.config.learner
+        self.supervisor.add_actors(self.setup.num_actors, self.stage, lc.seed + 17 * self.stage_index, extra,
+                                   niceness=lc.actor_niceness)
 
     def _stop_orphans(self) -> None:
         """Children of a killed earlier learner of this run may still be up: stop them before spawning.

@@ -15,7 +15,9 @@ import numpy as np
 from common.arena.scenario import Scenario
 from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config
+from common.recording import McapRecorder
 from common.transport import install_signal_handlers, session_scope
+from common.view import ArenaView, add_view_arguments, view_from_args
 from deploy.bridge.sim import Bridge
 
 log = logging.getLogger("deploy.bridge")
@@ -43,7 +45,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     parser.add_argument("--progress-every", type=float, default=5.0, metavar="S", help="progress line period (wall s)")
     parser.add_argument("--log-level", default="INFO", help="Python log level")
+    parser.add_argument("--record", metavar="FILE.mcap", default=None,
+                        help="record every topic the bridge carries, plus the true world (sim/world), into FILE.mcap")
+    add_view_arguments(parser)
     return parser
+
+
+def attach_recording_and_view(bridge: Bridge, recorder: McapRecorder | None, view: ArenaView | None) -> None:
+    """Record every wire sample; at each sim/state (camera rate) also the true world, and update the view."""
+    if recorder is not None:
+        bridge.wire.taps.append(recorder.tap)
+    if recorder is None and view is None:
+        return
+    state_key = bridge.topics.sim_state
+
+    def world_tap(sample) -> None:
+        if sample.key != state_key:
+            return
+        if recorder is not None:
+            recorder.write_world(bridge.world.snapshot(), sample.sim_time_ns)
+        if view is not None:
+            view.maybe_log(bridge.world.snapshot, ranges=bridge.last_ranges, action=(bridge.drive.v, bridge.drive.w))
+
+    bridge.wire.taps.append(world_tap)
 
 
 def config_with_arguments(config: Config, args: argparse.Namespace) -> Config:
@@ -82,8 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else None
     stop = threading.Event()
     install_signal_handlers(stop)
+    view_session = view_from_args(args, config.view, default_path="bridge.rrd", name="bridge")
+    recorder = McapRecorder(args.record) if args.record else None
     with session_scope(config.zenoh) as session:
         bridge = Bridge(config, session, np.random.default_rng(args.seed), scenario)
+        view = (ArenaView(view_session.recording, config.view, config.rewards, range_max=config.arena.range_max)
+                if view_session else None)
+        attach_recording_and_view(bridge, recorder, view)
         try:
             t = bridge.topics
             log.info("bridge up: stage %s, cmd_vel %s on %s, scan on %s, clock on %s, time factor %g, listening on %s",
@@ -101,6 +130,11 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
         finally:
             bridge.close()
+            if recorder is not None:
+                recorder.close()
+                log.info("recorded %s: %s", args.record, recorder.counts)
+            if view_session is not None:
+                view_session.close()
     return 0
 
 

@@ -1,0 +1,109 @@
+"""The Rerun view: a world snapshot logs, the rate limit holds, a saved .rrd loads in the Rerun SDK."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from rerun.chunk import RrdReader
+
+from common.arena.vector import VectorArena
+from common.config import Config, ViewConfig
+from common.recording import McapRecorder
+from common.view import ArenaView, RateLimiter, TrainingDashboard, open_recording
+from deploy import ros
+from deploy.playback import playback
+
+
+class FakeClock:
+    """An injected wall clock: each call returns the current value; tests advance it."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _entities(path) -> set[str]:
+    store = RrdReader(path).stream().collect()
+    return {chunk.entity_path for chunk in store.stream().to_chunks()}
+
+
+def test_rate_limit_counts_frames_by_injected_clock():
+    clock = FakeClock()
+    limiter = RateLimiter(10.0, clock)
+    passed = 0
+    for _ in range(100):  # 100 calls over 1 s of clock time at 100 Hz -> 10 frames
+        passed += limiter.due()
+        clock.now += 0.01 + 1e-9
+    assert passed == 10 and limiter.skipped == 90
+    assert sum(RateLimiter(0.0, clock).due() for _ in range(5)) == 5  # 0 = every call
+
+
+def test_arena_view_logs_semantic_world_and_saved_rrd_loads(tmp_path):
+    config = Config()
+    config.arena.stage = "semantic"
+    env = VectorArena(config, 1, seed=5)
+    obs, _ = env.reset()
+    path = tmp_path / "view.rrd"
+    rec = open_recording(path=str(path))
+    clock = FakeClock()
+    view = ArenaView(rec, ViewConfig(max_rate_hz=5.0), config.rewards, range_max=config.arena.range_max, rays=True,
+                     clock=clock)
+    dashboard = TrainingDashboard(rec, ViewConfig(dashboard_rate_hz=1.0), clock=clock)
+    built = 0
+
+    def snapshot():
+        nonlocal built
+        built += 1
+        return env.snapshot(0)
+
+    logged = 0
+    for step in range(40):  # 40 steps of 0.05 s = 2 s at 5 Hz -> 10 frames, the snapshot built only for those
+        action = step % 7
+        obs, reward, *_ = env.step(np.array([action]))
+        logged += view.maybe_log(snapshot, step=step, ranges=obs[0, :360], action=action, reward=float(reward[0]))
+        dashboard.maybe_log(step, success_rate=0.5, loss=0.1, epsilon=0.9, mean_q=None, replay_size=step)
+        clock.now += 0.05
+    view.log_event("episode end")
+    rec.flush()
+    rec.disconnect()
+    assert logged == view.frames == built == 10 and view.errors == 0
+    assert dashboard.frames == 2
+    entities = _entities(path)
+    for e in ("/arena/static/outlines", "/arena/robot/body", "/arena/robot/heading", "/arena/robot/trail",
+              "/arena/goal", "/arena/laser/hits", "/arena/laser/rays", "/arena/movers/bodies", "/arena/movers/safety",
+              "/arena/movers/velocity", "/arena/reward", "/arena/command", "/arena/events", "/training/loss",
+              "/training/success_rate"):
+        assert e in entities, e
+    assert "/training/mean_q" not in entities  # None is left out
+
+
+def test_bad_snapshot_is_counted_not_raised(tmp_path):
+    rec = open_recording(path=str(tmp_path / "bad.rrd"))
+    view = ArenaView(rec, ViewConfig(max_rate_hz=0.0))
+    assert view.maybe_log({"walls": []}) is False  # no robot
+    assert view.errors == 1
+    rec.disconnect()
+
+
+def test_playback_of_a_recording_into_rrd(tmp_path):
+    config = Config()
+    config.arena.stage = "semantic"
+    env = VectorArena(config, 1, seed=1)
+    obs, _ = env.reset()
+    mcap_path = tmp_path / "run.mcap"
+    with McapRecorder(mcap_path) as recorder:
+        for t in itertools.islice(itertools.count(0, 100_000_000), 6):
+            obs, *_ = env.step(np.array([0]))
+            recorder.write("/scan", ros.LASER_SCAN, ros.encode_scan(obs[0, :360], t, 0.12, 3.5, 0.1), t)
+            recorder.write("/cmd_vel", ros.TWIST, ros.encode_twist(0.15, 0.0), t)
+            recorder.write_world(env.snapshot(0), t)
+    rrd = tmp_path / "play.rrd"
+    rec = open_recording(path=str(rrd))
+    frames = playback(str(mcap_path), ArenaView(rec, ViewConfig(max_rate_hz=0.0), config.rewards))
+    rec.flush()
+    rec.disconnect()
+    assert frames == 6
+    assert {"/arena/movers/bodies", "/arena/laser/hits", "/arena/command"} <= _entities(rrd)
