@@ -1,0 +1,156 @@
+"""Greedy evaluation of a trained model in the simulator: `python -m learner.greedy_eval --model PATH`.
+
+Runs the model with epsilon = 0 on seeded episodes of a stage (its own by default) in a
+`VectorArena`, in this process, and prints success rate (with a Wilson 95% interval), collision and
+timeout rates, human/robot violation counts, mean return and mean episode length. This is the
+measure behind the training bars ("greedy evaluation success >= 95% over 100 episodes"); the
+deployment-path comparison against DWA and the navigation stack is `python -m deploy.evaluate`.
+
+Episodes are counted per env until each env has finished its share, so the set of episodes depends
+only on the seed and the model, never on timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from common.arena.vector import VectorArena
+from common.config import STAGES, Config, ConfigError, apply_overrides
+from common.policy import Policy
+
+
+@dataclass
+class GreedyResult:
+    stage: str
+    episodes: int
+    successes: int
+    success_rate: float
+    success_low: float  # Wilson 95% interval
+    success_high: float
+    collision_rate: float
+    timeout_rate: float
+    human_violation_steps_per_episode: float
+    robot_violation_steps_per_episode: float
+    episodes_with_human_violation: float  # fraction
+    mean_return: float
+    mean_length: float
+    env_steps: int
+    seconds: float
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: int = 12345,
+                    num_envs: int = 10) -> GreedyResult:
+    """Run `episodes` greedy episodes (split evenly over `num_envs` arenas) and summarise them."""
+    if episodes < 1:
+        raise ValueError("episodes must be >= 1")
+    num_envs = max(1, min(num_envs, episodes))
+    quota = np.full(num_envs, episodes // num_envs)
+    quota[: episodes % num_envs] += 1
+    env = VectorArena(config, num_envs, seed=seed)
+    if env.layout != policy.layout:
+        raise ValueError(f"the model expects layout {policy.layout.name}, stage {config.arena.stage} "
+                         f"gives {env.layout.name}; set arena.semantic_observation to match")
+    obs, _ = env.reset()
+    done_count = np.zeros(num_envs, dtype=np.int64)
+    human_steps = np.zeros(num_envs, dtype=np.int64)
+    robot_steps = np.zeros(num_envs, dtype=np.int64)
+    had_human = np.zeros(num_envs, dtype=bool)
+    results: list[dict] = []
+    steps = 0
+    started = time.perf_counter()
+    while (done_count < quota).any():
+        actions = policy.greedy(obs)
+        obs, _, terminated, truncated, infos = env.step(actions)
+        steps += num_envs
+        ev = infos["events"]
+        human_steps += ev["human_violation"]
+        robot_steps += ev["robot_violation"]
+        had_human |= ev["human_violation"]
+        for i in np.flatnonzero(terminated | truncated).tolist():
+            if done_count[i] < quota[i]:
+                results.append({
+                    "success": bool(ev["goal"][i]), "collision": bool(ev["collision"][i]),
+                    "timeout": bool(ev["timeout"][i]), "return": float(infos["episode_return"][i]),
+                    "length": int(infos["episode_length"][i]), "human_steps": int(human_steps[i]),
+                    "robot_steps": int(robot_steps[i]), "had_human": bool(had_human[i]),
+                })
+                done_count[i] += 1
+            human_steps[i] = robot_steps[i] = 0
+            had_human[i] = False
+    n = len(results)
+    successes = sum(r["success"] for r in results)
+    low, high = wilson_interval(successes, n)
+    return GreedyResult(
+        stage=config.arena.stage, episodes=n, successes=successes, success_rate=successes / n,
+        success_low=low, success_high=high,
+        collision_rate=sum(r["collision"] for r in results) / n,
+        timeout_rate=sum(r["timeout"] for r in results) / n,
+        human_violation_steps_per_episode=sum(r["human_steps"] for r in results) / n,
+        robot_violation_steps_per_episode=sum(r["robot_steps"] for r in results) / n,
+        episodes_with_human_violation=sum(r["had_human"] for r in results) / n,
+        mean_return=float(np.mean([r["return"] for r in results])),
+        mean_length=float(np.mean([r["length"] for r in results])),
+        env_steps=steps, seconds=time.perf_counter() - started,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m learner.greedy_eval",
+        description="Greedy (epsilon 0) evaluation of a trained model on seeded simulator episodes.",
+    )
+    parser.add_argument("--model", required=True, help="model file (model.pt of a run, or models/*.pt)")
+    parser.add_argument("--stage", choices=STAGES, help="stage to evaluate on (default: the model's own)")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=12345)
+    parser.add_argument("--num-envs", type=int, default=10)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="config override on top of the model's training config (repeatable)")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        policy = Policy.from_model_file(args.model)
+        meta = policy.metadata
+        config = Config.from_dict(meta["config"]) if isinstance(meta.get("config"), dict) else Config()
+        stage = args.stage or (meta.get("stage") if meta.get("stage") in STAGES else "semantic")
+        config.arena.stage = stage
+        config.arena.semantic_observation = policy.layout.semantic
+        config = apply_overrides(config, args.overrides).validate()
+        result = evaluate_greedy(policy, config, args.episodes, args.seed, args.num_envs)
+    except (OSError, ValueError, ConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(asdict(result)))
+    else:
+        print(f"{result.stage}: success {result.successes}/{result.episodes} = {result.success_rate:.1%} "
+              f"(95% CI {result.success_low:.1%}-{result.success_high:.1%}), collisions {result.collision_rate:.1%}, "
+              f"timeouts {result.timeout_rate:.1%}, human-violation steps/episode "
+              f"{result.human_violation_steps_per_episode:.2f}, robot-violation steps/episode "
+              f"{result.robot_violation_steps_per_episode:.2f}, mean return {result.mean_return:.1f}, "
+              f"mean length {result.mean_length:.0f} steps ({result.seconds:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
