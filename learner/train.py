@@ -167,6 +167,8 @@ def _port_free(endpoint: str) -> bool:
     host, _, port = endpoint.partition("/")[2].rpartition(":")
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            # as a listener binds: connections of the killed learner left in TIME_WAIT do not make it busy
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.bind((host.strip("[]"), int(port)))
         return True
     except (OSError, ValueError):
@@ -254,7 +256,9 @@ class Training:
         """
         if self.setup.resume_from is None or not self.setup.reused_endpoint:
             return
-        deadline = time.monotonic() + 3.0  # give orphans time to reconnect to the reused endpoint
+        # give orphans time to reconnect to the reused endpoint: zenoh retries a lost connect endpoint with a
+        # backoff of up to 4 s (connect/retry defaults), so 3 s was too short to see them
+        deadline = time.monotonic() + 6.0
         while time.monotonic() < deadline:
             if _alive_tokens(self.session, self.keys):
                 break

@@ -64,9 +64,12 @@ def test_sigkill_learner_then_resume(tmp_path):
     try:
         def good_checkpoint():
             newest = latest_checkpoint(run_dir)
-            return newest if newest and _checkpoint(newest)["counters"]["updates"] >= 60 else None
+            if not newest or not any(r["replay"].get("size") for r in read_jsonl(run_dir / "metrics.jsonl")):
+                return None
+            counters = _checkpoint(newest)["counters"]
+            return newest if counters["updates"] >= 60 and counters["env_steps"] > 0 else None
 
-        wait_for(good_checkpoint, 120, "a checkpoint after 60 updates", procs, interval=0.3)
+        wait_for(good_checkpoint, 120, "a checkpoint after 60 updates and some env steps", procs, interval=0.3)
         orphans += child_pids(first.pid)
         first.popen.send_signal(signal.SIGKILL)
         first.popen.wait(10)

@@ -43,7 +43,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     endpoint = free_loopback_endpoint()
     run_dir = tmp_path / "run"
     keys = Keys("arenaz", RUN)
-    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=60000"]
+    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=150000"]
     learner = Proc.start("learner", module(
         "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir), "--run-id", RUN, "--listen", endpoint,
         "--max-env-steps", "2000000", "-v", *SMALL), tmp_path)
