@@ -48,8 +48,10 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
         "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir), "--run-id", RUN, "--listen", endpoint,
         "--max-env-steps", "2000000", "-v", *SMALL), tmp_path)
     replay = Proc.start("replay", module("replay", "--run-dir", str(run_dir), *common), tmp_path)
-    actor = Proc.start("actor", module("actors", "--actor-index", "0", "--seed", "1", *common), tmp_path)
-    procs = [learner, replay, actor]
+    # the actor stops by itself after a bounded number of steps, so no transition is ever evicted
+    actor = Proc.start("actor", module("actors", "--actor-index", "0", "--seed", "1", "--max-env-steps", "40000",
+                                       *common), tmp_path)
+    procs = [learner, replay]
     tester = f"tester.{secrets.token_hex(4)}"
     obs_size = obs_size_for(Config())
     stop_sending = threading.Event()
@@ -95,7 +97,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
         assert replay.stop() == 0, replay.tail()
     finally:
         stop_sending.set()
-        stop_all(procs)
+        stop_all([*procs, actor])
 
     assert counters.rejected == 0 and counters.unacked == 0
     assert counters.acked == submitted[0]
