@@ -2,6 +2,10 @@
 
     python -m actors --run-id RUN --actor-index 0 --num-actors 2 --connect tcp/127.0.0.1:7447 \\
         [--config run.toml] [--set actor.num_envs=16] [--stage static] [--seed 0]
+        [--view | --save FILE.rrd | --web | --view-connect URL --view-recording-id ID]
+
+`--view-connect`/`--view-recording-id` are what the learner gives actor 0 under `python -m learner --view`:
+env 0 is logged into the learner's viewer, in the same recording as the training dashboards.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from common.cli import add_common_arguments, config_from_args
 from common.config import STAGES, ConfigError
 from common.keys import Keys
 from common.transport import install_signal_handlers
+from common.view import ViewError, add_view_arguments, view_from_args
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -35,6 +40,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max-env-steps", type=int, default=0, help="stop after this many env steps (0 = never)")
     parser.add_argument("--log-level", default="INFO", help="Python log level (default INFO)")
     add_common_arguments(parser)
+    add_view_arguments(parser)
     return parser.parse_args(argv)
 
 
@@ -64,12 +70,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = threading.Event()
     install_signal_handlers(stop)
+    actor_id = args.actor_id or actor_name(args.actor_index)
+    try:
+        view = view_from_args(args, config.view, default_path=f"{actor_id}.rrd", name=actor_id)
+    except ViewError as e:  # the view is an extra: train without it rather than not at all
+        logging.getLogger("actors").warning("no view: %s", e)
+        view = None
     try:
         result = run_actor(config, args.actor_index, args.num_actors, seed=seed, stop=stop,
-                           actor_id=args.actor_id, max_env_steps=args.max_env_steps)
+                           actor_id=args.actor_id, max_env_steps=args.max_env_steps,
+                           view_recording=view.recording if view is not None else None)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    finally:
+        if view is not None:
+            view.close()
     logging.getLogger("actors").info("done: %s", result)
     return 0
 

@@ -105,7 +105,9 @@ class ActorLoop:
     """The simulation side of an actor: no network here.
 
     `step()` acts on the current observations, steps every env once and returns the chunks and
-    episode results that step completed. `epsilon` may be changed between steps.
+    episode results that step completed. `epsilon` may be changed between steps. With `view` (an
+    `ArenaView`, `--view`) env 0 is logged after each step (rate-limited inside the view); without it
+    a step costs one `is None` check more.
     """
 
     def __init__(self, env, policy: Policy, builder: NStepBuilder, tracker: EpisodeTracker,
@@ -118,6 +120,8 @@ class ActorLoop:
         self.epsilon = float(epsilon)
         self.env_steps = 0
         self.obs, _ = env.reset()
+        self.view = None  # an ArenaView of env 0, set by run_actor with --view
+        self.view_episode = 0
 
     def step(self) -> tuple[list[ChunkPayload], list[wire.EpisodeResult]]:
         obs = self.obs
@@ -126,9 +130,27 @@ class ActorLoop:
         chunks = self.builder.add(obs, actions, rewards, terminated, truncated, next_obs, infos.get("final_obs"))
         done = np.logical_or(terminated, truncated)
         results = self.tracker.update(rewards, done, infos.get("events", {}), self.policy.version)
+        if self.view is not None:
+            self._log_view(next_obs, actions, rewards, done, infos.get("events", {}))
         self.obs = next_obs
         self.env_steps += len(actions)
         return chunks, results
+
+    def _log_view(self, next_obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray,
+                  events: dict) -> None:
+        """Env 0 into the view. After an auto-reset the world is already the next episode's, so the
+        finished episode's last reward goes into its end event rather than into the new return."""
+        reward = float(rewards[0])
+        if done[0]:
+            outcome = next((name for name in ("goal", "collision", "timeout") if name in events and events[name][0]),
+                           "end")
+            self.view.log_event(f"episode {self.view_episode}: {outcome}, return "
+                                f"{self.view.episode_return + reward:.2f}")
+            self.view_episode += 1
+            reward = None
+        self.view.maybe_log(lambda: self.env.snapshot(0), step=self.env_steps,
+                            ranges=next_obs[0, self.env.layout.ranges], action=int(actions[0]), reward=reward,
+                            episode=self.view_episode)
 
 
 def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0) -> ActorLoop:
@@ -158,10 +180,12 @@ class ActorResult:
 
 
 def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, stop: threading.Event,
-              actor_id: str | None = None, max_env_steps: int = 0) -> ActorResult:
+              actor_id: str | None = None, max_env_steps: int = 0, view_recording=None) -> ActorResult:
     """Run one actor until `stop` is set, a `control/stop` arrives or `max_env_steps` (0 = no limit).
 
     `config.zenoh.run_id` must be set. The zenoh session is opened here and closed on every path.
+    `view_recording` (a Rerun stream, `common.view.ViewSession.recording`) shows env 0 live; the caller
+    owns and closes it.
     """
     from common.transport import close_session, open_session
 
@@ -171,6 +195,10 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     actor_id = actor_id or actor_name(actor_index)
     chunk_actor = f"{actor_id}.{secrets.token_hex(4)}"
     loop = build_loop(config, actor_id, seed, actor_index)
+    if view_recording is not None:
+        from common.view import ArenaView  # rerun is imported only when a view is asked for
+
+        loop.view = ArenaView(view_recording, config.view, config.rewards, range_max=config.arena.range_max)
     a = config.actor
     apex_eps = float(apex_epsilons(num_actors, a.apex_alpha, a.apex_base)[actor_index]) if a.apex_epsilon else None
     if apex_eps is not None:

@@ -1,7 +1,7 @@
 """Benchmark of the training pipeline: actors -> replay -> learner -> actors, over real zenoh on loopback.
 
     python bench/pipeline.py [--actors 2] [--num-envs 16] [--actor-seconds 20] [--learner-seconds 15]
-                             [--hidden 256,256] [--device cpu]
+                             [--hidden 64,64] [--device cpu]
 
 Prints, in order:
   1. transitions/s from the actor processes into the replay service (the replay's own insert
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--actor-seconds", type=float, default=20.0)
     parser.add_argument("--learner-seconds", type=float, default=15.0)
     parser.add_argument("--weights-messages", type=int, default=100)
-    parser.add_argument("--hidden", default="256,256")
+    parser.add_argument("--hidden", default="64,64")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)

@@ -93,8 +93,11 @@ class ArenaConfig:
 class NetworkConfig:
     """The fully connected Q-network (paper: dense layers, a dropout layer, 7 outputs)."""
 
-    hidden: list[int] = field(default_factory=lambda: [256, 256])
-    dropout: float = 0.0
+    # Widths measured on the 2-core machine (learner alone, batch 64, double DQN, 1 thread):
+    # 64x64 686-868 updates/s, 128x128 478-614, 256x256 343-385. 64x64 (ARENA2D's own fc net) learns
+    # `static` to the success bound in minutes, so it is the default: updates are the bottleneck.
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    dropout: float = 0.0  # ARENA2D used 0.5 after the hidden stack; off by default, configurable
 
 
 @dataclass
@@ -151,7 +154,17 @@ class LearnerConfig:
     weights_every: int = 50  # broadcast weights after every K updates
     prefetch_batches: int = 16  # batches kept ready ahead of the learner
     batches_per_request: int = 4  # batches fetched per replay query
+    # Stopping. The paper stops when the mean success of the last 100 training episodes reaches its
+    # "mean success bound" (1.0). Training episodes explore (epsilon 0.05), and with moving obstacles
+    # 1.0 is out of reach of a good policy, so the bound here is 0.95 and a greedy gate is added:
+    # the run also needs greedy (epsilon 0) success >= greedy_bound over greedy_episodes seeded
+    # episodes, checked in-process whenever the training bound is met (greedy_bound 0 = paper's rule).
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
+    greedy_bound: float = 0.95
+    greedy_episodes: int = 100
+    greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
+    greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
+    greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
     success_window: int = 100
     max_env_steps: int = 0  # 0 = no limit
     max_minutes: float = 0.0  # 0 = no limit

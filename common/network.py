@@ -29,7 +29,7 @@ MODEL_FORMAT = 1  # bumped when the file layout changes
 class QNetwork(nn.Module):
     """obs (N, obs_size) float32 -> Q-values (N, num_actions)."""
 
-    def __init__(self, obs_size: int, num_actions: int = NUM_ACTIONS, hidden: Sequence[int] = (256, 256),
+    def __init__(self, obs_size: int, num_actions: int = NUM_ACTIONS, hidden: Sequence[int] = (64, 64),
                  dropout: float = 0.0):
         super().__init__()
         if obs_size < 1 or num_actions < 1 or any(int(h) < 1 for h in hidden):

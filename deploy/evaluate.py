@@ -3,6 +3,7 @@
     python -m deploy.evaluate --planners nav dwa models/semantic.pt [--protocol paper|seeded]
                               [--stage static dynamic semantic] [--scenarios N] [--noise LEVEL]
                               [--time-factor F] [--direct] [--out DIR] [--set section.field=value ...]
+                              [--view | --save FILE.rrd | --web] [--record DIR]
 
 Every planner faces the same list of scenarios (`deploy.protocol`, built once from
 `evaluation.seed`). Runs go through the deploy bridge over zenoh by default: one bridge process
@@ -22,6 +23,12 @@ them.
 Output in `--out` (default runs/eval-<timestamp>): `results.md` (the table, the command, the mode),
 `runs.csv` (every run), `summary.json`, `trajectories.json`, `paths_<case>.png` (path overlays per
 scenario), `box_time.png`, `box_distance.png`. Progress goes to stderr, one line per run.
+
+Bridge mode only: `--view` (`--save FILE.rrd`, `--web`) shows the evaluated worlds in Rerun - the
+bridge logs its world into the evaluator's viewer (`--view-connect`, rate-limited by
+`view.max_rate_hz`), the evaluator adds one event per run; `--record DIR` has the bridge record
+every topic it carries plus the true world (`deploy.bridge --record`), split afterwards into one MCAP
+per run, `DIR/<planner>/<case_id>.mcap` (each from the run's sim/reset to its last sim/state).
 """
 
 from __future__ import annotations
@@ -42,12 +49,14 @@ from pathlib import Path
 
 from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config
+from common.view import ViewError, add_view_arguments, view_from_args, view_requested
 from deploy.metrics import Trajectory, aggregate, markdown_table, run_metrics
 from deploy.planner import CLASSIC_KINDS, make_controller, out_of_arena, run_direct, status_key
 from deploy.protocol import PROTOCOLS, EvalCase, build_cases
 
 log = logging.getLogger("deploy.evaluate")
 REPO = Path(__file__).resolve().parents[1]
+BRIDGE_RECORDING = "bridge.mcap"  # in --record DIR while the evaluation runs; split into one file per run
 
 
 # ---- running ---------------------------------------------------------------------------------------
@@ -103,7 +112,7 @@ class BridgeRunner:
     """Runs through `python -m deploy.bridge` and planner processes over zenoh on loopback."""
 
     def __init__(self, config: Config, out_dir: Path, time_factor: float, overrides: list[str],
-                 robot_namespace: str = "eval"):
+                 robot_namespace: str = "eval", bridge_args: list[str] | None = None, view=None):
         import zenoh
 
         from common.transport import free_loopback_endpoint, open_session
@@ -120,9 +129,15 @@ class BridgeRunner:
         self.endpoint = free_loopback_endpoint()
         common = [a for o in overrides for a in ("--set", o)]
         self.common_args = common
+        self.view = view  # a common.view.ViewSession: the bridge logs its world into it, we add run events
+        self.spans: list[tuple[str, str, int, int]] = []  # (planner, case_id, reset time, last state time) [ns]
+        extra = list(bridge_args or [])
+        if view is not None and view.url:
+            extra += ["--view-connect", view.url, "--view-recording-id", view.recording_id]
         self.bridge = _spawn(["-m", "deploy.bridge", "--listen", self.endpoint, "--namespace", self.ns,
                               "--time-factor", str(time_factor), "--noise", config.arena.noise,
-                              "--stage", "semantic", "--progress-every", "30", *common], out_dir / "bridge.log")
+                              "--stage", "semantic", "--progress-every", "30", *common, *extra],
+                             out_dir / "bridge.log")
         zcfg = dataclasses.replace(config.zenoh, connect=[self.endpoint], listen=["tcp/127.0.0.1:0"])
         self.session = open_session(zcfg)
         self.states = self.session.declare_subscriber(self.topics.sim_state, zenoh.handlers.FifoChannel(100_000))
@@ -154,12 +169,14 @@ class BridgeRunner:
                 pass
         return out
 
-    def _reset(self, case: EvalCase) -> int:
+    def _reset(self, case: EvalCase) -> tuple[int, int]:
+        """Load the case's world; returns (episode number, simulated time of the reset [ns])."""
         payload = json.dumps({"scenario": case.scenario.to_dict()})
         for _ in range(3):
             for reply in self.session.get(self.topics.sim_reset, payload=payload, timeout=10.0):
                 if reply.ok is not None:
-                    return int(json.loads(reply.ok.payload.to_bytes())["episode"])
+                    body = json.loads(reply.ok.payload.to_bytes())
+                    return int(body["episode"]), int(body["time_ns"])
                 log.warning("sim/reset refused: %s", reply.err.payload.to_bytes().decode(errors="replace"))
             time.sleep(0.5)
         raise RuntimeError("the bridge did not answer sim/reset")
@@ -197,16 +214,24 @@ class BridgeRunner:
             for i, case in enumerate(cases):
                 if proc.poll() is not None:
                     raise RuntimeError(f"planner {planner} exited with {proc.returncode} (see its log)")
-                traj = self._run_case(case)
+                traj = self._run_case(planner, case)
                 out.append(traj)
                 progress(planner, i, case, traj)
+                self._log_run(planner, case, traj)
             return out
         finally:
             _finish(proc)
 
-    def _run_case(self, case: EvalCase) -> Trajectory:
+    def _log_run(self, planner: str, case: EvalCase, traj: Trajectory) -> None:
+        if self.view is None:
+            return
+        import rerun as rr
+
+        self.view.recording.log("arena/events", rr.TextLog(f"{planner_label(planner)} {case.case_id}: {traj.outcome}"))
+
+    def _run_case(self, planner: str, case: EvalCase) -> Trajectory:
         limit = self.config.evaluation.time_limit_s
-        episode = self._reset(case)
+        episode, reset_ns = self._reset(case)
         wall_deadline = time.monotonic() + limit / max(self.time_factor, 0.25) * 3.0 + 30.0
         rows = []
         outcome = "failed"
@@ -227,6 +252,7 @@ class BridgeRunner:
             if float(state["episode_time_s"]) >= limit:
                 outcome = "timeout"
                 break
+        self.spans.append((planner, case.case_id, reset_ns, int(rows[-1]["time_ns"]) if rows else reset_ns))
         if not rows:
             rows = [{"episode_time_s": 0.0, "pose": list(case.scenario.robot_pose), "in_collision": False,
                      "human_clearance": 10.0, "robot_clearance": 10.0}]
@@ -355,8 +381,28 @@ def build_parser() -> argparse.ArgumentParser:
                         help="bridge mode: simulated seconds per wall second (default 4)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default runs/eval-<timestamp>)")
     parser.add_argument("--max-plots", type=int, default=12, help="at most this many path-overlay images")
+    parser.add_argument("--record", metavar="DIR", default=None,
+                        help="bridge mode: one MCAP per run in DIR/<planner>/<case_id>.mcap (every topic the run "
+                             "carries plus the true world)")
     add_common_arguments(parser)
+    add_view_arguments(parser)
     return parser
+
+
+def split_runs(record_dir: Path, spans: list[tuple[str, str, int, int]]) -> int:
+    """The bridge's recording of the whole evaluation -> one file per run; returns the number of files."""
+    from deploy.recording import Span, split_recording
+
+    source = record_dir / BRIDGE_RECORDING
+    files = [Span(record_dir / _safe(planner_label(p)) / f"{_safe(case_id)}.mcap", start, end,
+                  {"planner": planner_label(p), "case_id": case_id}) for p, case_id, start, end in spans]
+    split_recording(source, files)
+    source.unlink()  # every message of a run is in its file; the rest is the time between runs
+    return len(files)
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)[-80:]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -387,7 +433,28 @@ def main(argv: list[str] | None = None) -> int:
     with open(out_dir / "scenarios.json", "w") as f:
         json.dump([{"case_id": c.case_id, "scenario": c.scenario.to_dict()} for c in cases], f)
 
-    runner = DirectRunner(config) if args.direct else BridgeRunner(config, out_dir, args.time_factor, overrides)
+    if args.direct and (args.record or view_requested(args)):
+        print("error: --record and --view need the bridge mode (drop --direct)", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    view = None
+    if view_requested(args):
+        try:
+            view = view_from_args(args, config.view, str(out_dir / "view.rrd"), name="evaluation", shared=True)
+        except ViewError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
+    record_dir = Path(args.record) if args.record else None
+    bridge_args = []
+    if record_dir is not None:
+        record_dir.mkdir(parents=True, exist_ok=True)
+        bridge_args = ["--record", str(record_dir / BRIDGE_RECORDING)]
+    try:
+        runner = DirectRunner(config) if args.direct else BridgeRunner(config, out_dir, args.time_factor, overrides,
+                                                                       bridge_args=bridge_args, view=view)
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
     started = time.monotonic()
     total = len(cases) * len(args.planners)
     done = [0]
@@ -406,7 +473,12 @@ def main(argv: list[str] | None = None) -> int:
         for planner in args.planners:
             results[planner] = runner.run_planner(planner, cases, progress)
     finally:
-        runner.close()
+        runner.close()  # stops the bridge: its recording is complete after this
+        if view is not None:
+            view.close()
+    if record_dir is not None:
+        n = split_runs(record_dir, runner.spans)
+        print(f"recorded {n} runs in {record_dir}", file=sys.stderr)
 
     rows, summaries = [], []
     for planner, trajs in results.items():

@@ -1,6 +1,6 @@
 """`python -m deploy.playback FILE.mcap [--save OUT.rrd | --web]`: replay a recording into the Rerun view.
 
-Reads a bridge or evaluation recording (common/recording.py) with the mcap reader and the mcap_ros2
+Reads a bridge or evaluation recording (deploy/recording.py) with the mcap reader and the mcap_ros2
 decoder and logs it as the live view does (common/view.py), on the recording's simulated-time
 timeline `sim_time`, so the viewer can scrub through the run:
 - every true world snapshot (`/[ns/]sim/world`) becomes a frame of the arena scene, with the latest
@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from common.config import Config
-from common.recording import RecordingError, read_recording
 from common.view import ArenaView, ViewError, choose_mode, start_view
+from deploy.recording import RecordingError, read_recording
 
 log = logging.getLogger("deploy.playback")
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from common.cli import add_common_arguments
+from common.view import add_view_arguments
 
 EXAMPLES = """\
 examples:
@@ -18,6 +19,9 @@ examples:
       a short smoke run
   python -m learner --resume runs/smoke
       continue a run (e.g. after SIGKILL): networks, optimizer, counters, epsilon schedule restored
+  python -m learner --stage semantic --view [--save run.rrd | --web]
+      show actor 0's first arena and the training dashboards in Rerun (a native viewer where there is
+      a desktop, else <run_dir>/view.rrd; --web serves the web viewer on 127.0.0.1:9090)
   python -m learner --no-spawn --listen tcp/127.0.0.1:7447 --run-id myrun
       attach to `python -m replay --run-id myrun --connect tcp/127.0.0.1:7447 ...` and actors started
       elsewhere with the same --run-id and --connect
@@ -54,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="continue the run in RUN_DIR from its newest checkpoint")
     run.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     add_common_arguments(parser)
+    add_view_arguments(parser)
     return parser
 
 

@@ -113,6 +113,57 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
     )
 
 
+class GreedyMonitor:
+    """The learner's in-process greedy evaluations: the stopping gate and the greedy learning curve.
+
+    Copies the learner's current weights into a CPU `Policy`, runs `evaluate_greedy` on the stage being
+    trained (always the same seeded episodes, `learner.greedy_seed`), and appends one line per
+    evaluation to `<run_dir>/greedy.jsonl`.
+    """
+
+    def __init__(self, config: Config, layout, run_dir) -> None:
+        from pathlib import Path
+
+        self.config = config
+        self.policy = Policy(layout, config.network)
+        self.path = Path(run_dir) / "greedy.jsonl"
+        self.last_check = -float("inf")
+        self.last_periodic = time.monotonic()
+        self.last: GreedyResult | None = None
+
+    def evaluate(self, net, version: int, stage: str, *, time_s: float, env_steps: int, updates: int,
+                 reason: str) -> GreedyResult:
+        from common.network import state_to_arrays
+
+        self.policy.load_weights(state_to_arrays(net), version)
+        config = Config.from_dict(self.config.to_dict())
+        config.arena.stage = stage
+        lc = self.config.learner
+        result = evaluate_greedy(self.policy, config, lc.greedy_episodes, lc.greedy_seed)
+        self.last = result
+        record = {"time_s": round(time_s, 3), "env_steps": env_steps, "updates": updates,
+                  "weights_version": version, "reason": reason, **asdict(result)}
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "
+              f"= {result.success_rate:.1%}, collisions {result.collision_rate:.1%}, timeouts "
+              f"{result.timeout_rate:.1%} ({result.seconds:.1f} s)", flush=True)
+        return result
+
+    def periodic_due(self) -> bool:
+        every = self.config.learner.greedy_every_s
+        if every > 0 and time.monotonic() - self.last_periodic >= every:
+            self.last_periodic = time.monotonic()
+            return True
+        return False
+
+    def gate_due(self) -> bool:
+        if time.monotonic() - self.last_check >= self.config.learner.greedy_recheck_s:
+            self.last_check = time.monotonic()
+            return True
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m learner.greedy_eval",

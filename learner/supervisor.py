@@ -107,7 +107,8 @@ class Supervisor:
         self._add(Child(name="replay", role="replay", ident="0", argv_fn=argv))
 
     def add_actors(self, num_actors: int, stage: str, seed: int, extra: list[str] | None = None,
-                   niceness: int = 0) -> None:
+                   niceness: int = 0, first_actor_extra: list[str] | None = None) -> None:
+        """N actors; `first_actor_extra` goes to actor 0 only (the view flags: it shows its env 0)."""
         for index in range(num_actors):
 
             def argv(restarts: int, index: int = index) -> list[str]:
@@ -118,6 +119,7 @@ class Supervisor:
                     "--actor-index", str(index), "--num-actors", str(num_actors),
                     "--stage", stage, "--seed", str(actor_seed),
                     *self._common_args(), *(extra or []),
+                    *((first_actor_extra or []) if index == 0 else []),
                 ]  # fmt: skip
 
             self._add(Child(name=f"actor-{index}", role="actor", ident=f"actor-{index}", argv_fn=argv,

@@ -8,6 +8,8 @@ One call of `train(options)`:
    start `python -m replay` and N x `python -m actors` connected to it (unless --no-spawn);
 3. loop: take a prefetched batch, update, broadcast the weights every `learner.weights_every`
    updates, fold in episode/actor/replay reports, print progress, checkpoint periodically;
+   With `--view` (`--save FILE.rrd`, `--web`) the training dashboards go to Rerun, and actor 0 logs its
+   env 0 into the same recording (it gets the viewer's URL and recording id);
 4. stop when the mean success of the last `learner.success_window` episodes reaches
    `learner.success_bound` (on the last stage of a curriculum), or on --max-env-steps /
    --max-minutes, or on SIGINT/SIGTERM; then stop the children and write a final checkpoint and
@@ -219,6 +221,8 @@ class Training:
         self.replay_stats_sub = session.declare_subscriber(self.keys.replay_stats, zenoh.handlers.RingChannel(16))
         self.rejected = 0
         self.supervisor: Supervisor | None = None
+        self.view = None  # common.view.ViewSession with --view: actor 0 logs into it, dashboards below
+        self.dashboard = None
 
     @property
     def stage(self) -> str:
@@ -246,8 +250,18 @@ class Training:
     def _add_actors(self) -> None:
         extra = ["--set", "arena.semantic_observation=true"] if self.config.arena.semantic_observation else []
         lc = self.config.learner
+        view_args = []
+        if self.view is not None and self.view.url:
+            view_args = ["--view-connect", self.view.url, "--view-recording-id", self.view.recording_id]
         self.supervisor.add_actors(self.setup.num_actors, self.stage, lc.seed + 17 * self.stage_index, extra,
-                                   niceness=lc.actor_niceness)
+                                   niceness=lc.actor_niceness, first_actor_extra=view_args)
+
+    def attach_view(self, view) -> None:
+        """Show the run in `view` (a shared `ViewSession`): dashboards here, actor 0's env 0 there."""
+        from common.view import TrainingDashboard
+
+        self.view = view
+        self.dashboard = TrainingDashboard(view.recording, self.config.view)
 
     def _stop_orphans(self) -> None:
         """Children of a killed earlier learner of this run may still be up: stop them before spawning.
@@ -343,7 +357,10 @@ class Training:
                 if time.monotonic() - last_patience_note > REPLAY_PATIENCE_S:
                     last_patience_note = time.monotonic()
                     print(self._replay_advice(), file=sys.stderr, flush=True)
-            self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version, stage=self.stage)
+            record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
+                                                stage=self.stage)
+            if record is not None and self.dashboard is not None:
+                self._log_dashboard(record)
             if self.checkpointer.due():
                 self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
             if self._should_stop():
@@ -389,6 +406,15 @@ class Training:
         for result in message.results:
             self.progress.add_episode(result, stage=self.stage)
 
+    def _log_dashboard(self, record: dict) -> None:
+        """One point per progress report (`Progress.maybe_report`'s record: its windows are the report's)."""
+        self.dashboard.maybe_log(
+            record["env_steps"], success_rate=record["success_rate"], mean_return=record["mean_return"],
+            loss=record["loss"], mean_q=record["mean_q"], epsilon=record["epsilon"],
+            env_steps_per_s=record["env_steps_per_s"], updates_per_s=record["updates_per_s"],
+            replay_size=record["replay"].get("size"), weight_version_lag=record["version_lag"],
+        )
+
     def _replay_advice(self) -> str:
         ep = self.setup.listen[0] if self.setup.listen else "<endpoint>"
         if self.setup.spawn:
@@ -406,8 +432,10 @@ class Training:
             (self.setup.run_dir / ENDPOINT_FILE).unlink(missing_ok=True)  # a clean end: no orphans to look for
         self.prefetcher.stop()
         self._drain_reports()
-        self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version, stage=self.stage,
-                                   force=True)
+        record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
+                                            stage=self.stage, force=True)
+        if record is not None and self.dashboard is not None:
+            self._log_dashboard(record)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
         model_path = self.setup.run_dir / MODEL_FILE
         save_model(model_path, self.dqn.net.to("cpu"), {
@@ -462,14 +490,28 @@ def train(args: argparse.Namespace) -> int:
     stop_event = threading.Event()
     install_signal_handlers(stop_event)
     started = time.monotonic()
+    view = None
+    if view_requested(args):
+        from common.view import ViewError, view_from_args
+
+        try:  # shared: a viewer process writes the file, so actor 0 can log into the same recording
+            view = view_from_args(args, setup.config.view, f"{setup.run_dir}/view.rrd", name=setup.run_id, shared=True)
+        except ViewError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"view: {_view_where(view)}", flush=True)
     try:
         session = open_session(setup.config.zenoh, listen=setup.listen, connect=setup.connect)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
+        if view is not None:
+            view.close()
         return 2
     training = None
     try:
         training = Training(setup, session, stop_event)
+        if view is not None:
+            training.attach_view(view)
         if setup.spawn:
             training.start_children()
         training.run()
@@ -486,4 +528,19 @@ def train(args: argparse.Namespace) -> int:
             training.prefetcher.stop()
             training.close()
         close_session(session)
+        if view is not None:
+            view.close()  # after the children: actor 0 has stopped logging into the viewer
+
+
+def view_requested(args: argparse.Namespace) -> bool:
+    """Whether the command line asks for the Rerun view (without importing rerun when it does not)."""
+    return bool(getattr(args, "view", False) or getattr(args, "save", None) or getattr(args, "web", False))
+
+
+def _view_where(view) -> str:
+    if view.mode == "web":
+        return f"Rerun web viewer at {view.viewer.web_url}"
+    if view.mode == "save":
+        return f"Rerun recording {view.path} (open it with `rerun {view.path}`)"
+    return "a native Rerun viewer"
 

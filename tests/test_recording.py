@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rerun.chunk import RrdReader
 
 from common.arena.observation import NO_DETECTION_DISTANCE, layout_for
-from common.recording import McapRecorder, message_counts, read_recording, recording_to_transitions
 from deploy import ros
 from deploy.bridge.wire import WireSample
+from deploy.packer import ObservationPacker
+from deploy.recording import McapRecorder, message_counts, read_recording, recording_to_transitions
 
 MS = 1_000_000
 
@@ -106,3 +111,104 @@ def test_recording_to_transitions(tmp_path):
     np.testing.assert_allclose(tr["obs"][:, h], 1.0 - 0.11 - 0.2, atol=1e-6)
     np.testing.assert_allclose(tr["obs"][:, h + 1], math.pi / 2, atol=1e-6)
     assert tr["next_obs"][-1, h] == NO_DETECTION_DISTANCE
+
+
+def test_transitions_observations_are_the_packers(tmp_path):
+    """The observations recording_to_transitions gives are what the deployed agent's packer gives for
+    the same messages in the same order: laser mapping (inf/nan), goal carried by odometry through a
+    marker dropout, nearest detections and their timeout, both classes."""
+    path = tmp_path / "packer.mcap"
+    layout = layout_for("semantic")
+    rng = np.random.default_rng(3)
+    messages = []  # (topic, msgtype, payload, time) in the order written
+    for k in range(12):
+        t = k * 100 * MS
+        pose = (0.02 * k, -0.01 * k, 0.05 * k)
+        messages.append(("/odom", ros.ODOMETRY, ros.encode_odometry(pose, (0.2, 0.5), t), t))
+        if k % 4 != 3:  # the marker drops out now and then
+            messages.append(("/marker/goal", ros.POINT_STAMPED, ros.encode_point(1.5 - 0.02 * k, 0.3, t), t))
+        if k < 6 or k > 9:  # humans unseen for 4 scans: the detection of k=5 goes stale (timeout 0.3 s)
+            messages.append(("/detections/humans", ros.POSE_ARRAY,
+                             ros.encode_pose_array(rng.uniform(-2, 2, size=(3, 2)), t), t))
+        messages.append(("/detections/robots", ros.POSE_ARRAY,
+                         ros.encode_pose_array(rng.uniform(-2, 2, size=(k % 3, 2)), t), t))
+        ranges = rng.uniform(0.0, 4.0, 360).astype(np.float32)
+        ranges[k] = np.inf
+        ranges[k + 1] = np.nan
+        messages.append(("/scan", ros.LASER_SCAN, ros.encode_scan(ranges, t, 0.12, 3.5, 0.1), t + 1))
+        messages.append(("/cmd_vel", ros.TWIST, ros.encode_twist(0.1, -0.2), t + 5 * MS))
+    with McapRecorder(path) as rec:
+        for topic, msgtype, payload, t in messages:
+            rec.write(topic, msgtype, payload, t)
+
+    packer = ObservationPacker(layout, 0.12, 3.5, 0.11, 0.2, 0.11, detection_timeout_s=0.3)
+    expected = []
+    for topic, _, payload, t in messages:
+        if topic == "/odom":
+            packer.on_odom(ros.decode_odometry(payload))
+        elif topic == "/marker/goal":
+            packer.on_goal(ros.decode_point(payload))
+        elif topic == "/detections/humans":
+            packer.on_detections("human", ros.decode_pose_array(payload))
+        elif topic == "/detections/robots":
+            packer.on_detections("robot", ros.decode_pose_array(payload))
+        elif topic == "/scan":
+            packer.on_scan(ros.decode_scan(payload))
+            expected.append(packer.observation(t))
+
+    tr = recording_to_transitions(path, layout, range_min=0.12, range_max=3.5, detection_timeout_s=0.3)
+    assert tr["obs"].shape == (11, layout.size) and int(tr["rejected"][0]) == 0
+    np.testing.assert_array_equal(tr["obs"], np.asarray(expected[:-1]))
+    np.testing.assert_array_equal(tr["next_obs"], np.asarray(expected[1:]))
+    h = layout.human.start
+    assert tr["obs"][9, h] == NO_DETECTION_DISTANCE and tr["obs"][5, h] != NO_DETECTION_DISTANCE  # the timeout
+
+
+def test_transitions_drop_and_count_bad_messages(tmp_path):
+    path = tmp_path / "bad.mcap"
+    layout = layout_for("static")
+    with McapRecorder(path) as rec:
+        for k in range(3):
+            t = k * 100 * MS
+            rec.write("/odom", ros.ODOMETRY, ros.encode_odometry((0.0, 0.0, 0.0), (0.0, 0.0), t), t)
+            rec.write("/marker/goal", ros.POINT_STAMPED, ros.encode_point(1.0, 0.0, t, frame_id="map"), t)  # bad frame
+            rec.write("/marker/goal", ros.POINT_STAMPED, ros.encode_point(1.0, 0.0, t), t)
+            rec.write("/scan", ros.LASER_SCAN, ros.encode_scan(np.full(90, 1.0, np.float32), t, 0.12, 3.5, 0.1), t)
+            rec.write("/scan", ros.LASER_SCAN, ros.encode_scan(np.full(360, 1.0, np.float32), t, 0.12, 3.5, 0.1), t)
+            rec.write("/cmd_vel", ros.TWIST, ros.encode_twist(0.1, 0.0), t + 1)
+    tr = recording_to_transitions(path, layout)
+    assert tr["obs"].shape == (2, layout.size)
+    assert int(tr["rejected"][0]) == 6  # 3 goals in the wrong frame, 3 scans of 90 beams
+
+
+@pytest.mark.timeout(150)
+def test_evaluate_records_one_mcap_per_run_and_saves_the_view(tmp_path):
+    """`python -m deploy.evaluate --record DIR --save X.rrd` through the real bridge: one MCAP per run
+    (every topic, the true world, only that run's episode), decodable by mcap_ros2; the view saved."""
+    out, rec_dir, rrd = tmp_path / "eval", tmp_path / "rec", tmp_path / "eval.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "deploy.evaluate", "--planners", "dwa", "--protocol", "seeded", "--stage", "semantic",
+         "--scenarios", "2", "--time-factor", "4", "--out", str(out), "--set", "evaluation.time_limit_s=6",
+         "--record", str(rec_dir), "--save", str(rrd)],
+        capture_output=True, text=True, timeout=140, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    files = sorted((rec_dir / "dwa").glob("*.mcap"))
+    assert [f.name for f in files] == ["seeded-semantic-0000.mcap", "seeded-semantic-0001.mcap"]
+    assert not (rec_dir / "bridge.mcap").exists()
+    episodes = []
+    for f in files:
+        counts = message_counts(f)
+        for topic in ("scan", "odom", "cmd_vel", "marker/goal", "detections/humans", "detections/robots",
+                      "sim/state", "sim/world"):
+            assert counts.get(f"/eval/{topic}", 0) > 0, (f.name, topic, counts)
+        assert counts["/clock"] > 0
+        decoded = _decoded(f)
+        scans = [msg for topic, *_, msg in decoded if topic == "/eval/scan"]
+        assert len(scans) == counts["/eval/scan"] and all(len(s.ranges) == 360 for s in scans)
+        states = [m.message for m in read_recording(f, topics=["/eval/sim/state"])]
+        episodes.append({s["episode"] for s in states})
+        world = next(read_recording(f, topics=["/eval/sim/world"])).message
+        assert {"walls", "movers", "robot", "goal"} <= set(world)
+    assert all(len(e) == 1 for e in episodes) and episodes[0] != episodes[1]  # one run per file
+    entities = {c.entity_path for c in RrdReader(rrd).stream().collect().stream().to_chunks()}
+    assert {"/arena/robot/body", "/arena/movers/bodies", "/arena/laser/hits", "/arena/events"} <= entities

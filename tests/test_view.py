@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from rerun.chunk import RrdReader
 
 from common.arena.vector import VectorArena
 from common.config import Config, ViewConfig
-from common.recording import McapRecorder
 from common.view import ArenaView, RateLimiter, TrainingDashboard, open_recording
 from deploy import ros
 from deploy.playback import playback
+from deploy.recording import McapRecorder
 
 
 class FakeClock:
@@ -25,9 +28,12 @@ class FakeClock:
         return self.now
 
 
+def _chunks(path) -> list:
+    return list(RrdReader(path).stream().collect().stream().to_chunks())
+
+
 def _entities(path) -> set[str]:
-    store = RrdReader(path).stream().collect()
-    return {chunk.entity_path for chunk in store.stream().to_chunks()}
+    return {chunk.entity_path for chunk in _chunks(path)}
 
 
 def test_rate_limit_counts_frames_by_injected_clock():
@@ -107,3 +113,28 @@ def test_playback_of_a_recording_into_rrd(tmp_path):
     rec.disconnect()
     assert frames == 6
     assert {"/arena/movers/bodies", "/arena/laser/hits", "/arena/command"} <= _entities(rrd)
+
+
+@pytest.mark.timeout(120)
+def test_learner_view_saves_actor_arena_and_dashboards_in_one_recording(tmp_path):
+    """`python -m learner --view --save X.rrd`: actor 0's env 0 and the learner's dashboards, one recording."""
+    rrd = tmp_path / "train.rrd"
+    run = subprocess.run(
+        [sys.executable, "-m", "learner", "--stage", "semantic", "--num-actors", "1", "--max-env-steps", "3000",
+         "--set", "replay.capacity=20000", "--set", "actor.num_envs=4", "--set", "network.hidden=[32,32]",
+         "--run-dir", str(tmp_path / "run"), "--view", "--save", str(rrd)],
+        capture_output=True, text=True, timeout=110, check=False)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "--view-connect" in (tmp_path / "run" / "logs" / "actor-0.log").read_text()
+    recordings = RrdReader(rrd).recordings()
+    assert len(recordings) == 1 and recordings[0].application_id == "arenaz"
+    chunks = _chunks(rrd)
+    entities = {c.entity_path for c in chunks}
+    for e in ("/arena/static/outlines", "/arena/goal", "/arena/robot/body", "/arena/robot/trail", "/arena/laser/hits",
+              "/arena/movers/bodies", "/arena/movers/safety", "/arena/command", "/arena/return"):
+        assert e in entities, e
+    for name in ("success_rate", "loss", "mean_q", "epsilon", "env_steps_per_s", "updates_per_s", "replay_size"):
+        assert f"/training/{name}" in entities, name
+    epsilon = [v for c in chunks if c.entity_path == "/training/epsilon"
+               for row in c.to_record_batch().column("Scalars:scalars").to_pylist() for v in row]
+    assert epsilon and all(0.0 <= v <= 1.0 for v in epsilon)

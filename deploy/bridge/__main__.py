@@ -15,10 +15,11 @@ import numpy as np
 from common.arena.scenario import Scenario
 from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config
-from common.recording import McapRecorder
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, add_view_arguments, view_from_args
+from deploy import ros
 from deploy.bridge.sim import Bridge
+from deploy.recording import McapRecorder, topic_of_key
 
 log = logging.getLogger("deploy.bridge")
 
@@ -46,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--progress-every", type=float, default=5.0, metavar="S", help="progress line period (wall s)")
     parser.add_argument("--log-level", default="INFO", help="Python log level")
     parser.add_argument("--record", metavar="FILE.mcap", default=None,
-                        help="record every topic the bridge carries, plus the true world (sim/world), into FILE.mcap")
+                        help="record every topic the bridge carries plus the true world ([ns/]sim/world) in FILE.mcap")
     add_view_arguments(parser)
     return parser
 
@@ -58,14 +59,16 @@ def attach_recording_and_view(bridge: Bridge, recorder: McapRecorder | None, vie
     if recorder is None and view is None:
         return
     state_key = bridge.topics.sim_state
+    world_topic = topic_of_key(ros.ros_key("sim/world", bridge.config.bridge.robot_namespace))  # /[ns/]sim/world
 
     def world_tap(sample) -> None:
         if sample.key != state_key:
             return
         if recorder is not None:
-            recorder.write_world(bridge.world.snapshot(), sample.sim_time_ns)
+            recorder.write_world(bridge.world.snapshot(), sample.sim_time_ns, topic=world_topic)
         if view is not None:
-            view.maybe_log(bridge.world.snapshot, ranges=bridge.last_ranges, action=(bridge.drive.v, bridge.drive.w))
+            view.maybe_log(bridge.world.snapshot, ranges=bridge.last_ranges, action=(bridge.drive.v, bridge.drive.w),
+                           episode=bridge.counters.episode)  # a new episode (sim/reset) clears the trail
 
     bridge.wire.taps.append(world_tap)
 

@@ -19,14 +19,14 @@ the recording is in the `arenaz` metadata record.
 
 Reading: `read_recording(path)` yields `RecordedMessage`s decoded with the mcap reader and the
 mcap_ros2 decoder (ROS messages) or `json` (JSON channels); `recording_to_transitions(path, layout)`
-turns a recording back into (observation, command, next observation) transitions.
+turns a recording back into (observation, command, next observation) transitions, packed by the
+deployed agent's own `deploy.packer.ObservationPacker`.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import math
 import threading
 import time
 from collections.abc import Iterator
@@ -41,7 +41,9 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.typesys import Stores, get_typestore
 
-from common.arena.observation import ObservationLayout, wrap_angle
+from common.arena.observation import ObservationLayout
+from deploy import ros
+from deploy.packer import ObservationPacker, PackerError
 
 log = logging.getLogger(__name__)
 
@@ -213,8 +215,13 @@ class RecordedMessage:
     data: bytes  # the raw payload as recorded
 
 
-def read_recording(path: str | Path, topics: list[str] | None = None) -> Iterator[RecordedMessage]:
-    """Every message of an MCAP recording in log-time order, decoded (ROS 2 CDR or JSON)."""
+def read_recording(path: str | Path, topics: list[str] | None = None, decode: bool = True
+                   ) -> Iterator[RecordedMessage]:
+    """Every message of an MCAP recording in log-time order, decoded (ROS 2 CDR or JSON).
+
+    With `decode=False` only the raw payloads come back (`message` is None): for callers that decode
+    with `deploy.ros` themselves.
+    """
     factory = DecoderFactory()
     decoders: dict[int, Any] = {}
     try:
@@ -224,7 +231,9 @@ def read_recording(path: str | Path, topics: list[str] | None = None) -> Iterato
     try:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-            if channel.message_encoding == "json":
+            if not decode:
+                decoded = None
+            elif channel.message_encoding == "json":
                 decoded = json.loads(message.data)
             else:
                 if channel.id not in decoders:
@@ -251,93 +260,95 @@ def message_counts(path: str | Path) -> dict[str, int]:
 
 
 # ---- transitions ----------------------------------------------------------------------------------
-def _stamp(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def recording_to_transitions(path: str | Path, layout: ObservationLayout, namespace: str = "",
+                             range_min: float | None = None, range_max: float | None = None,
                              robot_radius: float = 0.11, human_radius: float = 0.2,
                              other_robot_radius: float = 0.11,
                              detection_timeout_s: float = 1.0) -> dict[str, np.ndarray]:
     """Turn a bridge recording into (obs, action (v, w), next_obs) transitions for offline analysis.
 
-    Semantics (the same as the deployed agent's observation packer, `deploy/packer.py`):
-    - One observation per LaserScan on `[ns/]scan` (the control instants the robot's sensors set),
-      packed with `layout.pack`: NaN/inf ranges read range_max, all ranges clipped to
-      [range_min, range_max] of the scan message.
-    - Goal distance/angle: the latest goal marker (`[ns/]marker/goal`, PointStamped, robot frame) at or
-      before the scan, stored in the odom frame with the odometry pose of that moment and re-projected
-      with the latest odometry (`[ns/]odom`) - so it stays current between marker dropouts. Scans before
-      the first marker and odometry are skipped.
-    - Semantic inputs (if the layout has them): the nearest detection in `[ns/]detections/humans` and
-      `.../robots` (PoseArray, robot frame) no older than `detection_timeout_s`, as (distance minus
-      both radii, angle); nothing seen reads NO_DETECTION_DISTANCE, 0.
+    The observations are made by the deployed agent's `deploy.packer.ObservationPacker`, fed with the
+    recorded messages in log-time order, decoded by `deploy.ros` as the agent decodes them:
+    - one observation per LaserScan on `[ns/]scan` (the control instants the robot's sensors set),
+      `packer.observation(scan log time)`: laser mapping, the goal from the last marker
+      (`[ns/]marker/goal`) carried forward by odometry (`[ns/]odom`), the nearest detections of
+      `[ns/]detections/{humans,robots}`. Scans before the packer is ready (no odometry or goal marker
+      yet) give no observation;
     - action (v, w): the first velocity command on `[ns/]cmd_vel` (Twist or TwistStamped) logged at or
       after the scan and before the next scan - the agent's answer to that observation. Scans with no
-      command in their interval give no transition (`skipped_no_command` counts them).
+      command in their interval give no transition (`skipped_no_command` counts them);
     - next_obs: the observation of the next scan.
 
+    `range_min`/`range_max` are the packer's clipping limits (the agent uses `arena.range_min/max`);
+    None takes them from the first scan message. Messages the packer or the decoder refuses (wrong
+    beam count or frame, bad CDR) are dropped and counted in `rejected`.
+
     Returns a dict of arrays: obs (K, D) float32, action (K, 2) float32 [v, w], next_obs (K, D) float32,
-    time_ns (K,) int64 (the scan's time), next_time_ns (K,) int64, and skipped_no_command (an int array
-    of one element).
+    time_ns (K,) int64 (the scan's time), next_time_ns (K,) int64, and skipped_no_command, rejected
+    (int arrays of one element).
     """
     ns = namespace.strip("/")
     prefix = f"/{ns}/" if ns else "/"
     t_scan, t_odom, t_goal = prefix + "scan", prefix + "odom", prefix + "marker/goal"
     t_cmd, t_hum, t_rob = prefix + "cmd_vel", prefix + "detections/humans", prefix + "detections/robots"
-    radius = {"human": human_radius, "robot": other_robot_radius}
-    timeout_ns = int(detection_timeout_s * 1e9)
+    inputs = {
+        t_odom: (ros.decode_odometry, lambda p, m: p.on_odom(m)),
+        t_goal: (ros.decode_point, lambda p, m: p.on_goal(m)),
+        t_hum: (ros.decode_pose_array, lambda p, m: p.on_detections("human", m)),
+        t_rob: (ros.decode_pose_array, lambda p, m: p.on_detections("robot", m)),
+    }
+    cmd_kinds = {ros.TWIST: "Twist", ros.TWIST_STAMPED: "TwistStamped"}
 
-    odom: tuple[float, float, float] | None = None
-    goal_odom: tuple[float, float] | None = None
-    detections: dict[str, tuple[int, np.ndarray]] = {}
+    packer: ObservationPacker | None = None
+    pending: list[tuple[str, int, object]] = []  # inputs before the first scan (which fixes the range limits)
     frames: list[tuple[int, np.ndarray]] = []  # (scan time, obs)
     commands: list[tuple[int, float, float]] = []
+    rejected = 0
 
-    for m in read_recording(path, topics=[t_scan, t_odom, t_goal, t_cmd, t_hum, t_rob]):
-        msg = m.message
-        if m.topic == t_odom:
-            p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            odom = (float(p.x), float(p.y), _yaw(q))
-        elif m.topic == t_goal:
-            if odom is not None:
-                x, y, th = odom
-                c, s = math.cos(th), math.sin(th)
-                gx, gy = float(msg.point.x), float(msg.point.y)
-                goal_odom = (x + c * gx - s * gy, y + s * gx + c * gy)
-        elif m.topic in (t_hum, t_rob):
-            xy = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=np.float64).reshape(-1, 2)
-            detections["human" if m.topic == t_hum else "robot"] = (m.log_time_ns, xy)
-        elif m.topic == t_cmd:
-            twist = msg.twist if hasattr(msg, "twist") else msg
-            commands.append((m.log_time_ns, float(twist.linear.x), float(twist.angular.z)))
-        elif m.topic == t_scan:
-            if odom is None or goal_odom is None:
-                continue
-            ranges = np.asarray(msg.ranges, dtype=np.float32)
-            if ranges.shape[0] != layout.num_beams:
-                raise RecordingError(f"{t_scan} has {ranges.shape[0]} beams, the layout needs {layout.num_beams}")
-            ranges = np.nan_to_num(ranges, nan=msg.range_max, posinf=msg.range_max, neginf=msg.range_max)
-            ranges = np.clip(ranges, msg.range_min, msg.range_max)
-            x, y, th = odom
-            dx, dy = goal_odom[0] - x, goal_odom[1] - y
-            goal_distance = math.hypot(dx, dy)
-            goal_angle = float(wrap_angle(math.atan2(dy, dx) - th))
-            semantic = {}
-            for cls in ("human", "robot"):
-                stamp, xy = detections.get(cls, (None, None))
-                if stamp is None or len(xy) == 0 or m.log_time_ns - stamp > timeout_ns:
-                    semantic[cls] = None
-                    continue
-                d = np.hypot(xy[:, 0], xy[:, 1])
-                i = int(np.argmin(d))
-                semantic[cls] = (float(d[i]) - robot_radius - radius[cls], float(math.atan2(xy[i, 1], xy[i, 0])))
-            obs = layout.pack(ranges, goal_distance, goal_angle, semantic["human"], semantic["robot"])
-            frames.append((m.log_time_ns, obs))
+    def drop(topic: str, time_ns: int, error: Exception) -> None:
+        nonlocal rejected
+        rejected += 1
+        if rejected <= 10:
+            log.warning("recording_to_transitions: dropped a message on %s at %d ns: %s", topic, time_ns, error)
+
+    def make_packer(lo: float, hi: float) -> ObservationPacker:
+        return ObservationPacker(layout, lo, hi, robot_radius, human_radius, other_robot_radius,
+                                 detection_timeout_s)
+
+    if range_min is not None and range_max is not None:
+        packer = make_packer(range_min, range_max)
+
+    for m in read_recording(path, topics=[t_scan, t_odom, t_goal, t_cmd, t_hum, t_rob], decode=False):
+        try:
+            if m.topic == t_cmd:
+                kind = cmd_kinds.get(m.msgtype)
+                if kind is None:
+                    raise ros.RosDecodeError(f"{t_cmd} carries {m.msgtype}, not a Twist or TwistStamped")
+                cmd = ros.decode_cmd_vel(m.data, kind)
+                commands.append((m.log_time_ns, cmd.v, cmd.w))
+            elif m.topic == t_scan:
+                scan = ros.decode_scan(m.data)
+                if packer is None:
+                    packer = make_packer(scan.range_min if range_min is None else range_min,
+                                         scan.range_max if range_max is None else range_max)
+                    for topic, time_ns, msg in pending:
+                        try:
+                            _feed(packer, inputs[topic][1], msg)
+                        except PackerError as e:
+                            drop(topic, time_ns, e)
+                    pending.clear()
+                packer.on_scan(scan)
+                if packer.ready:
+                    frames.append((m.log_time_ns, packer.observation(m.log_time_ns)))
+            else:
+                decode, apply = inputs[m.topic]
+                msg = decode(m.data)
+                if packer is None:
+                    pending.append((m.topic, m.log_time_ns, msg))
+                else:
+                    _feed(packer, apply, msg)
+        except (ros.RosDecodeError, PackerError) as e:
+            drop(m.topic, m.log_time_ns, e)
 
     cmd_times = np.array([c[0] for c in commands], dtype=np.int64)
     out_obs, out_next, out_act, out_t, out_nt = [], [], [], [], []
@@ -361,4 +372,110 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
         "time_ns": np.asarray(out_t, dtype=np.int64),
         "next_time_ns": np.asarray(out_nt, dtype=np.int64),
         "skipped_no_command": np.array([skipped], dtype=np.int64),
+        "rejected": np.array([rejected], dtype=np.int64),
     }
+
+
+def _feed(packer: ObservationPacker, apply, msg) -> None:
+    """One input into the packer; a goal marker before any odometry is not an error here (the agent
+    would not have seen it either), it is simply not anchored."""
+    try:
+        apply(packer, msg)
+    except PackerError:
+        if isinstance(msg, ros.Point) and packer.odom is None:
+            return
+        raise
+
+
+# ---- splitting ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Span:
+    """A part of a recording: the messages with `start_ns < log time <= end_ns` go to `path`."""
+
+    path: Path
+    start_ns: int
+    end_ns: int
+    metadata: dict[str, str] | None = None
+
+
+def split_recording(source: str | Path, spans: list[Span], compression: str = "zstd") -> list[dict[str, int]]:
+    """Copy parts of a recording into files of their own (one per evaluation run, say).
+
+    Schemas, channels and payloads are copied as they are (the ROS 2 profile, `ros2msg`/`cdr` and
+    `jsonschema`/`json` stay what they were); each file gets the source's `arenaz` metadata plus the
+    span's. Spans are in time order and do not overlap. Returns the messages per topic of each file.
+    """
+    spans = sorted(spans, key=lambda s: s.start_ns)
+    for a, b in zip(spans, spans[1:], strict=False):
+        if b.start_ns < a.end_ns:
+            raise RecordingError(f"spans overlap: {a.path} ends at {a.end_ns} ns, {b.path} starts at {b.start_ns} ns")
+    kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    counts: list[dict[str, int]] = [{} for _ in spans]
+    try:
+        f = open(source, "rb")  # noqa: SIM115 - closed in finally
+    except OSError as e:
+        raise RecordingError(f"cannot open recording {source}: {e}") from None
+    try:
+        reader = make_reader(f)
+        meta = {}
+        for record in reader.iter_metadata():
+            if record.name == "arenaz":
+                meta = dict(record.metadata)
+        kind = kinds.get(compression, CompressionType.ZSTD)
+        written: set[int] = set()
+        k = 0
+        out = None
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            while k < len(spans) and message.log_time > spans[k].end_ns:
+                if out is not None:
+                    out.close()
+                    out = None
+                k += 1
+            if k == len(spans):
+                break
+            if message.log_time <= spans[k].start_ns:
+                continue
+            if out is None:
+                out = _SpanWriter(spans[k], meta, kind)
+                written.add(k)
+            out.add(schema, channel, message)
+            counts[k][channel.topic] = counts[k].get(channel.topic, 0) + 1
+        if out is not None:
+            out.close()
+        for i in set(range(len(spans))) - written:  # a span without messages still gets its (empty) file
+            _SpanWriter(spans[i], meta, kind).close()
+    finally:
+        f.close()
+    return counts
+
+
+class _SpanWriter:
+    """One output file of `split_recording`: registers the source's schemas and channels on first use."""
+
+    def __init__(self, span: Span, meta: dict[str, str], compression):
+        span.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(span.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, compression=compression)
+        self._writer.start(profile="ros2", library="arenaz")
+        self._writer.add_metadata("arenaz", {**meta, **(span.metadata or {}), "span_start_ns": str(span.start_ns),
+                                             "span_end_ns": str(span.end_ns)})
+        self._schemas: dict[int, int] = {}
+        self._channels: dict[int, int] = {}
+
+    def add(self, schema, channel, message) -> None:
+        if channel.id not in self._channels:
+            schema_id = 0
+            if schema is not None:
+                if schema.id not in self._schemas:
+                    self._schemas[schema.id] = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+                schema_id = self._schemas[schema.id]
+            self._channels[channel.id] = self._writer.register_channel(channel.topic, channel.message_encoding,
+                                                                      schema_id, dict(channel.metadata))
+        self._writer.add_message(self._channels[channel.id], message.log_time, message.data, message.publish_time,
+                                 message.sequence)
+
+    def close(self) -> None:
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
