@@ -54,6 +54,7 @@ from learner.checkpoint import (
     load_checkpoint,
 )
 from learner.dqn import DQNLearner, default_torch_threads
+from learner.greedy_eval import GreedyMonitor
 from learner.progress import Progress
 from learner.sampler import BatchPrefetcher
 from learner.supervisor import Supervisor
@@ -221,6 +222,7 @@ class Training:
         self.replay_stats_sub = session.declare_subscriber(self.keys.replay_stats, zenoh.handlers.RingChannel(16))
         self.rejected = 0
         self.supervisor: Supervisor | None = None
+        self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
         self.view = None  # common.view.ViewSession with --view: actor 0 logs into it, dashboards below
         self.dashboard = None
 
@@ -361,6 +363,8 @@ class Training:
                                                 stage=self.stage)
             if record is not None and self.dashboard is not None:
                 self._log_dashboard(record)
+            if self.greedy.periodic_due():
+                self._greedy_evaluation("periodic")
             if self.checkpointer.due():
                 self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
             if self._should_stop():
@@ -371,7 +375,7 @@ class Training:
     def _should_stop(self) -> bool:
         lc = self.config.learner
         p = self.progress
-        if p.window_full() and p.success_rate >= lc.success_bound:
+        if p.window_full() and p.success_rate >= lc.success_bound and self._greedy_gate_passed():
             if self.stage_index + 1 < len(self.setup.stages):
                 self.next_stage()
                 return False
@@ -385,6 +389,21 @@ class Training:
             self.stop_reason = f"--max-minutes {lc.max_minutes} reached"
             return True
         return False
+
+    def _greedy_evaluation(self, reason: str):
+        return self.greedy.evaluate(
+            self.dqn.net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
+            env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason,
+        )
+
+    def _greedy_gate_passed(self) -> bool:
+        """The training bound is met: does the greedy policy also reach `learner.greedy_bound`?"""
+        bound = self.config.learner.greedy_bound
+        if bound <= 0:
+            return True
+        if not self.greedy.gate_due():
+            return False
+        return self._greedy_evaluation("gate").success_rate >= bound
 
     def _drain_reports(self) -> None:
         for sub, kind, handle in (

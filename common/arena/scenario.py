@@ -220,7 +220,7 @@ def generate_scenario(
                 vertices = random_polygon(rng, (x, y), arena.obstacle_size_min, arena.obstacle_size_max)
                 obstacle = Obstacle(kind="polygon", vertices=vertices)
             cx, cy, r = obstacle.bounding_circle()
-            if free(cx, cy, r, keep_clear) and _inside(cx, cy, half, 0.0):
+            if free(cx, cy, r, keep_clear) and _inside(cx, cy, half, r):  # the whole shape inside the walls
                 obstacles.append(obstacle)
                 break
 
