@@ -160,8 +160,8 @@ class LearnerConfig:
     # the run also needs greedy (epsilon 0) success >= greedy_bound over greedy_episodes seeded
     # episodes, checked in-process whenever the training bound is met (greedy_bound 0 = paper's rule).
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
-    greedy_bound: float = 0.95
-    greedy_episodes: int = 100
+    greedy_bound: float = 0.96  # a little above the 0.95 bar: the gate's estimate is noisy (200 episodes)
+    greedy_episodes: int = 200
     greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
     greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
     greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
