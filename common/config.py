@@ -158,11 +158,14 @@ class LearnerConfig:
     # "mean success bound" (1.0). Training episodes explore (epsilon 0.05), and with moving obstacles
     # 1.0 is out of reach of a good policy, so the bound here is 0.95 and a greedy gate is added:
     # the run also needs greedy (epsilon 0) success >= greedy_bound over greedy_episodes seeded
-    # episodes, checked in-process whenever the training bound is met (greedy_bound 0 = paper's rule).
+    # episodes, checked in-process whenever the training bound is met, in greedy_passes consecutive
+    # checks: a greedy DQN policy swings by several points between weight versions, and one lucky
+    # check would ship a weaker model (greedy_bound 0 = the paper's rule alone).
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
     greedy_bound: float = 0.96  # a little above the 0.95 bar: the gate's estimate is noisy (200 episodes)
     greedy_episodes: int = 200
     greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
+    greedy_passes: int = 2  # consecutive gate checks (each on newer weights) that must all pass
     greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
     greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
     success_window: int = 100
@@ -174,6 +177,7 @@ class LearnerConfig:
     actors_per_core: int = 1
     num_actors: int = 0  # 0 = actors_per_core x CPU cores
     run_dir: str = ""  # empty = runs/<stage>-<timestamp>
+    init_model: str = ""  # a model file to start the network from (same layout); empty = random init
     actor_niceness: int = 10  # actor processes run at this nice level above the learner's, so updates get the CPU first
     curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
 

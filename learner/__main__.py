@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="do not start replay and actors; attach to ones started elsewhere")
     run.add_argument("--resume", default=None, metavar="RUN_DIR",
                      help="continue the run in RUN_DIR from its newest checkpoint")
+    run.add_argument("--init-model", default=None, metavar="MODEL",
+                     help="start the network (and its target) from a trained model of the same observation "
+                          "layout, e.g. a dynamic run from models/static.pt (learner.init_model)")
     run.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     add_common_arguments(parser)
     add_view_arguments(parser)

@@ -41,7 +41,7 @@ from common.arena.observation import layout_for
 from common.cli import config_from_args
 from common.config import STAGES, Config, ConfigError
 from common.keys import Keys, new_run_id
-from common.network import build_q_network, save_model
+from common.network import build_q_network, load_model, save_model
 from common.policy import linear_epsilon
 from common.transport import close_session, free_loopback_endpoint, install_signal_handlers, open_session
 from learner.broadcast import WeightsBroadcaster
@@ -107,6 +107,8 @@ def resolve(args: argparse.Namespace) -> RunSetup:
         learner.max_minutes = args.max_minutes
     if args.device:
         learner.device = args.device
+    if getattr(args, "init_model", None):
+        learner.init_model = args.init_model
     if args.actors_per_core is not None:
         learner.actors_per_core = args.actors_per_core
     if args.num_actors is not None:
@@ -212,6 +214,8 @@ class Training:
         self.solved = False
         if setup.resume_from is not None:
             self._restore(setup.resume_from)
+        elif lc.init_model:
+            self._init_from_model(lc.init_model)
         self.broadcaster = WeightsBroadcaster(session, self.keys, self.run_id, self.layout.name, config.network.hidden)
         self.prefetcher = BatchPrefetcher(
             session, self.keys, self.run_id, lc.batch_size, lc.batches_per_request, lc.prefetch_batches,
@@ -223,6 +227,7 @@ class Training:
         self.rejected = 0
         self.supervisor: Supervisor | None = None
         self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
+        self.greedy_passes = 0  # consecutive greedy gate checks passed
         self.view = None  # common.view.ViewSession with --view: actor 0 logs into it, dashboards below
         self.dashboard = None
 
@@ -295,6 +300,7 @@ class Training:
         self.supervisor.stop_children("actor")
         self.progress.forget_actors()
         self.progress.reset_window()
+        self.greedy_passes = 0
         self._add_actors()
         self.supervisor.start()
 
@@ -322,6 +328,19 @@ class Training:
             "stages": list(self.setup.stages),
             "layout": self.layout.name,
         }
+
+    def _init_from_model(self, path: str) -> None:
+        """Start from a trained model's weights (fine-tuning); optimizer and counters start fresh."""
+        try:
+            net, meta = load_model(path, expected_layout=self.layout)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"--init-model {path}: {e}") from None
+        if list(net.hidden) != list(self.config.network.hidden):
+            raise ConfigError(f"--init-model {path} has hidden widths {list(net.hidden)}, this run's network is "
+                              f"{self.config.network.hidden}; pass --set network.hidden={list(net.hidden)}")
+        self.dqn.net.load_state_dict(net.state_dict())
+        self.dqn.sync_target()
+        print(f"network initialised from {path} (trained on {meta.get('stage')})", flush=True)
 
     def _restore(self, path: Path) -> None:
         state = load_checkpoint(path, map_location=self.dqn.device)
@@ -403,7 +422,11 @@ class Training:
             return True
         if not self.greedy.gate_due():
             return False
-        return self._greedy_evaluation("gate").success_rate >= bound
+        if self._greedy_evaluation("gate").success_rate >= bound:
+            self.greedy_passes += 1
+        else:
+            self.greedy_passes = 0
+        return self.greedy_passes >= self.config.learner.greedy_passes
 
     def _drain_reports(self) -> None:
         for sub, kind, handle in (

@@ -1,0 +1,73 @@
+"""Greedy evaluation, model export and training-curve plots."""
+
+import json
+
+import pytest
+import torch
+
+from common.arena.observation import layout_for
+from common.config import Config
+from common.network import build_q_network, load_model, save_model
+from common.policy import Policy
+from learner.export import export_model
+from learner.greedy_eval import evaluate_greedy, wilson_interval
+from learner.plot import plot_runs
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(95, 100)
+    assert low == pytest.approx(0.8882, abs=1e-3)
+    assert high == pytest.approx(0.9785, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0
+    assert wilson_interval(10, 10)[1] == 1.0
+
+
+def test_greedy_evaluation_counts_every_episode_once_and_is_reproducible():
+    config = Config()
+    torch.manual_seed(0)
+    policy = Policy(layout_for("static"), config.network)
+    first = evaluate_greedy(policy, config, episodes=6, seed=3, num_envs=3)
+    second = evaluate_greedy(policy, config, episodes=6, seed=3, num_envs=3)
+    assert first.episodes == 6
+    assert first.success_rate + first.collision_rate + first.timeout_rate == pytest.approx(1.0)
+    assert (first.successes, first.mean_return, first.mean_length) == (
+        second.successes, second.mean_return, second.mean_length)
+
+
+def test_greedy_evaluation_refuses_a_layout_mismatch():
+    config = Config()
+    config.arena.stage = "semantic"
+    policy = Policy(layout_for("static"), config.network)
+    with pytest.raises(ValueError, match="layout"):
+        evaluate_greedy(policy, config, episodes=1)
+
+
+def test_export_writes_a_weights_only_model_and_its_metadata(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    layout = layout_for("dynamic")
+    net = build_q_network(layout, Config().network)
+    save_model(run / "model.pt", net, {"layout": layout, "stage": "dynamic", "env_steps": 1234, "updates": 56,
+                                       "config": Config().to_dict()})
+    (run / "greedy.jsonl").write_text(json.dumps({"success_rate": 0.9, "time_s": 1.0, "env_steps": 1}) + "\n")
+    model_path, info_path = export_model(run, "dynamic", tmp_path / "models", command="python -m learner")
+    loaded, meta = load_model(model_path, expected_layout=layout)
+    assert meta["stage"] == "dynamic"
+    info = json.loads(info_path.read_text())
+    assert info["stage"] == "dynamic"
+    assert info["layout"]["name"] == layout.name
+    assert info["training"]["env_steps"] == 1234
+    assert info["training"]["last_greedy_check"]["success_rate"] == 0.9
+    assert info["network"]["hidden"] == list(loaded.hidden)
+
+
+def test_plot_writes_a_png(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"time_s": 60.0 * i, "env_steps": 10_000 * i, "episodes": 100 + i, "success_rate": i / 10}
+            for i in range(10)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (run / "greedy.jsonl").write_text(json.dumps({"time_s": 300.0, "env_steps": 50_000, "success_rate": 0.5}) + "\n")
+    out = tmp_path / "curves.png"
+    plot_runs([run], out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
