@@ -151,6 +151,7 @@ class LearnerConfig:
     double_dqn: bool = True
     loss: str = "mse"  # mse (paper) or huber
     grad_clip: float = 10.0  # max gradient norm; 0 disables
+    average_tau: float = 0.0  # Polyak average of the online weights, evaluated and shipped; 0 = off
     weights_every: int = 50  # broadcast weights after every K updates
     prefetch_batches: int = 16  # batches kept ready ahead of the learner
     batches_per_request: int = 4  # batches fetched per replay query

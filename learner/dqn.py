@@ -15,6 +15,7 @@ importance-sampling weights (all ones for uniform sampling).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,6 +109,7 @@ class DQNLearner:
         loss: str = "mse",
         grad_clip: float = 10.0,
         target_sync_steps: int = 2000,
+        average_tau: float = 0.0,
         device: str | torch.device = "cpu",
     ) -> None:
         if loss not in LOSSES:
@@ -129,6 +131,16 @@ class DQNLearner:
         self.target_sync_steps = target_sync_steps
         self.updates = 0  # optimizer steps so far
         self.target_syncs = 0
+        # Polyak average of the online weights (average += tau * (online - average) per update): the
+        # greedy policy of the averaged net swings far less between updates than the online one's.
+        if not 0.0 <= average_tau <= 1.0:
+            raise ValueError(f"average_tau must be in [0, 1], got {average_tau}")
+        self.average_tau = average_tau
+        self.average_net = None
+        if average_tau > 0:
+            self.average_net = copy.deepcopy(self.net).eval()
+            for p in self.average_net.parameters():
+                p.requires_grad_(False)
 
     def update(self, batch: TensorBatch) -> dict[str, float]:
         """One gradient step on `batch`; returns namespaced metrics (floats)."""
@@ -151,6 +163,10 @@ class DQNLearner:
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.grad_clip) if self.grad_clip > 0 else None
         )
         self.optimizer.step()
+        if self.average_net is not None:
+            with torch.no_grad():
+                for avg, p in zip(self.average_net.parameters(), self.net.parameters(), strict=True):
+                    avg.lerp_(p, self.average_tau)
         self.updates += 1
         # CRUCIAL: hard target sync counted in learner updates (the paper's 2000)
         if self.updates % self.target_sync_steps == 0:
@@ -164,6 +180,11 @@ class DQNLearner:
             metrics["losses/grad_norm"] = float(grad_norm)
         return metrics
 
+    @property
+    def policy_net(self) -> nn.Module:
+        """The network to evaluate and ship: the averaged one when averaging is on, else the online one."""
+        return self.average_net if self.average_net is not None else self.net
+
     def sync_target(self) -> None:
         self.target_net.load_state_dict(self.net.state_dict())
         self.target_syncs += 1
@@ -176,6 +197,7 @@ class DQNLearner:
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
             "target_syncs": self.target_syncs,
+            **({"average_net": self.average_net.state_dict()} if self.average_net is not None else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -184,6 +206,8 @@ class DQNLearner:
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self.target_syncs = int(state["target_syncs"])
+        if self.average_net is not None:
+            self.average_net.load_state_dict(state.get("average_net", state["net"]))
 
 
 def default_torch_threads(device: str) -> None:

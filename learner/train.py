@@ -205,6 +205,7 @@ class Training:
             loss=lc.loss,
             grad_clip=lc.grad_clip,
             target_sync_steps=lc.target_sync_steps,
+            average_tau=lc.average_tau,
             device=lc.device,
         )
         self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window)
@@ -411,7 +412,7 @@ class Training:
 
     def _greedy_evaluation(self, reason: str):
         return self.greedy.evaluate(
-            self.dqn.net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
+            self.dqn.policy_net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
             env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason,
         )
 
@@ -480,7 +481,7 @@ class Training:
             self._log_dashboard(record)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
         model_path = self.setup.run_dir / MODEL_FILE
-        save_model(model_path, self.dqn.net.to("cpu"), {
+        save_model(model_path, self.dqn.policy_net.to("cpu"), {
             "layout": self.layout,
             "stage": CURRICULUM if len(self.setup.stages) > 1 else self.stage,
             "stages_done": self.setup.stages[: self.stage_index + (1 if self.solved else 0)],

@@ -138,3 +138,22 @@ def test_tensor_batch_from_numpy_arrays():
     batch = TensorBatch.from_arrays(WireBatch())
     assert batch.obs.shape == (4, 3) and batch.action.dtype == torch.int64
     assert batch.discount.dtype == torch.float32
+
+
+def test_averaged_network_is_the_polyak_average_of_the_online_weights():
+    torch.manual_seed(0)
+    learner = DQNLearner(nn.Linear(2, 2), nn.Linear(2, 2), lr=1e-2, average_tau=0.25)
+    batch = _batch(obs=[[1.0, 2.0]], action=[1], reward=[1.0], discount=[GAMMA], next_obs=[[0.5, 0.5]])
+    expected = [p.detach().clone() for p in learner.net.parameters()]
+    for _ in range(5):
+        learner.update(batch)
+        expected = [e + 0.25 * (p.detach() - e) for e, p in zip(expected, learner.net.parameters(), strict=True)]
+    for avg, e in zip(learner.policy_net.parameters(), expected, strict=True):
+        assert torch.allclose(avg, e, atol=1e-6)
+    assert learner.policy_net is learner.average_net
+    restored = DQNLearner(nn.Linear(2, 2), nn.Linear(2, 2), average_tau=0.25)
+    restored.load_state_dict(learner.state_dict())
+    for a, b in zip(restored.policy_net.parameters(), learner.policy_net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    plain = DQNLearner(nn.Linear(2, 2), nn.Linear(2, 2))
+    assert plain.policy_net is plain.net
