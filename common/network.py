@@ -54,6 +54,24 @@ class QNetwork(nn.Module):
         return self.layers(obs)
 
 
+def widen_inputs(net: QNetwork, obs_size: int) -> QNetwork:
+    """A copy of `net` taking `obs_size` >= net.obs_size inputs: the first net.obs_size inputs keep their
+    weights, the appended ones start at zero, so the copy computes exactly what `net` did.
+
+    Starts a semantic agent (the layout appends human/robot inputs) from a static or dynamic one.
+    """
+    if obs_size < net.obs_size:
+        raise ValueError(f"cannot narrow a network from {net.obs_size} to {obs_size} inputs")
+    wide = QNetwork(obs_size, net.num_actions, net.hidden, net.dropout)
+    state = net.state_dict()
+    first = "layers.0.weight"
+    weight = torch.zeros(state[first].shape[0], obs_size, dtype=state[first].dtype)
+    weight[:, : net.obs_size] = state[first]
+    state[first] = weight
+    wide.load_state_dict(state)
+    return wide
+
+
 def build_q_network(layout: ObservationLayout, network_cfg: NetworkConfig) -> QNetwork:
     """The network for an observation layout, with the configured widths and dropout."""
     return QNetwork(layout.size, NUM_ACTIONS, network_cfg.hidden, network_cfg.dropout)

@@ -37,11 +37,11 @@ import torch
 import zenoh
 
 from common import wire
-from common.arena.observation import layout_for
+from common.arena.observation import ObservationLayout, layout_for
 from common.cli import config_from_args
 from common.config import STAGES, Config, ConfigError
 from common.keys import Keys, new_run_id
-from common.network import build_q_network, load_model, save_model
+from common.network import build_q_network, load_model, save_model, widen_inputs
 from common.policy import linear_epsilon
 from common.transport import close_session, free_loopback_endpoint, install_signal_handlers, open_session
 from learner.broadcast import WeightsBroadcaster
@@ -333,9 +333,17 @@ class Training:
     def _init_from_model(self, path: str) -> None:
         """Start from a trained model's weights (fine-tuning); optimizer and counters start fresh."""
         try:
-            net, meta = load_model(path, expected_layout=self.layout)
+            net, meta = load_model(path)
         except (OSError, ValueError) as e:
             raise ConfigError(f"--init-model {path}: {e}") from None
+        model_layout = ObservationLayout.from_dict(meta["layout"])
+        if model_layout != self.layout:
+            # the semantic layout only appends inputs: a static/dynamic agent can start a semantic one
+            if model_layout.num_beams == self.layout.num_beams and not model_layout.semantic and self.layout.semantic:
+                net = widen_inputs(net, self.layout.size)
+            else:
+                raise ConfigError(f"--init-model {path} has layout {model_layout.name}, this run trains "
+                                  f"{self.layout.name}")
         if list(net.hidden) != list(self.config.network.hidden):
             raise ConfigError(f"--init-model {path} has hidden widths {list(net.hidden)}, this run's network is "
                               f"{self.config.network.hidden}; pass --set network.hidden={list(net.hidden)}")

@@ -127,3 +127,18 @@ def test_apex_and_linear_epsilon():
     assert linear_epsilon(50_000, 1.0, 0.05, 100_000) == pytest.approx(0.525)
     assert linear_epsilon(10**7, 1.0, 0.05, 100_000) == pytest.approx(0.05)
     assert linear_epsilon(5, 1.0, 0.05, 0) == 0.05
+
+
+def test_widened_network_computes_what_the_narrow_one_did_and_ignores_new_inputs_at_first():
+    import torch
+
+    from common.network import QNetwork, widen_inputs
+
+    torch.manual_seed(1)
+    narrow = QNetwork(362, hidden=[16, 16])
+    wide = widen_inputs(narrow, 366)
+    obs = torch.randn(5, 366)
+    assert wide.obs_size == 366
+    assert torch.allclose(wide(obs), narrow(obs[:, :362]))
+    with pytest.raises(ValueError):
+        widen_inputs(wide, 362)
