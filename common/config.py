@@ -289,7 +289,7 @@ class EvaluationConfig:
 class ViewConfig:
     """Rerun live view."""
 
-    max_rate_hz: float = 10.0  # arena frames per second of wall time (the rest are skipped); 0 = every call
+    max_rate_hz: float = 5.0  # arena frames per second of wall time (the rest are skipped); 0 = every call
     web_port: int = 9090  # HTTP port of the web viewer (--web), on 127.0.0.1
     dashboard_rate_hz: float = 2.0  # training dashboard points per second of wall time
 
