@@ -43,7 +43,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     endpoint = free_loopback_endpoint()
     run_dir = tmp_path / "run"
     keys = Keys("arenaz", RUN)
-    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=150000"]
+    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=400000"]
     learner = Proc.start("learner", module(
         "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir), "--run-id", RUN, "--listen", endpoint,
         "--max-env-steps", "2000000", "-v", *SMALL), tmp_path)
@@ -62,11 +62,14 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             sender = ChunkSender(session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16)
             submitted = [0]
 
-            def feed() -> None:  # as fast as the sender's backpressure allows
+            def feed() -> None:
+                # paced at <= 50 chunks/s (2,500 transitions/s), so that on any machine the whole test stays
+                # well inside replay.capacity and nothing is evicted (the check below needs every chunk)
                 rng = np.random.default_rng(0)
                 while not stop_sending.is_set():
                     if sender.submit(test_chunk_payload(rng, obs_size), 0, abort=stop_sending) is not None:
                         submitted[0] += 1
+                    stop_sending.wait(0.02)
 
             feeder = threading.Thread(target=feed, daemon=True)
             feeder.start()
