@@ -74,8 +74,13 @@ class ArenaConfig:
     dynamic_obstacle_speed: float = 0.08  # [m/s]
     dynamic_obstacle_turn_rate: float = 0.1  # probability per control step of a heading change of U(+-30 deg)
     # semantic stage: humans (0.1 m/s) and robots (0.1 m/s) are slower than the robot. A human's 0.7 m
-    # safety clearance is a 1.01 m centre-distance zone, so 3 humans leave room to pass between them.
-    num_humans: int = 3
+    # safety clearance is a 1.01 m centre-distance zone (3.2 m^2 of the 16 m^2 floor each), and the
+    # paper's -10 comes every step inside it. Measured here: with 3 humans (and with 2) the DQN,
+    # started from the dynamic agent, learned to end episodes by crashing (-100) rather than pay a
+    # stream of -10s (training success fell from 78 % to 25 %, collisions rose to 64 %); random
+    # driving spends 18 % of its steps inside the zones of 2 humans. One walking human (plus the two
+    # robots) leaves room to keep away from it, so the stage stays solvable without violations.
+    num_humans: int = 1
     human_radius: float = 0.2  # [m]
     human_speed: float = 0.1  # [m/s]
     human_stop_rate: float = 0.05  # probability per control step that a walking human stops

@@ -135,7 +135,7 @@ def test_sigkill_learner_then_resume(tmp_path):
     assert resumed and resumed[0]["updates"] >= before["counters"]["updates"]
     assert resumed[0]["time_s"] >= before["counters"]["elapsed_s"]
     assert resumed[-1]["env_steps"] >= before["counters"]["env_steps"]
-    assert resumed[0]["epsilon"] <= before["epsilon"]["value"] + 1e-6
+    assert resumed[0]["epsilon"] <= before["epsilon"]["value"] + 5e-5  # metrics.jsonl rounds epsilon to 4 places
     assert all(b["updates"] >= a["updates"] for a, b in zip(metrics, metrics[1:], strict=False))
     # replay contents still there: the reopened service reports at least what it held at the kill
     sizes_before = [r["replay"]["size"] for r in metrics_before if r["replay"]]
