@@ -141,8 +141,10 @@ class GreedyMonitor:
         lc = self.config.learner
         result = evaluate_greedy(self.policy, config, lc.greedy_episodes, lc.greedy_seed)
         self.last = result
-        record = {"time_s": round(time_s, 3), "env_steps": env_steps, "updates": updates,
-                  "weights_version": version, "reason": reason, **asdict(result)}
+        evaluation = asdict(result)
+        evaluation["evaluation_env_steps"] = evaluation.pop("env_steps")
+        record = {**evaluation, "time_s": round(time_s, 3), "env_steps": env_steps, "updates": updates,
+                  "weights_version": version, "reason": reason}
         with open(self.path, "a") as f:
             f.write(json.dumps(record) + "\n")
         print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "

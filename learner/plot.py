@@ -45,7 +45,7 @@ def plot_runs(run_dirs: list[Path], out: Path, labels: list[str] | None = None) 
             ax_steps.plot(steps, success, color=colour)
         if greedy:
             ax_time.plot([g["time_s"] / 60 for g in greedy], [g["success_rate"] for g in greedy], "o",
-                         color=colour, markersize=4, label=f"{label} (greedy, 100 episodes)")
+                         color=colour, markersize=4, label=f"{label} (greedy evaluations)")
             ax_steps.plot([g["env_steps"] / 1e6 for g in greedy], [g["success_rate"] for g in greedy], "o",
                           color=colour, markersize=4)
     ax_time.set_xlabel("wall time [min]")
