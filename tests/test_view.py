@@ -122,6 +122,8 @@ def test_learner_view_saves_actor_arena_and_dashboards_in_one_recording(tmp_path
     run = subprocess.run(
         [sys.executable, "-m", "learner", "--stage", "semantic", "--num-actors", "1", "--max-env-steps", "3000",
          "--set", "replay.capacity=20000", "--set", "actor.num_envs=4", "--set", "network.hidden=[32,32]",
+         # every step logged, so the short run surely holds frames with a trail on any machine's speed
+         "--set", "view.max_rate_hz=0",
          "--run-dir", str(tmp_path / "run"), "--view", "--save", str(rrd)],
         capture_output=True, text=True, timeout=110, check=False)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -38,7 +38,8 @@ def test_generated_stage_keeps_robot_and_goal_free_and_everything_inside(stage):
             if obstacle.kind == "polygon":
                 assert 3 <= len(obstacle.vertices) <= 6
         kinds = [m.kind for m in scenario.movers]
-        expected = {"static": [], "dynamic": ["obstacle"] * 4, "semantic": ["human"] * 3 + ["robot"] * 2}[stage]
+        expected = {"static": [], "dynamic": ["obstacle"] * arena.num_dynamic_obstacles,
+                    "semantic": ["human"] * arena.num_humans + ["robot"] * arena.num_robots}[stage]
         assert kinds == expected
         for mover in scenario.movers:
             x, y = mover.position

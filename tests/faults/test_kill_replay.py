@@ -95,7 +95,8 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             sender.close(0.0)
             replay_stats.close()
             actor_stats.close()
-        assert actor.stop() == 0, actor.tail()
+        actor.popen.wait(60)  # it stops by itself after --max-env-steps (a SIGTERM could race its exit)
+        assert actor.popen.returncode == 0, actor.tail()
         assert learner.stop() == 0, learner.tail()
         assert replay.stop() == 0, replay.tail()
     finally:
