@@ -36,6 +36,9 @@ class RewardConfig:
     robot_violation: float = -10.0  # clearance to another robot below robot_safety_distance
     human_safety_distance: float = 0.7  # [m] clearance = centre distance minus both radii
     robot_safety_distance: float = 0.2  # [m]
+    # "step": the violation penalties come on every step inside a zone (the paper's table read per step);
+    # "enter": once, on the step the clearance first falls below the distance (events still fire per step).
+    violation_penalty: str = "step"
 
 
 @dataclass

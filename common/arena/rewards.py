@@ -20,8 +20,10 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
 - A goal or collision step gets that terminal reward instead of the shaping term. If the robot reaches
   the goal and collides in the same step, the collision wins (the move was undone; the goal was not
   reached).
-- The two violation penalties add on top, on every step where they hold, terminal steps included.
-  Clearance = centre distance minus both radii.
+- The two violation penalties add on top, on every step where they hold, terminal steps included
+  (`rewards.violation_penalty = "step"`, the default); with "enter" only on the step that enters the
+  zone (the clearance was at or above the distance before the step). Clearance = centre distance minus
+  both radii. The events fire on every step inside a zone either way.
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
 """
 
@@ -46,6 +48,8 @@ def compute_rewards(
     angle: np.ndarray,
     human_clearance: np.ndarray,
     robot_clearance: np.ndarray,
+    previous_human_clearance: np.ndarray | None = None,
+    previous_robot_clearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Rewards (N,) float32 and the events (dict of EVENT_NAMES -> (N,) bool) for a batch of steps.
 
@@ -61,7 +65,13 @@ def compute_rewards(
     reward = np.where(collision, rewards.collision, reward)
     human_violation = np.asarray(human_clearance) < rewards.human_safety_distance
     robot_violation = np.asarray(robot_clearance) < rewards.robot_safety_distance
-    reward = reward + rewards.human_violation * human_violation + rewards.robot_violation * robot_violation
+    human_penalized, robot_penalized = human_violation, robot_violation
+    if rewards.violation_penalty == "enter":  # only the step that enters a zone pays
+        if previous_human_clearance is not None:
+            human_penalized = human_violation & (np.asarray(previous_human_clearance) >= rewards.human_safety_distance)
+        if previous_robot_clearance is not None:
+            robot_penalized = robot_violation & (np.asarray(previous_robot_clearance) >= rewards.robot_safety_distance)
+    reward = reward + rewards.human_violation * human_penalized + rewards.robot_violation * robot_penalized
     events = {
         "goal": goal,
         "collision": collision,

@@ -39,6 +39,9 @@ def check_arena_config(config: Config) -> None:
     if arena.noise not in NOISE_LEVELS:
         raise ValueError(f"unknown noise level {arena.noise!r}; allowed: {', '.join(NOISE_LEVELS)}")
     noise_parameters(arena.noise)
+    if config.rewards.violation_penalty not in ("step", "enter"):
+        raise ValueError(f"unknown rewards.violation_penalty {config.rewards.violation_penalty!r}; "
+                         "allowed: step, enter")
     if not arena.dt > 0 or not arena.timeout_s > 0:
         raise ValueError(f"arena.dt and arena.timeout_s must be > 0, got {arena.dt} and {arena.timeout_s}")
 
@@ -108,6 +111,7 @@ class VectorArena:
             self._start_episode(i, None)
         self._needs_reset = False
         obs, human, robot = self._observe(None)
+        self._previous_human, self._previous_robot = human, robot
         return obs, {"human_clearance": human, "robot_clearance": robot}
 
     def load_scenario(self, i: int, scenario: Scenario) -> np.ndarray:
@@ -116,7 +120,9 @@ class VectorArena:
         if self._needs_reset:
             raise RuntimeError("call reset() before load_scenario()")
         self._start_episode(i, None, scenario)
-        return self._observe(np.array([i]))[0][0]
+        obs, human, robot = self._observe(np.array([i]))
+        self._previous_human[i], self._previous_robot[i] = human[0], robot[0]
+        return obs[0]
 
     def _ensure_capacity(self, n_segments: int, n_circles: int) -> None:
         """Grow the padded laser buffers (only hand-made scenarios can need it); re-binds the movers."""
@@ -189,9 +195,10 @@ class VectorArena:
         timed_out = self._steps >= self.max_steps
         rewards, events = compute_rewards(
             self.config.rewards, reached, collided, timed_out, self._previous_distance, distance, angle,
-            human, robot,
+            human, robot, self._previous_human, self._previous_robot,
         )
         self._previous_distance = distance
+        self._previous_human, self._previous_robot = human, robot
         self._returns += rewards
         terminated = events["goal"] | events["collision"]
         truncated = events["timeout"]
@@ -205,7 +212,11 @@ class VectorArena:
             for i in ended.tolist():
                 keep_pose = self.worlds[i].robot_pose if events["goal"][i] else None
                 self._start_episode(i, keep_pose)
-            obs[ended] = self._observe(ended)[0]
+            obs[ended], human_start, robot_start = self._observe(ended)
+            self._previous_human = self._previous_human.copy()
+            self._previous_robot = self._previous_robot.copy()
+            self._previous_human[ended] = human_start
+            self._previous_robot[ended] = robot_start
             # The clearances describe the step that was taken, so they stay those of the final state.
         infos = {
             "events": events,

@@ -146,3 +146,22 @@ def test_collision_wins_over_goal_and_violations_add_on_terminal_steps():
     assert events["goal"].tolist() == [False, True]
     assert events["timeout"].tolist() == [False, False]
     assert rewards.dtype == np.float32
+
+
+def test_enter_mode_charges_a_violation_only_on_the_step_that_enters_the_zone():
+    import numpy as np
+
+    from common.arena.rewards import compute_rewards
+    from common.config import RewardConfig
+
+    cfg = RewardConfig(violation_penalty="enter")
+    false = np.zeros(3, dtype=bool)
+    previous_human = np.array([1.0, 0.5, 1.0])  # outside, already inside, outside
+    human = np.array([0.5, 0.5, 1.0])  # enters, stays inside, stays outside
+    robot = np.full(3, 10.0)
+    args = (false, false, false, np.full(3, 2.0), np.full(3, 2.0), np.zeros(3), human, robot)
+    rewards, events = compute_rewards(cfg, *args, previous_human, robot)
+    assert rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation, cfg.away, cfg.away])
+    assert events["human_violation"].tolist() == [True, True, False]  # events still fire every step inside
+    step_rewards, _ = compute_rewards(RewardConfig(), *args, previous_human, robot)
+    assert step_rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation] * 2 + [cfg.away])
