@@ -217,6 +217,9 @@ class BridgeConfig:
     """The hardware-less Turtlebot3 bridge."""
 
     robot_namespace: str = ""  # e.g. tb3_0: keys tb3_0/scan, tb3_0/cmd_vel, ...
+    # Where the bridge listens and the agent and planners connect when no --listen / --connect (and no
+    # zenoh.listen / zenoh.connect) is given, so they find each other out of the box; 7447 is zenoh's port.
+    endpoint: str = "tcp/127.0.0.1:7447"
     cmd_vel_type: str = "Twist"  # Twist or TwistStamped
     scan_rate_hz: float = 5.0
     odom_rate_hz: float = 20.0
@@ -457,6 +460,17 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
                 value = raw  # bare strings need no quotes on the command line
         data[section][name] = value
     return Config.from_dict(data)
+
+
+def with_robot_endpoint(config: Config, *, listen: bool) -> Config:
+    """The bridge (listen=True) or a process driving it (listen=False) on `bridge.endpoint`, unless
+    endpoints were configured: the default peer listens on a random loopback port and connects nowhere."""
+    z = config.zenoh
+    if listen and z.listen == ZenohConfig().listen:
+        z.listen = [config.bridge.endpoint]
+    if not listen and not z.connect:
+        z.connect = [config.bridge.endpoint]
+    return config
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:

@@ -33,7 +33,7 @@ import zenoh
 from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, layout_for
 from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
-from common.config import STAGES, Config
+from common.config import STAGES, Config, with_robot_endpoint
 from common.transport import install_signal_handlers, session_scope
 from deploy import ros
 from deploy.bridge.sim import CONTROL_ATTACHMENT
@@ -260,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     arena_changes = {"stage": args.stage} if args.stage else {}
     config = dataclasses.replace(config, bridge=dataclasses.replace(config.bridge, **bridge_changes),
                                  arena=dataclasses.replace(config.arena, **arena_changes))
+    config = with_robot_endpoint(config, listen=False)
     stop = threading.Event()
     install_signal_handlers(stop)
     with session_scope(config.zenoh) as session:

@@ -42,7 +42,7 @@ from common.arena.noise import apply_noise
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.arena.world import ArenaWorld
-from common.config import Config
+from common.config import Config, with_robot_endpoint
 from deploy import ros
 from deploy.dwa import DWAPlanner, beam_angles
 from deploy.metrics import Trajectory
@@ -442,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.robot_namespace is not None:
         config = dataclasses.replace(config, bridge=dataclasses.replace(config.bridge,
                                                                         robot_namespace=args.robot_namespace))
+    config = with_robot_endpoint(config, listen=False)
     stop = threading.Event()
     install_signal_handlers(stop)
     with session_scope(config.zenoh) as session:

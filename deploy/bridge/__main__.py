@@ -14,7 +14,7 @@ import numpy as np
 
 from common.arena.scenario import Scenario
 from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
-from common.config import NOISE_LEVELS, STAGES, Config
+from common.config import NOISE_LEVELS, STAGES, Config, with_robot_endpoint
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, add_view_arguments, view_from_args
 from deploy import ros
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
-    config = config_with_arguments(config_from_args(args), args)
+    config = with_robot_endpoint(config_with_arguments(config_from_args(args), args), listen=True)
     if config.bridge.time_factor < 0:
         print("error: --time-factor must be >= 0", file=sys.stderr)
         return EXIT_CONFIG_ERROR

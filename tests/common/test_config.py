@@ -80,3 +80,16 @@ def test_cli_error_has_no_traceback_in_a_real_process():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "unknown config section 'x'" in proc.stderr
+
+
+def test_bridge_and_its_drivers_meet_on_the_robot_endpoint_unless_endpoints_are_configured():
+    from common.config import Config, with_robot_endpoint
+
+    bridge = with_robot_endpoint(Config(), listen=True)
+    agent = with_robot_endpoint(Config(), listen=False)
+    assert bridge.zenoh.listen == [bridge.bridge.endpoint] == agent.zenoh.connect
+    configured = Config()
+    configured.zenoh.listen = ["tcp/127.0.0.1:9000"]
+    configured.zenoh.connect = ["tcp/127.0.0.1:9001"]
+    assert with_robot_endpoint(configured, listen=True).zenoh.listen == ["tcp/127.0.0.1:9000"]
+    assert with_robot_endpoint(configured, listen=False).zenoh.connect == ["tcp/127.0.0.1:9001"]
