@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from common.stats import wilson_interval
+
 OUTCOMES = ("goal", "timeout", "left_arena", "no_path", "failed")
 
 
@@ -114,19 +116,6 @@ def run_metrics(traj: Trajectory, human_safety_distance: float = 0.7, robot_safe
         steps=n,
         **values,
     )
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (95 % by default); (0, 1) when n == 0."""
-    if n <= 0:
-        return 0.0, 1.0
-    if not 0 <= successes <= n:
-        raise ValueError(f"successes must be in 0..{n}, got {successes}")
-    p = successes / n
-    z2 = z * z
-    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -25,6 +24,7 @@ import torch
 from common.arena.vector import VectorArena
 from common.config import STAGES, Config, ConfigError, apply_overrides
 from common.policy import Policy
+from common.stats import wilson_interval
 
 
 @dataclass
@@ -44,17 +44,6 @@ class GreedyResult:
     mean_length: float
     env_steps: int
     seconds: float
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: int = 12345,
