@@ -171,7 +171,12 @@ class LearnerConfig:
     # checks: a greedy DQN policy swings by several points between weight versions, and one lucky
     # check would ship a weaker model (greedy_bound 0 = the paper's rule alone).
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
-    greedy_bound: float = 0.96  # a little above the 0.95 bar: the gate's estimate is noisy (200 episodes)
+    # Greedy bounds per stage, a little above the bars (static 0.95, dynamic and semantic 0.90): the
+    # gate's estimate is noisy (200 episodes). Moving obstacles that ignore the robot cost a greedy
+    # policy a few points, so 0.96 on a moving stage would rarely stop; 0 = the paper's rule alone.
+    greedy_bound_static: float = 0.96
+    greedy_bound_dynamic: float = 0.92
+    greedy_bound_semantic: float = 0.92
     greedy_episodes: int = 200
     greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
     greedy_passes: int = 2  # consecutive gate checks (each on newer weights) that must all pass
@@ -189,6 +194,10 @@ class LearnerConfig:
     init_model: str = ""  # a model file to start the network from (same layout); empty = random init
     actor_niceness: int = 10  # actor processes run at this nice level above the learner's, so updates get the CPU first
     curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
+
+    def greedy_bound(self, stage: str) -> float:
+        """The greedy gate's success bound on `stage`."""
+        return getattr(self, f"greedy_bound_{stage}")
 
 
 @dataclass

@@ -425,8 +425,8 @@ class Training:
         )
 
     def _greedy_gate_passed(self) -> bool:
-        """The training bound is met: does the greedy policy also reach `learner.greedy_bound`?"""
-        bound = self.config.learner.greedy_bound
+        """The training bound is met: does the greedy policy also reach the stage's greedy bound?"""
+        bound = self.config.learner.greedy_bound(self.stage)
         if bound <= 0:
             return True
         if not self.greedy.gate_due():
