@@ -92,6 +92,11 @@ class ArenaConfig:
     other_robot_radius: float = 0.11  # [m]
     other_robot_speed: float = 0.1  # [m/s]
     other_robot_turn_change_rate: float = 0.1  # probability per control step of a new turn rate U(+-1 rad/s)
+    # The onboard camera's pose estimation (common/arena/detection.py), the source of the semantic
+    # inputs in training and on the bridge alike: a 90 deg view as ARENA2D's, noisy positions.
+    detection_fov_deg: float = 90.0  # centred on the heading; 360 = all around
+    detection_range: float = 3.5  # [m] robot centre to mover centre
+    detection_noise: float = 0.05  # [m] std of the reported positions, per axis
     # Observation: None = the stage's own layout (semantic inputs only on `semantic`);
     # True forces the semantic layout on every stage (the curriculum trains one network with it).
     semantic_observation: bool | None = None
@@ -241,9 +246,6 @@ class BridgeConfig:
     odom_drift_angular: float = 0.02  # relative std of odometry heading error
     marker_noise: float = 0.02  # [m] std of the camera's goal-position estimate
     marker_dropout: float = 0.1  # probability a marker detection is missed
-    detection_noise: float = 0.05  # [m] std of the pose-estimation positions
-    detection_fov_deg: float = 90.0  # onboard camera field of view
-    detection_range: float = 3.5  # [m]
     camera_rate_hz: float = 10.0  # marker and pose-estimation detections per simulated second
     time_factor: float = 1.0  # simulated seconds per wall second; 0 = as fast as possible
 

@@ -29,8 +29,10 @@ static obstacles (`static`), plus moving round obstacles (`dynamic`), or plus hu
 | 362, 363 (semantic) | nearest human: clearance [m], angle [rad] | -(radii)            | 10 m, pi |
 | 364, 365 (semantic) | nearest other robot: clearance, angle    | -(radii)            | 10 m, pi |
 
-10 m and 0 rad mean "none". Laser noise (`arena.noise`: none, low, medium, high) comes from the env's
-seeded generator.
+The semantic inputs are the onboard camera's detections (`common/arena/detection.py`): only movers
+within `arena.detection_fov_deg` (90 deg) of the heading and `arena.detection_range` (3.5 m), with
+noisy positions (`arena.detection_noise`, 0.05 m); 10 m and 0 rad mean "none seen". Laser noise
+(`arena.noise`: none, low, medium, high) and detection noise come from the env's seeded generator.
 
 ## Rewards
 The paper's table, see `common/arena/rewards.py`: goal +100, collision -100, moving towards the goal
@@ -49,7 +51,7 @@ around it). `reset()` in the middle of an episode restarts at the centre.
 3. Truncation: `arena.timeout_s` (100 s) of simulated time, 1000 steps at dt 0.1 s.
 
 `info` of every step: "events" {goal, collision, timeout, human_violation, robot_violation} as bools,
-"human_clearance" and "robot_clearance" [m] (10 when none).
+"human_clearance" and "robot_clearance" [m]: the true clearances, seen or not (10 when none).
 
 ## Arguments
 `ArenaEnv(config: Config | None = None, stage: str | None = None, render_mode=None)`; `stage`

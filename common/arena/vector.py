@@ -1,7 +1,8 @@
 """`VectorArena`: many arenas stepped at once — one batched laser cast per step, auto-reset in the same step.
 
 The actors' workhorse. Per step and env, Python does only the world's `advance` (robot arc, mover
-commands, pymunk step, one shape query); the laser, goal geometry, semantic inputs, rewards, noise-free
+commands, pymunk step, one shape query) and the draws of sensor noise; the laser, goal geometry, the
+camera's detections (semantic inputs), rewards, noise-free
 observation packing and bookkeeping are numpy over the whole batch. Static geometry is written into
 padded per-env buffers once per episode, and each world's movers write their positions straight into
 the shared circle buffer (`ArenaWorld.bind_mover_buffer`).
@@ -12,7 +13,7 @@ after a collision or a timeout the robot restarts at the arena's centre with a r
 from the env's generator; after reaching the goal it keeps its pose and drives on towards a new goal
 (nothing is spawned on it).
 
-Seeding: env i draws everything (scenarios, mover seeds, start headings, laser noise) from its own
+Seeding: env i draws everything (scenarios, mover seeds, start headings, laser and detection noise) from its own
 `np.random.default_rng(seed + i)`, so env i of `VectorArena(config, n, seed)` is exactly the single
 `ArenaEnv` reset with seed `seed + i`, bit for bit.
 """
@@ -22,9 +23,10 @@ from __future__ import annotations
 import numpy as np
 
 from common.arena.actions import action_velocities
+from common.arena.detection import detect, nearest_detection, to_robot_frame
 from common.arena.laser import cast_scans
 from common.arena.noise import apply_noise, noise_parameters
-from common.arena.observation import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE, layout_for, wrap_angle
+from common.arena.observation import NO_DETECTION_DISTANCE, layout_for, wrap_angle
 from common.arena.rewards import EVENT_NAMES, compute_rewards
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
@@ -42,6 +44,10 @@ def check_arena_config(config: Config) -> None:
     if config.rewards.violation_penalty not in ("step", "enter"):
         raise ValueError(f"unknown rewards.violation_penalty {config.rewards.violation_penalty!r}; "
                          "allowed: step, enter")
+    if not 0 < arena.detection_fov_deg <= 360 or not arena.detection_range >= 0 or not arena.detection_noise >= 0:
+        raise ValueError("arena.detection_fov_deg must be in (0, 360] and arena.detection_range and "
+                         f"arena.detection_noise >= 0, got {arena.detection_fov_deg}, {arena.detection_range}, "
+                         f"{arena.detection_noise}")
     if not arena.dt > 0 or not arena.timeout_s > 0:
         raise ValueError(f"arena.dt and arena.timeout_s must be > 0, got {arena.dt} and {arena.timeout_s}")
 
@@ -57,9 +63,10 @@ class VectorArena:
     `reset(seed=None) -> (obs (N, D) float32, infos)`;
     `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
     infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
-    ((N,) float64 [m], NO_DETECTION_DISTANCE when none), "final_obs" ((N, D): where an episode ended, its
-    last observation; elsewhere the same as obs), "episode_return" and "episode_length" ((N,): the
-    finished episode's totals where one ended, the running ones elsewhere).
+    ((N,) float64 [m], true clearances whether the camera sees them or not, NO_DETECTION_DISTANCE when
+    none), "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
+    "episode_return" and "episode_length" ((N,): the finished episode's totals where one ended, the
+    running ones elsewhere).
     """
 
     def __init__(self, config: Config, num_envs: int, seed: int | None = None):
@@ -236,23 +243,31 @@ class VectorArena:
         dy = goals[:, 1] - poses[:, 1]
         return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[:, 2])
 
-    def _semantic(self, idx: np.ndarray | None, mask_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(clearance, angle) of the nearest mover selected by `mask_all` (N, C), per env."""
+    def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
+        """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,
+        angle) pairs for the observation, and the true clearances to both (rewards, metrics)."""
+        arena = self.config.arena
         poses = self._poses if idx is None else self._poses[idx]
         circles = self._circles if idx is None else self._circles[idx]
-        mask = mask_all if idx is None else mask_all[idx]
-        dx = circles[:, :, 0] - poses[:, 0:1]
-        dy = circles[:, :, 1] - poses[:, 1:2]
-        clearance = np.hypot(dx, dy) - circles[:, :, 2] - self.config.arena.robot_radius
-        clearance = np.where(mask, clearance, np.inf)
-        nearest = np.argmin(clearance, axis=1)
-        rows = np.arange(len(poses))
-        best = clearance[rows, nearest]
-        found = np.isfinite(best)
-        angle = wrap_angle(np.arctan2(dy[rows, nearest], dx[rows, nearest]) - poses[:, 2])
+        humans = self._human_mask if idx is None else self._human_mask[idx]
+        robots = self._robot_mask if idx is None else self._robot_mask[idx]
+        relative = to_robot_frame(poses, circles[:, :, :2])
+        clearance = np.hypot(relative[..., 0], relative[..., 1]) - circles[:, :, 2] - arena.robot_radius
+        true_human = np.where(humans, clearance, np.inf).min(axis=1)
+        true_robot = np.where(robots, clearance, np.inf).min(axis=1)
+        noise = None
+        if arena.detection_noise > 0:
+            envs = range(self.num_envs) if idx is None else idx.tolist()
+            noise = np.stack([self.rngs[i].normal(0.0, arena.detection_noise, size=relative.shape[1:])
+                              for i in envs])
+        seen = {}
+        for name, mask in (("human", humans), ("robot", robots)):
+            visible, reported = detect(relative, mask, arena.detection_fov_deg, arena.detection_range, noise)
+            seen[name] = nearest_detection(reported, visible, circles[:, :, 2], arena.robot_radius)
         return (
-            np.where(found, best, NO_DETECTION_DISTANCE),
-            np.where(found, angle, NO_DETECTION_ANGLE),
+            seen["human"], seen["robot"],
+            np.where(np.isfinite(true_human), true_human, NO_DETECTION_DISTANCE),
+            np.where(np.isfinite(true_robot), true_robot, NO_DETECTION_DISTANCE),
         )
 
     def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -275,13 +290,12 @@ class VectorArena:
                 apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
         distance, angle = self._goal_geometry(idx)
         if self._has_semantic_movers:
-            human = self._semantic(idx, self._human_mask)
-            robot = self._semantic(idx, self._robot_mask)
+            seen_human, seen_robot, human, robot = self._semantic(idx)
         else:
-            none = np.full(len(distance), NO_DETECTION_DISTANCE)
-            human = robot = (none, np.zeros_like(none))
-        obs = self.layout.pack(ranges, distance, angle, human, robot)
-        return obs, human[0], robot[0]
+            human = robot = np.full(len(distance), NO_DETECTION_DISTANCE)
+            seen_human = seen_robot = (human, np.zeros_like(human))
+        obs = self.layout.pack(ranges, distance, angle, seen_human, seen_robot)
+        return obs, human, robot
 
     def snapshot(self, i: int) -> dict:
         """`ArenaWorld.snapshot()` of env i (for viewers)."""

@@ -28,11 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from common.arena.detection import detect, to_robot_frame
 from common.arena.laser import cast_scan
 from common.arena.noise import apply_noise
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
-from common.arena.world import ArenaWorld
+from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import Config
 from deploy import ros
 from deploy.bridge.wire import RosWire
@@ -325,20 +326,18 @@ class Bridge:
             gx += self.rng.normal(0.0, b.marker_noise)
             gy += self.rng.normal(0.0, b.marker_noise)
             self.wire.publish(self.topics.goal, ros.encode_point(gx, gy, now), now)
-        half_fov = math.radians(b.detection_fov_deg) / 2
-        seen: dict[str, list[tuple[float, float]]] = {"human": [], "robot": []}
-        codes = self.world.mover_codes
-        for k, (cx, cy, _) in enumerate(self.world.mover_circles):
-            kind = ("obstacle", "human", "robot")[int(codes[k])]
-            if kind not in seen:
-                continue
-            rx, ry = to_robot(cx, cy)
-            if math.hypot(rx, ry) > b.detection_range or abs(math.atan2(ry, rx)) > half_fov:
-                continue
-            noise = self.rng.normal(0.0, b.detection_noise, size=2)
-            seen[kind].append((rx + noise[0], ry + noise[1]))
-        self.wire.publish(self.topics.humans, ros.encode_pose_array(np.array(seen["human"]).reshape(-1, 2), now), now)
-        self.wire.publish(self.topics.robots, ros.encode_pose_array(np.array(seen["robot"]).reshape(-1, 2), now), now)
+        a = self.arena
+        circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
+        relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])
+        noise = self.rng.normal(0.0, a.detection_noise, size=relative.shape) if a.detection_noise > 0 else None
+        codes = np.asarray(self.world.mover_codes).reshape(1, -1)
+        seen = {}
+        for kind in ("human", "robot"):
+            visible, reported = detect(relative, codes == MOVER_CODE[kind], a.detection_fov_deg, a.detection_range,
+                                       noise)
+            seen[kind] = reported[visible]
+        self.wire.publish(self.topics.humans, ros.encode_pose_array(seen["human"], now), now)
+        self.wire.publish(self.topics.robots, ros.encode_pose_array(seen["robot"], now), now)
 
     # ---- reporting --------------------------------------------------------------------------
     def state(self, now: int) -> dict:

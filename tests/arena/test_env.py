@@ -47,7 +47,9 @@ def test_same_seed_same_episode_bit_for_bit_and_other_seed_differs():
 
 
 def test_observation_layout_and_info():
-    env = ArenaEnv(stage="semantic")
+    config = Config()
+    config.arena.detection_fov_deg, config.arena.detection_noise = 360.0, 0.0  # a perfect camera all around
+    env = ArenaEnv(config, stage="semantic")
     obs, info = env.reset(seed=0)
     assert obs.shape == (366,) and obs.dtype == np.float32
     assert obs in env.observation_space

@@ -92,7 +92,7 @@ def test_wall_hit_is_a_collision_too():
 
 
 def test_human_closer_than_0_7_m_costs_10():
-    env = _arena("semantic")
+    env = _arena("semantic", detection_fov_deg=360.0, detection_noise=0.0)  # the camera sees it exactly
     human = MoverSpec(kind="human", radius=0.2, position=[0.0, 0.9], heading=0.0, speed=0.0, seed=1)
     obs = _load(env, goal=(1.5, 0.0), movers=[human])
     assert obs[362] == pytest.approx(0.9 - 0.2 - 0.11, abs=1e-6)  # semantic input: clearance

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from common.arena.detection import detect, nearest_detection
 from common.arena.observation import NO_DETECTION_DISTANCE, ObservationLayout
 from deploy import ros
 from deploy.packer import ObservationPacker, PackerError
@@ -79,3 +80,18 @@ def test_semantic_inputs_default_to_no_detection_and_use_clearance():
     assert obs[layout.human] == pytest.approx([1.0 - 0.11 - 0.2, 0.0])
     assert obs[layout.robot].tolist() == [NO_DETECTION_DISTANCE, 0.0]
     assert p.observation(int(2e9))[layout.human].tolist() == [NO_DETECTION_DISTANCE, 0.0]  # stale
+
+
+def test_packer_reads_the_bridges_detections_as_the_simulator_does():
+    """What the bridge publishes (detect's seen, noisy positions) gives the deployed agent the very
+    semantic inputs the simulator's observation holds in training."""
+    rng = np.random.default_rng(5)
+    relative = rng.uniform(-3.0, 3.0, size=(1, 12, 2))
+    humans = rng.random((1, 12)) < 0.5
+    noise = rng.normal(0.0, 0.05, size=relative.shape)
+    seen, reported = detect(relative, humans, 90.0, 3.5, noise)
+    assert 0 < seen.sum() < humans.sum()  # the case has humans both in and out of view
+    p = make_packer(True)
+    p.on_detections("human", ros.decode_pose_array(ros.encode_pose_array(reported[seen], 0)))
+    clearance, angle = nearest_detection(reported, seen, 0.2, 0.11)
+    assert p.nearest("human", 0) == pytest.approx((clearance[0], angle[0]), abs=1e-9)
