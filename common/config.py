@@ -36,9 +36,13 @@ class RewardConfig:
     robot_violation: float = -10.0  # clearance to another robot below robot_safety_distance
     human_safety_distance: float = 0.7  # [m] clearance = centre distance minus both radii
     robot_safety_distance: float = 0.2  # [m]
-    # "step": the violation penalties come on every step inside a zone (the paper's table read per step);
-    # "enter": once, on the step the clearance first falls below the distance (events still fire per step).
-    violation_penalty: str = "step"
+    # "enter" (default): the violation penalty comes once, on the step the clearance falls below the
+    # distance (the events still fire on every step inside); "step": on every step inside a zone (the
+    # paper's table read per step). Measured with "step" (runs with 3, 2 and 1 humans, MSE and Huber):
+    # the DQN learned to end episodes by crashing (-100) rather than pay a stream of -10s, greedy
+    # success fell from ~90 % to 21-58 %; with "enter" the semantic agent keeps its success and has
+    # the fewest violations of the three agents.
+    violation_penalty: str = "enter"
 
 
 @dataclass

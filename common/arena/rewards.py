@@ -20,9 +20,10 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
 - A goal or collision step gets that terminal reward instead of the shaping term. If the robot reaches
   the goal and collides in the same step, the collision wins (the move was undone; the goal was not
   reached).
-- The two violation penalties add on top, on every step where they hold, terminal steps included
-  (`rewards.violation_penalty = "step"`, the default); with "enter" only on the step that enters the
-  zone (the clearance was at or above the distance before the step). Clearance = centre distance minus
+- The two violation penalties add on top, terminal steps included: by default
+  (`rewards.violation_penalty = "enter"`) only on the step that enters the zone (the clearance was at
+  or above the distance before the step); with "step" on every step where they hold (the paper's table
+  read per step; see the config for why that is not the default). Clearance = centre distance minus
   both radii. The events fire on every step inside a zone either way.
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
 """

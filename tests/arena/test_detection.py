@@ -44,6 +44,7 @@ def test_a_human_ahead_is_seen_and_one_beside_is_not_with_the_default_90_deg_cam
 
 def test_out_of_view_humans_still_cost_their_violation_and_show_their_true_clearance():
     env = _arena()
+    env.config.rewards.violation_penalty = "step"  # charged on the first step, though it starts inside
     _human_at(env, (0.0, 0.9))
     obs, rewards, _, _, infos = env.step(np.array([STOP]))
     assert obs[0, 362] == 10.0

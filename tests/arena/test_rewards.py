@@ -13,9 +13,11 @@ from common.config import Config, RewardConfig
 FORWARD, BACKWARDS, STOP, LEFT = 0, 1, 2, 3
 
 
-def _arena(stage="static", **arena_fields) -> VectorArena:
+def _arena(stage="static", violation_penalty="step", **arena_fields) -> VectorArena:
+    """The paper's per-step violation penalty unless told otherwise: one step shows a whole row."""
     config = Config()
     config.arena.stage = stage
+    config.rewards.violation_penalty = violation_penalty
     for name, value in arena_fields.items():
         setattr(config.arena, name, value)
     env = VectorArena(config, 1, seed=0)
@@ -163,5 +165,22 @@ def test_enter_mode_charges_a_violation_only_on_the_step_that_enters_the_zone():
     rewards, events = compute_rewards(cfg, *args, previous_human, robot)
     assert rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation, cfg.away, cfg.away])
     assert events["human_violation"].tolist() == [True, True, False]  # events still fire every step inside
-    step_rewards, _ = compute_rewards(RewardConfig(), *args, previous_human, robot)
+    step_rewards, _ = compute_rewards(RewardConfig(violation_penalty="step"), *args, previous_human, robot)
     assert step_rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation] * 2 + [cfg.away])
+
+
+def test_by_default_a_zone_costs_once_on_entry_and_a_start_inside_costs_nothing():
+    assert Config().rewards.violation_penalty == "enter"
+    env = _arena("semantic", violation_penalty="enter")
+    human = MoverSpec(kind="human", radius=0.2, position=[0.0, 1.02], heading=0.0, speed=0.0, seed=1)
+    _load(env, pose=(0.0, 0.0, math.pi / 2), goal=(-1.5, -1.5), movers=[human])  # clearance 0.71 m
+    penalties = []
+    for _ in range(3):  # 0.015 m closer per step: inside from the first step on
+        _, reward, _, _, events, _ = _step(env, FORWARD)
+        assert events["human_violation"]
+        penalties.append(reward < -5)
+    assert penalties == [True, False, False]
+    human.position = [0.0, 0.9]  # clearance 0.59 m from the start
+    _load(env, pose=(0.0, 0.0, math.pi / 2), goal=(-1.5, -1.5), movers=[human])
+    _, reward, _, _, events, _ = _step(env, STOP)
+    assert events["human_violation"] and reward == pytest.approx(-0.2)
