@@ -341,6 +341,13 @@ class Config:
         return _from_dict(cls, data, "")
 
     @classmethod
+    def from_stored(cls, data: dict[str, Any]) -> tuple[Config, list[str]]:
+        """The config stored with a model by an earlier version: keys this version no longer has are
+        dropped (their names returned, for a warning) rather than refused; values are still checked."""
+        dropped: list[str] = []
+        return _from_dict(cls, _known_keys(cls, data, "", dropped), ""), dropped
+
+    @classmethod
     def from_toml(cls, path: str | Path) -> Config:
         try:
             with open(path, "rb") as f:
@@ -371,6 +378,21 @@ class Config:
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says which and why."""
+
+
+def _known_keys(cls: type, data: Any, prefix: str, dropped: list[str]) -> Any:
+    if not isinstance(data, dict):
+        return data
+    hints = typing.get_type_hints(cls)
+    kept = {}
+    for key, value in data.items():
+        if key not in hints:
+            dropped.append(prefix + key)
+        elif dataclasses.is_dataclass(hints[key]):
+            kept[key] = _known_keys(hints[key], value, f"{prefix}{key}.", dropped)
+        else:
+            kept[key] = value
+    return kept
 
 
 def _from_dict(cls: type, data: dict[str, Any], prefix: str):

@@ -173,7 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         policy = Policy.from_model_file(args.model)
         meta = policy.metadata
-        config = Config.from_dict(meta["config"]) if isinstance(meta.get("config"), dict) else Config()
+        config, dropped = Config.from_stored(meta["config"]) if isinstance(meta.get("config"), dict) else (Config(), [])
+        if dropped:
+            print(f"note: the model's stored config has keys this version no longer knows, ignored: "
+                  f"{', '.join(dropped)}", file=sys.stderr)
         stage = args.stage or (meta.get("stage") if meta.get("stage") in STAGES else "semantic")
         config.arena.stage = stage
         config.arena.semantic_observation = policy.layout.semantic

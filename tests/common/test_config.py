@@ -93,3 +93,25 @@ def test_bridge_and_its_drivers_meet_on_the_robot_endpoint_unless_endpoints_are_
     configured.zenoh.connect = ["tcp/127.0.0.1:9001"]
     assert with_robot_endpoint(configured, listen=True).zenoh.listen == ["tcp/127.0.0.1:9000"]
     assert with_robot_endpoint(configured, listen=False).zenoh.connect == ["tcp/127.0.0.1:9001"]
+
+
+def test_a_stored_config_of_an_earlier_version_loads_without_its_retired_keys():
+    stored = Config().to_dict()
+    stored["bridge"]["detection_fov_deg"] = 90.0  # moved to arena in a later version
+    stored["learner"]["greedy_bound"] = 0.96  # split per stage
+    stored["arena"]["num_humans"] = 3
+    config, dropped = Config.from_stored(stored)
+    assert sorted(dropped) == ["bridge.detection_fov_deg", "learner.greedy_bound"]
+    assert config.arena.num_humans == 3
+    stored["arena"]["num_humans"] = "many"  # a kept key is still checked
+    with pytest.raises(ConfigError, match="num_humans"):
+        Config.from_stored(stored)
+    with pytest.raises(ConfigError, match="unknown key"):
+        Config.from_dict(Config().to_dict() | {"bridge": {"detection_fov_deg": 90.0}})  # user input stays strict
+
+
+def test_the_greedy_gate_bound_is_per_stage():
+    learner = Config().learner
+    assert learner.greedy_bound("static") == 0.96
+    assert learner.greedy_bound("dynamic") == learner.greedy_bound("semantic") == 0.92
+    assert apply_overrides(Config(), ["learner.greedy_bound_dynamic=0.9"]).learner.greedy_bound("dynamic") == 0.9
