@@ -97,8 +97,11 @@ class ArenaConfig:
     other_robot_speed: float = 0.1  # [m/s]
     other_robot_turn_change_rate: float = 0.1  # probability per control step of a new turn rate U(+-1 rad/s)
     # The onboard camera's pose estimation (common/arena/detection.py), the source of the semantic
-    # inputs in training and on the bridge alike: a 90 deg view as ARENA2D's, noisy positions.
-    detection_fov_deg: float = 90.0  # centred on the heading; 360 = all around
+    # inputs in training and on the bridge alike. All around by default: with ARENA2D's 90 deg view
+    # (set 90) the semantic agent spent as many steps near the human as the laser-only agents
+    # (16.9 per episode against 16.4 and 17.7, 2000 greedy episodes), since our humans walk into the
+    # robot from the side and behind; with 360 deg it spent the fewest (13.6).
+    detection_fov_deg: float = 360.0  # centred on the heading; 360 = all around
     detection_range: float = 3.5  # [m] robot centre to mover centre
     detection_noise: float = 0.05  # [m] std of the reported positions, per axis
     # Observation: None = the stage's own layout (semantic inputs only on `semantic`);

@@ -29,9 +29,9 @@ static obstacles (`static`), plus moving round obstacles (`dynamic`), or plus hu
 | 362, 363 (semantic) | nearest human: clearance [m], angle [rad] | -(radii)            | 10 m, pi |
 | 364, 365 (semantic) | nearest other robot: clearance, angle    | -(radii)            | 10 m, pi |
 
-The semantic inputs are the onboard camera's detections (`common/arena/detection.py`): only movers
-within `arena.detection_fov_deg` (90 deg) of the heading and `arena.detection_range` (3.5 m), with
-noisy positions (`arena.detection_noise`, 0.05 m); 10 m and 0 rad mean "none seen". Laser noise
+The semantic inputs are the onboard camera's detections (`common/arena/detection.py`): movers within
+half of `arena.detection_fov_deg` (360 deg: all around) of the heading and `arena.detection_range`
+(3.5 m), with noisy positions (`arena.detection_noise`, 0.05 m); 10 m and 0 rad mean "none seen". Laser noise
 (`arena.noise`: none, low, medium, high) and detection noise come from the env's seeded generator.
 
 ## Rewards

@@ -31,9 +31,14 @@ def _human_at(env, position, heading=0.0):
     return env.load_scenario(0, scenario)
 
 
-def test_a_human_ahead_is_seen_and_one_beside_is_not_with_the_default_90_deg_camera():
-    env = _arena()
-    assert env.config.arena.detection_fov_deg == 90.0
+def test_the_default_camera_sees_all_around():
+    assert Config().arena.detection_fov_deg == 360.0
+    obs = _human_at(_arena(), (-0.9, 0.0))  # behind
+    assert obs[362] == pytest.approx(CLEARANCE_AT_0_9, abs=1e-6) and abs(obs[363]) == pytest.approx(math.pi)
+
+
+def test_a_human_ahead_is_seen_and_one_beside_is_not_with_a_90_deg_camera():
+    env = _arena(detection_fov_deg=90.0)
     obs = _human_at(env, (0.9, 0.0))
     assert obs[362] == pytest.approx(CLEARANCE_AT_0_9, abs=1e-6) and obs[363] == pytest.approx(0.0, abs=1e-6)
     obs = _human_at(env, (0.6, 0.6))  # 45 deg to the left: the edge of the view
@@ -43,7 +48,7 @@ def test_a_human_ahead_is_seen_and_one_beside_is_not_with_the_default_90_deg_cam
 
 
 def test_out_of_view_humans_still_cost_their_violation_and_show_their_true_clearance():
-    env = _arena()
+    env = _arena(detection_fov_deg=90.0)
     env.config.rewards.violation_penalty = "step"  # charged on the first step, though it starts inside
     _human_at(env, (0.0, 0.9))
     obs, rewards, _, _, infos = env.step(np.array([STOP]))
@@ -53,11 +58,11 @@ def test_out_of_view_humans_still_cost_their_violation_and_show_their_true_clear
     assert rewards[0] == pytest.approx(-0.2 - 10.0)
 
 
-def test_the_view_turns_with_the_robot_and_360_deg_sees_all_around():
-    obs = _human_at(_arena(), (0.0, 0.9), heading=math.pi / 2)
+def test_the_view_turns_with_the_robot():
+    env = _arena(detection_fov_deg=90.0)
+    obs = _human_at(env, (0.0, 0.9), heading=math.pi / 2)
     assert obs[362] == pytest.approx(CLEARANCE_AT_0_9, abs=1e-6) and obs[363] == pytest.approx(0.0, abs=1e-6)
-    obs = _human_at(_arena(detection_fov_deg=360.0), (-0.9, 0.0))  # behind
-    assert obs[362] == pytest.approx(CLEARANCE_AT_0_9, abs=1e-6) and abs(obs[363]) == pytest.approx(math.pi)
+    assert _human_at(env, (0.0, 0.9), heading=-math.pi / 2)[362] == 10.0
 
 
 def test_beyond_the_detection_range_nothing_is_seen():
