@@ -191,6 +191,7 @@ class Training:
         self.stop_event = stop_event
         self.keys = Keys(config.zenoh.namespace, setup.run_id)
         self.run_id = setup.run_id
+        self.git_commit = git_commit() or ""  # the code the run starts from (the tree may move on meanwhile)
         self.stage_index = 0
         self.layout = layout_for(setup.stages[0], config.arena.num_beams, config.arena.semantic_observation)
         lc = config.learner
@@ -502,7 +503,7 @@ class Training:
             "success_rate": self.progress.success_rate,
             "weights_version": self.weights_version,
             "stop_reason": self.stop_reason,
-            "git_commit": git_commit() or "",
+            "git_commit": self.git_commit,
             "run_id": self.run_id,
         })
         return model_path
