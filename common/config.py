@@ -43,6 +43,10 @@ class RewardConfig:
     # success fell from ~90 % to 21-58 %; with "enter" the semantic agent keeps its success and has
     # the fewest violations of the three agents.
     violation_penalty: str = "enter"
+    # "enter": the share of the penalty each further step inside a zone pays. Measured on `semantic`
+    # (from scratch, one run each): 0.02 learned (93.6 % greedy, 11.2 human-zone steps per episode
+    # against 13.6 with 0); 0.05 and 0.1 did not (training success <= 25 % after 5 min).
+    violation_stay_share: float = 0.0
 
 
 @dataclass

@@ -21,8 +21,9 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
   the goal and collides in the same step, the collision wins (the move was undone; the goal was not
   reached).
 - The two violation penalties add on top, terminal steps included: by default
-  (`rewards.violation_penalty = "enter"`) only on the step that enters the zone (the clearance was at
-  or above the distance before the step); with "step" on every step where they hold (the paper's table
+  (`rewards.violation_penalty = "enter"`) in full on the step that enters the zone (the clearance was
+  at or above the distance before the step) and `violation_stay_share` of it (0 by default) on every
+  further step inside; with "step" in full on every step where they hold (the paper's table
   read per step; see the config for why that is not the default). Clearance = centre distance minus
   both radii. The events fire on every step inside a zone either way.
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
@@ -66,13 +67,9 @@ def compute_rewards(
     reward = np.where(collision, rewards.collision, reward)
     human_violation = np.asarray(human_clearance) < rewards.human_safety_distance
     robot_violation = np.asarray(robot_clearance) < rewards.robot_safety_distance
-    human_penalized, robot_penalized = human_violation, robot_violation
-    if rewards.violation_penalty == "enter":  # only the step that enters a zone pays
-        if previous_human_clearance is not None:
-            human_penalized = human_violation & (np.asarray(previous_human_clearance) >= rewards.human_safety_distance)
-        if previous_robot_clearance is not None:
-            robot_penalized = robot_violation & (np.asarray(previous_robot_clearance) >= rewards.robot_safety_distance)
-    reward = reward + rewards.human_violation * human_penalized + rewards.robot_violation * robot_penalized
+    human_share = _violation_share(rewards, human_violation, previous_human_clearance, rewards.human_safety_distance)
+    robot_share = _violation_share(rewards, robot_violation, previous_robot_clearance, rewards.robot_safety_distance)
+    reward = reward + rewards.human_violation * human_share + rewards.robot_violation * robot_share
     events = {
         "goal": goal,
         "collision": collision,
@@ -81,3 +78,13 @@ def compute_rewards(
         "robot_violation": robot_violation,
     }
     return reward.astype(np.float32), events
+
+
+def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearance: np.ndarray | None,
+                     distance: float) -> np.ndarray:
+    """How much of a violation penalty each step pays: 1 inside a zone ("step"); with "enter", 1 on
+    the step that enters it and `violation_stay_share` on every further step inside."""
+    if rewards.violation_penalty != "enter" or previous_clearance is None:
+        return inside.astype(np.float64)
+    entered = inside & (np.asarray(previous_clearance) >= distance)
+    return np.where(entered, 1.0, np.where(inside, rewards.violation_stay_share, 0.0))

@@ -184,3 +184,14 @@ def test_by_default_a_zone_costs_once_on_entry_and_a_start_inside_costs_nothing(
     _load(env, pose=(0.0, 0.0, math.pi / 2), goal=(-1.5, -1.5), movers=[human])
     _, reward, _, _, events, _ = _step(env, STOP)
     assert events["human_violation"] and reward == pytest.approx(-0.2)
+
+
+def test_enter_mode_with_a_stay_share_keeps_charging_a_part_of_the_penalty_inside():
+    cfg = RewardConfig(violation_penalty="enter", violation_stay_share=0.1)
+    false = np.zeros(3, dtype=bool)
+    previous_human = np.array([1.0, 0.5, 1.0])  # outside, already inside, outside
+    human = np.array([0.5, 0.5, 1.0])  # enters, stays inside, stays outside
+    robot = np.full(3, 10.0)
+    args = (false, false, false, np.full(3, 2.0), np.full(3, 2.0), np.zeros(3), human, robot)
+    rewards, _ = compute_rewards(cfg, *args, previous_human, robot)
+    assert rewards.tolist() == pytest.approx([cfg.away - 10.0, cfg.away - 1.0, cfg.away])
