@@ -100,6 +100,10 @@ def _finish(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def model_stage(path: str) -> str:
     """The stage whose layout a model has (semantic inputs or not), for `deploy.agent --stage`."""
     from common.network import load_model
@@ -410,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
+    # SIGTERM unwinds like Ctrl-C, so the bridge and planner children are stopped on the way out
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     config = config_from_args(args)
     overrides = list(args.overrides)
     if args.noise:
@@ -516,4 +522,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:
+        print("evaluation interrupted; bridge and planners stopped, no results written", file=sys.stderr)
+        raise SystemExit(130) from None

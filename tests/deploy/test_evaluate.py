@@ -1,6 +1,8 @@
 """`python -m deploy.evaluate` end to end, through the real bridge over zenoh: table, CSV, plots."""
 
 import csv
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -31,3 +33,47 @@ def test_evaluate_refuses_unknown_planner(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "deploy.evaluate", "--planners", "nope", "--direct",
                            "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "neither" in proc.stderr
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _state(pid: int) -> str | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return None
+
+
+def test_sigterm_stops_the_bridge_and_the_planner(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "deploy.evaluate", "--planners", "dwa", "--protocol", "seeded", "--stage", "static",
+         "--scenarios", "20", "--time-factor", "4", "--out", str(tmp_path / "eval")],
+        cwd=REPO, stderr=subprocess.PIPE, text=True)
+    children: list[int] = []
+    try:
+        for line in proc.stderr:  # the first finished run: bridge and planner are both up
+            if line.startswith("[1/20]"):
+                break
+        children = _children(proc.pid)
+        assert len(children) == 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130
+        assert "interrupted" in proc.stderr.read()
+        for child in children:  # stopped and reaped by the evaluation, so gone (at most a zombie)
+            assert _state(child) in (None, "Z")
+    finally:
+        proc.kill()
+        proc.wait()
+        for child in children:  # a failed run must not leave them behind
+            if _state(child) not in (None, "Z"):
+                os.kill(child, signal.SIGKILL)
