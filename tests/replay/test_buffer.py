@@ -275,6 +275,8 @@ def test_sigkill_mid_run_loses_no_acknowledged_chunk(tmp_path):
             acked.append((f"a{actor}", int(seq)))
         os.kill(child.pid, signal.SIGKILL)  # mid-run: the child is inserting as fast as it can
         for line in child.stdout:  # acks already written before the kill count too
+            if not line.endswith("\n"):  # the kill cut the pipe's buffer mid-line: not an ack
+                break
             _, actor, seq, _ = line.split()
             acked.append((f"a{actor}", int(seq)))
     finally:
