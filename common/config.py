@@ -182,14 +182,13 @@ class LearnerConfig:
     # Stopping. The paper stops when the mean success of the last 100 training episodes reaches its
     # "mean success bound" (1.0). Training episodes explore (epsilon 0.05), and with moving obstacles
     # 1.0 is out of reach of a good policy, so the bound here is 0.95 and a greedy gate is added:
-    # the run also needs greedy (epsilon 0) success >= greedy_bound over greedy_episodes seeded
+    # the run also needs greedy (epsilon 0) success >= the stage's greedy bound over greedy_episodes seeded
     # episodes, checked in-process whenever the training bound is met, in greedy_passes consecutive
     # checks: a greedy DQN policy swings by several points between weight versions, and one lucky
-    # check would ship a weaker model (greedy_bound 0 = the paper's rule alone).
+    # check would ship a weaker model.
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
-    # Greedy bounds per stage, a little above the bars (static 0.95, dynamic and semantic 0.90): the
-    # gate's estimate is noisy (200 episodes). Moving obstacles that ignore the robot cost a greedy
-    # policy a few points, so 0.96 on a moving stage would rarely stop; 0 = the paper's rule alone.
+    # Greedy bounds per stage, a little above the stage's bar (static 0.95, dynamic and semantic 0.90)
+    # because the gate's estimate is noisy (200 episodes); 0 = the paper's rule alone.
     greedy_bound_static: float = 0.96
     greedy_bound_dynamic: float = 0.92
     greedy_bound_semantic: float = 0.92
