@@ -150,22 +150,22 @@ def test_collision_wins_over_goal_and_violations_add_on_terminal_steps():
     assert rewards.dtype == np.float32
 
 
-def test_enter_mode_charges_a_violation_only_on_the_step_that_enters_the_zone():
-    import numpy as np
-
-    from common.arena.rewards import compute_rewards
-    from common.config import RewardConfig
-
-    cfg = RewardConfig(violation_penalty="enter")
+def _zone_steps(cfg: RewardConfig):
+    """Three steps of one batch: one enters the human's zone, one stays inside, one stays outside."""
     false = np.zeros(3, dtype=bool)
-    previous_human = np.array([1.0, 0.5, 1.0])  # outside, already inside, outside
-    human = np.array([0.5, 0.5, 1.0])  # enters, stays inside, stays outside
+    previous_human = np.array([1.0, 0.5, 1.0])
+    human = np.array([0.5, 0.5, 1.0])
     robot = np.full(3, 10.0)
-    args = (false, false, false, np.full(3, 2.0), np.full(3, 2.0), np.zeros(3), human, robot)
-    rewards, events = compute_rewards(cfg, *args, previous_human, robot)
+    return compute_rewards(cfg, false, false, false, np.full(3, 2.0), np.full(3, 2.0), np.zeros(3), human, robot,
+                           previous_human, robot)
+
+
+def test_enter_mode_charges_a_violation_only_on_the_step_that_enters_the_zone():
+    cfg = RewardConfig(violation_penalty="enter")
+    rewards, events = _zone_steps(cfg)
     assert rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation, cfg.away, cfg.away])
     assert events["human_violation"].tolist() == [True, True, False]  # events still fire every step inside
-    step_rewards, _ = compute_rewards(RewardConfig(violation_penalty="step"), *args, previous_human, robot)
+    step_rewards, _ = _zone_steps(RewardConfig(violation_penalty="step"))
     assert step_rewards.tolist() == pytest.approx([cfg.away + cfg.human_violation] * 2 + [cfg.away])
 
 
@@ -188,10 +188,5 @@ def test_by_default_a_zone_costs_once_on_entry_and_a_start_inside_costs_nothing(
 
 def test_enter_mode_with_a_stay_share_keeps_charging_a_part_of_the_penalty_inside():
     cfg = RewardConfig(violation_penalty="enter", violation_stay_share=0.1)
-    false = np.zeros(3, dtype=bool)
-    previous_human = np.array([1.0, 0.5, 1.0])  # outside, already inside, outside
-    human = np.array([0.5, 0.5, 1.0])  # enters, stays inside, stays outside
-    robot = np.full(3, 10.0)
-    args = (false, false, false, np.full(3, 2.0), np.full(3, 2.0), np.zeros(3), human, robot)
-    rewards, _ = compute_rewards(cfg, *args, previous_human, robot)
+    rewards, _ = _zone_steps(cfg)
     assert rewards.tolist() == pytest.approx([cfg.away - 10.0, cfg.away - 1.0, cfg.away])
