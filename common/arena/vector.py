@@ -260,12 +260,11 @@ class VectorArena:
             envs = range(self.num_envs) if idx is None else idx.tolist()
             noise = np.stack([self.rngs[i].normal(0.0, arena.detection_noise, size=relative.shape[1:])
                               for i in envs])
-        seen = {}
-        for name, mask in (("human", humans), ("robot", robots)):
-            visible, reported = detect(relative, mask, arena.detection_fov_deg, arena.detection_range, noise)
-            seen[name] = nearest_detection(reported, visible, circles[:, :, 2], arena.robot_radius)
+        visible, reported = detect(relative, humans | robots, arena.detection_fov_deg, arena.detection_range, noise)
+        seen_human = nearest_detection(reported, visible & humans, circles[:, :, 2], arena.robot_radius)
+        seen_robot = nearest_detection(reported, visible & robots, circles[:, :, 2], arena.robot_radius)
         return (
-            seen["human"], seen["robot"],
+            seen_human, seen_robot,
             np.where(np.isfinite(true_human), true_human, NO_DETECTION_DISTANCE),
             np.where(np.isfinite(true_robot), true_robot, NO_DETECTION_DISTANCE),
         )

@@ -331,13 +331,10 @@ class Bridge:
         relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])
         noise = self.rng.normal(0.0, a.detection_noise, size=relative.shape) if a.detection_noise > 0 else None
         codes = np.asarray(self.world.mover_codes).reshape(1, -1)
-        seen = {}
-        for kind in ("human", "robot"):
-            visible, reported = detect(relative, codes == MOVER_CODE[kind], a.detection_fov_deg, a.detection_range,
-                                       noise)
-            seen[kind] = reported[visible]
-        self.wire.publish(self.topics.humans, ros.encode_pose_array(seen["human"], now), now)
-        self.wire.publish(self.topics.robots, ros.encode_pose_array(seen["robot"], now), now)
+        humans, robots = codes == MOVER_CODE["human"], codes == MOVER_CODE["robot"]
+        visible, reported = detect(relative, humans | robots, a.detection_fov_deg, a.detection_range, noise)
+        self.wire.publish(self.topics.humans, ros.encode_pose_array(reported[visible & humans], now), now)
+        self.wire.publish(self.topics.robots, ros.encode_pose_array(reported[visible & robots], now), now)
 
     # ---- reporting --------------------------------------------------------------------------
     def state(self, now: int) -> dict:
