@@ -351,7 +351,7 @@ class Config:
         """The config stored with a model by an earlier version: keys this version no longer has are
         dropped (their names returned, for a warning) rather than refused; values are still checked."""
         dropped: list[str] = []
-        return _from_dict(cls, _known_keys(cls, data, "", dropped), ""), dropped
+        return _from_dict(cls, data, "", dropped), dropped
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
@@ -386,28 +386,17 @@ class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says which and why."""
 
 
-def _known_keys(cls: type, data: Any, prefix: str, dropped: list[str]) -> Any:
-    if not isinstance(data, dict):
-        return data
-    hints = typing.get_type_hints(cls)
-    kept = {}
-    for key, value in data.items():
-        if key not in hints:
-            dropped.append(prefix + key)
-        elif dataclasses.is_dataclass(hints[key]):
-            kept[key] = _known_keys(hints[key], value, f"{prefix}{key}.", dropped)
-        else:
-            kept[key] = value
-    return kept
-
-
-def _from_dict(cls: type, data: dict[str, Any], prefix: str):
+def _from_dict(cls: type, data: dict[str, Any], prefix: str, dropped: list[str] | None = None):
+    """Build `cls` from a nested dict; unknown keys are refused, or (with a `dropped` list) skipped
+    and their dotted names appended to it."""
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix or 'config'} must be a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names
-    if unknown:
+    if unknown and dropped is not None:
+        dropped.extend(sorted(prefix + k for k in unknown))
+    elif unknown:
         raise ConfigError(
             f"unknown key(s) {', '.join(sorted(prefix + k for k in unknown))}; "
             f"allowed in {prefix.rstrip('.') or 'config'}: {', '.join(sorted(names))}"
@@ -419,7 +408,7 @@ def _from_dict(cls: type, data: dict[str, Any], prefix: str):
         hint = hints[f.name]
         value = data[f.name]
         if dataclasses.is_dataclass(hint):
-            kwargs[f.name] = _from_dict(hint, value, f"{prefix}{f.name}.")
+            kwargs[f.name] = _from_dict(hint, value, f"{prefix}{f.name}.", dropped)
         else:
             kwargs[f.name] = _coerce(value, hint, f"{prefix}{f.name}")
     return cls(**kwargs)
