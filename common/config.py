@@ -40,8 +40,7 @@ class RewardConfig:
     # distance (the events still fire on every step inside); "step": on every step inside a zone (the
     # paper's table read per step). Measured with "step" (runs with 3, 2 and 1 humans, MSE and Huber):
     # the DQN learned to end episodes by crashing (-100) rather than pay a stream of -10s, greedy
-    # success fell from ~90 % to 21-58 %; with "enter" the semantic agent keeps its success and has
-    # the fewest violations of the three agents.
+    # success fell from ~90 % to 21-58 %; with "enter" the semantic agent reaches 95 % (README).
     violation_penalty: str = "enter"
     # "enter": the share of the penalty each further step inside a zone pays. Measured on `semantic`
     # (from scratch, one run each): 0.02 learned (93.6 % greedy, 11.2 human-zone steps per episode
@@ -85,8 +84,8 @@ class ArenaConfig:
     dynamic_obstacle_speed: float = 0.08  # [m/s]
     dynamic_obstacle_turn_rate: float = 0.1  # probability per control step of a heading change of U(+-30 deg)
     # semantic stage: humans (0.1 m/s) and robots (0.1 m/s) are slower than the robot. A human's 0.7 m
-    # safety clearance is a 1.01 m centre-distance zone (3.2 m^2 of the 16 m^2 floor each), and the
-    # paper's -10 comes every step inside it. Measured here: with 3 humans (and with 2) the DQN,
+    # safety clearance is a 1.01 m centre-distance zone (3.2 m^2 of the 16 m^2 floor each). Measured
+    # with the -10 charged every step inside (violation_penalty "step"): with 3 humans (and 2) the DQN,
     # started from the dynamic agent, learned to end episodes by crashing (-100) rather than pay a
     # stream of -10s (training success fell from 78 % to 25 %, collisions rose to 64 %); random
     # driving spends 18 % of its steps inside the zones of 2 humans. One walking human (plus the two
@@ -102,9 +101,8 @@ class ArenaConfig:
     other_robot_turn_change_rate: float = 0.1  # probability per control step of a new turn rate U(+-1 rad/s)
     # The onboard camera's pose estimation (common/arena/detection.py), the source of the semantic
     # inputs in training and on the bridge alike. All around by default: with ARENA2D's 90 deg view
-    # (set 90) the semantic agent spent as many steps near the human as the laser-only agents
-    # (16.9 per episode against 16.4 and 17.7, 2000 greedy episodes), since our humans walk into the
-    # robot from the side and behind; with 360 deg it spent the fewest (13.6).
+    # (set 90) the semantic agent spent 16.9 steps per episode within 0.7 m of the human, with
+    # 360 deg 13.6 (2000 greedy episodes; the dynamic agent 16.4, the faster static agent 7.4).
     detection_fov_deg: float = 360.0  # centred on the heading; 360 = all around
     detection_range: float = 3.5  # [m] robot centre to mover centre
     detection_noise: float = 0.05  # [m] std of the reported positions, per axis
