@@ -203,9 +203,9 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     apex_eps = float(apex_epsilons(num_actors, a.apex_alpha, a.apex_base)[actor_index]) if a.apex_epsilon else None
     if apex_eps is not None:
         loop.epsilon = apex_eps
-    log.info("actor %s (chunks as %s): %d envs, stage %s, layout %s, seed %d, epsilon %s", actor_id, chunk_actor,
-             a.num_envs, config.arena.stage, loop.env.layout.name, seed,
-             f"{apex_eps:.4f} (Ape-X)" if apex_eps is not None else "from the learner")
+    log.info("actor %s (chunks as %s): %d envs, stage %s, layout %s, seed %d, epsilon %s, human-violation "
+             "penalty %g", actor_id, chunk_actor, a.num_envs, config.arena.stage, loop.env.layout.name, seed,
+             f"{apex_eps:.4f} (Ape-X)" if apex_eps is not None else "from the learner", config.rewards.human_violation)
 
     session = open_session(config.zenoh)
     sender = follower = token = None

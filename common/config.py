@@ -46,6 +46,12 @@ class RewardConfig:
     # (from scratch, one run each): 0.02 learned (93.6 % greedy, 11.2 human-zone steps per episode
     # against 13.6 with 0); 0.05 and 0.1 did not (training success <= 25 % after 5 min).
     violation_stay_share: float = 0.0
+    # The human-violation penalty of a semantic run's safety phase (learner.safety_env_steps): the
+    # paper's -10 per entry teaches little, since a detour around a human's zone costs the agent about
+    # as much (discounting and -0.2 steps); measured (2000 greedy semantic episodes, seed 777): the
+    # semantic agent's 13.2 steps per episode within 0.7 m of the human fell to 8.8 after 8 min more
+    # training with -40. Trained from scratch with -50 it learned worse (20.4 steps, 88 % success).
+    safety_human_violation: float = -40.0
 
 
 @dataclass
@@ -196,6 +202,10 @@ class LearnerConfig:
     greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
     greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
     success_window: int = 100
+    # Safety phase: when a run whose last stage is `semantic` meets its bounds, the actors restart with
+    # rewards.safety_human_violation as the human-violation penalty, training goes on for this many
+    # more env steps, and the run stops at the next time the bounds are met again. 0 = no such phase.
+    safety_env_steps: int = 4_000_000
     max_env_steps: int = 0  # 0 = no limit
     max_minutes: float = 0.0  # 0 = no limit
     checkpoint_every_s: float = 60.0
@@ -377,6 +387,8 @@ class Config:
             raise ConfigError("actor.chunk_size and actor.n_step must be >= 1")
         if self.replay.capacity < self.replay.min_size:
             raise ConfigError("replay.capacity must be >= replay.min_size")
+        if self.learner.safety_env_steps < 0:
+            raise ConfigError("learner.safety_env_steps must be >= 0 (0 = no safety phase)")
         return self
 
 

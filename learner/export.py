@@ -41,6 +41,8 @@ def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", eva
             "updates": meta.get("updates"),
             "episodes": meta.get("episodes"),
             "final_training_success": meta.get("success_rate"),
+            "stop_reason": meta.get("stop_reason"),
+            "safety_from_env_steps": meta.get("safety_from_env_steps"),
             "last_greedy_check": greedy[-1] if greedy else None,
         },
         "evaluation": evaluation,

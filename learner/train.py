@@ -20,6 +20,12 @@ trained on static, then dynamic, then semantic; when the bound is met on a stage
 restarted on the next one. The replay service (and its contents) is kept across stages: the older
 stages' transitions are pushed out first-in-first-out as new ones arrive, which eases the switch
 instead of starting the new stage from an empty buffer. The success window restarts per stage.
+
+Safety phase (`learner.safety_env_steps`, on by default): when a run whose last stage is `semantic`
+meets its bounds, the actors restart with `rewards.safety_human_violation` as the human-violation
+penalty (the same switch as a curriculum stage), training goes on for that many more env steps, and
+the run stops the next time the bounds are met. The agent first learns to reach goals with the
+paper's rewards, then to keep away from humans at a price the DQN notices (see the config).
 """
 
 from __future__ import annotations
@@ -141,6 +147,10 @@ def resolve(args: argparse.Namespace) -> RunSetup:
     if args.no_spawn and stage_arg == CURRICULUM:
         raise ConfigError("--stage curriculum restarts the actors at every stage, so it needs them as children; "
                           "drop --no-spawn")
+    if args.no_spawn and stages[-1] == "semantic" and learner.safety_env_steps > 0:
+        print("note: --no-spawn: the safety phase restarts the actors, so it needs them as children; this run "
+              "stops when the bounds are first met (learner.safety_env_steps=0)", file=sys.stderr)
+        learner.safety_env_steps = 0
     saved = run_dir / ENDPOINT_FILE
     reused = bool(resume_from and saved.is_file() and listen == [saved.read_text().strip()])
     return RunSetup(config.validate(), stages, run_dir, run_id, listen, connect, not args.no_spawn, num_actors,
@@ -214,6 +224,7 @@ class Training:
         self.weights_version = 0
         self.stop_reason = ""
         self.solved = False
+        self.safety_from_env_steps: int | None = None  # env steps when the safety phase began; None = not yet
         if setup.resume_from is not None:
             self._restore(setup.resume_from)
         elif lc.init_model:
@@ -238,6 +249,11 @@ class Training:
         return self.setup.stages[self.stage_index]
 
     @property
+    def phase(self) -> str:
+        """The stage, marked while the safety phase runs, for progress lines and reports."""
+        return f"{self.stage}+safety" if self.safety_from_env_steps is not None else self.stage
+
+    @property
     def epsilon(self) -> float:
         ac = self.config.actor
         return linear_epsilon(self.progress.env_steps, ac.epsilon_start, ac.epsilon_end, ac.epsilon_decay_steps)
@@ -258,6 +274,8 @@ class Training:
 
     def _add_actors(self) -> None:
         extra = ["--set", "arena.semantic_observation=true"] if self.config.arena.semantic_observation else []
+        if self.safety_from_env_steps is not None:
+            extra += ["--set", f"rewards.human_violation={self.config.rewards.safety_human_violation!r}"]
         lc = self.config.learner
         view_args = []
         if self.view is not None and self.view.url:
@@ -299,12 +317,35 @@ class Training:
         """Curriculum: restart the actors on the next stage; keep replay, network and counters."""
         self.stage_index += 1
         print(f"success bound met: moving on to stage {self.stage}", flush=True)
+        self._restart_actors()
+
+    def start_safety_phase(self) -> None:
+        """Restart the actors with the safety phase's human-violation penalty; keep everything else."""
+        self.safety_from_env_steps = self.progress.env_steps
+        print(f"success bound met on {self.stage}: safety phase, human-violation penalty "
+              f"{self.config.rewards.human_violation:g} -> {self.config.rewards.safety_human_violation:g} "
+              f"for {self.config.learner.safety_env_steps} more env steps", flush=True)
+        self._restart_actors()
+
+    def _restart_actors(self) -> None:
+        """New actors for a new stage or phase; replay, network and counters carry on."""
         self.supervisor.stop_children("actor")
+        # the stopped actors' last stats are still queued: taken in after forget_actors they would count
+        # their env steps a second time on top of the kept total
+        self._drain_reports()
         self.progress.forget_actors()
         self.progress.reset_window()
         self.greedy_passes = 0
         self._add_actors()
         self.supervisor.start()
+
+    def _safety_phase_due(self) -> bool:
+        return (self.stage == "semantic" and self.config.learner.safety_env_steps > 0
+                and self.safety_from_env_steps is None)
+
+    def _safety_phase_unfinished(self) -> bool:
+        return (self.safety_from_env_steps is not None
+                and self.progress.env_steps - self.safety_from_env_steps < self.config.learner.safety_env_steps)
 
     # ---- resume -----------------------------------------------------------------------------
     def checkpoint_state(self) -> dict:
@@ -317,6 +358,7 @@ class Training:
                 "episodes": self.progress.episodes,
                 "weights_version": self.weights_version,
                 "stage_index": self.stage_index,
+                "safety_from_env_steps": -1 if self.safety_from_env_steps is None else self.safety_from_env_steps,
                 "elapsed_s": self.progress.elapsed_s,
             },
             "epsilon": {
@@ -363,6 +405,8 @@ class Training:
         counters = state["counters"]
         self.weights_version = int(counters["weights_version"])
         self.stage_index = min(int(counters.get("stage_index", 0)), len(self.setup.stages) - 1)
+        safety_from = int(counters.get("safety_from_env_steps", -1))
+        self.safety_from_env_steps = safety_from if safety_from >= 0 else None
         print(
             f"resumed from {path}: {self.dqn.updates} updates, {self.progress.env_steps} env steps, "
             f"{self.progress.episodes} episodes, weights v{self.weights_version}, stage {self.stage}",
@@ -389,7 +433,7 @@ class Training:
                     last_patience_note = time.monotonic()
                     print(self._replay_advice(), file=sys.stderr, flush=True)
             record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
-                                                stage=self.stage)
+                                                stage=self.phase)
             if record is not None and self.dashboard is not None:
                 self._log_dashboard(record)
             if self.greedy.periodic_due():
@@ -404,11 +448,16 @@ class Training:
     def _should_stop(self) -> bool:
         lc = self.config.learner
         p = self.progress
-        if p.window_full() and p.success_rate >= lc.success_bound and self._greedy_gate_passed():
+        bounds_due = p.window_full() and p.success_rate >= lc.success_bound and not self._safety_phase_unfinished()
+        if bounds_due and self._greedy_gate_passed():
             if self.stage_index + 1 < len(self.setup.stages):
                 self.next_stage()
                 return False
-            self.stop_reason = f"success bound {lc.success_bound} reached ({p.success_rate:.2f} over {p.window})"
+            if self._safety_phase_due():
+                self.start_safety_phase()
+                return False
+            after = " after the safety phase" if self.safety_from_env_steps is not None else ""
+            self.stop_reason = f"success bound {lc.success_bound} reached ({p.success_rate:.2f} over {p.window}){after}"
             self.solved = True
             return True
         if lc.max_env_steps and p.env_steps >= lc.max_env_steps:
@@ -485,7 +534,7 @@ class Training:
         self.prefetcher.stop()
         self._drain_reports()
         record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
-                                            stage=self.stage, force=True)
+                                            stage=self.phase, force=True)
         if record is not None and self.dashboard is not None:
             self._log_dashboard(record)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
@@ -503,6 +552,7 @@ class Training:
             "success_rate": self.progress.success_rate,
             "weights_version": self.weights_version,
             "stop_reason": self.stop_reason,
+            "safety_from_env_steps": self.safety_from_env_steps,  # None: no safety phase ran
             "git_commit": self.git_commit,
             "run_id": self.run_id,
         })

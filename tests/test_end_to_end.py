@@ -70,3 +70,32 @@ def test_training_run_on_loopback_then_resume(tmp_path):
     assert resumed["env_steps"] >= 30000
     assert resumed["episodes"] > counters["episodes"]
     assert resumed["weights_version"] > counters["weights_version"]
+
+
+@pytest.mark.timeout(300)
+def test_semantic_run_goes_through_the_safety_phase(tmp_path):
+    """Bounds met on `semantic`: the actors restart with the safety penalty, and the run stops only
+    after learner.safety_env_steps more env steps, when the bounds are met again."""
+    run_dir = tmp_path / "run"
+    run = _learner(
+        "--stage", "semantic", "--num-actors", "2", "--run-dir", str(run_dir),
+        "--set", "replay.capacity=20000", "--set", "actor.num_envs=4", "--set", "learner.weights_every=10",
+        "--set", "network.hidden=[64,64]",
+        # bounds that any policy meets as soon as 5 episodes are in, so the phases follow each other
+        "--set", "learner.success_window=5", "--set", "learner.success_bound=0",
+        "--set", "learner.greedy_bound_semantic=0",
+        "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
+        "--max-env-steps", "200000",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "safety phase, human-violation penalty -10 -> -37.5 for 8000 more env steps" in run.stdout
+    _, meta = load_model(run_dir / "model.pt")
+    assert meta["stop_reason"].endswith("after the safety phase"), meta["stop_reason"]
+    started = meta["safety_from_env_steps"]
+    assert started is not None and meta["env_steps"] >= started + 8000
+    assert _checkpoint_counters(run_dir)["safety_from_env_steps"] == started  # --resume goes on in the phase
+    metrics = _records(run_dir / "metrics.jsonl")
+    assert {r["stage"] for r in metrics} == {"semantic", "semantic+safety"}
+    # the restarted actors really train with the safety penalty
+    log = (run_dir / "logs" / "actor-0.log").read_text()
+    assert "human-violation penalty -10" in log and "human-violation penalty -37.5" in log

@@ -25,7 +25,9 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
   at or above the distance before the step) and `violation_stay_share` of it (0 by default) on every
   further step inside; with "step" in full on every step where they hold (the paper's table
   read per step; see the config for why that is not the default). Clearance = centre distance minus
-  both radii. The events fire on every step inside a zone either way.
+  both radii. The events fire on every step inside a zone either way. A semantic training run ends
+  with a safety phase (`learner.safety_env_steps`) whose actors get `rewards.safety_human_violation`
+  (-40) as `human_violation`; this function just uses the config it is given.
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
 """
 
