@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -23,6 +24,13 @@ def read_jsonl(path: Path) -> list[dict]:
         except json.JSONDecodeError:
             continue  # a line cut short by a killed run
     return rows
+
+
+def training_success(metrics: list[dict]) -> list[float]:
+    """The training success of each metrics record; NaN (a gap in the line) where the window is empty:
+    just after a curriculum stage or the safety phase began the rate reads 0 (and there is no mean
+    return), which is no collapse."""
+    return [math.nan if r.get("mean_return") is None else r["success_rate"] for r in metrics]
 
 
 def plot_runs(run_dirs: list[Path], out: Path, labels: list[str] | None = None) -> None:
@@ -40,7 +48,7 @@ def plot_runs(run_dirs: list[Path], out: Path, labels: list[str] | None = None) 
         if metrics:
             minutes = [r["time_s"] / 60 for r in metrics]
             steps = [r["env_steps"] / 1e6 for r in metrics]
-            success = [r["success_rate"] for r in metrics]
+            success = training_success(metrics)
             ax_time.plot(minutes, success, color=colour, label=f"{label} (training, eps-greedy)")
             ax_steps.plot(steps, success, color=colour)
         if greedy:

@@ -1,6 +1,7 @@
 """Greedy evaluation, model export and training-curve plots."""
 
 import json
+import math
 
 import pytest
 import torch
@@ -11,7 +12,7 @@ from common.network import build_q_network, load_model, save_model
 from common.policy import Policy
 from learner.export import export_model
 from learner.greedy_eval import evaluate_greedy, wilson_interval
-from learner.plot import plot_runs
+from learner.plot import plot_runs, training_success
 
 
 def test_wilson_interval_known_values():
@@ -71,3 +72,10 @@ def test_plot_writes_a_png(tmp_path):
     out = tmp_path / "curves.png"
     plot_runs([run], out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_training_curve_has_a_gap_where_the_success_window_restarted():
+    records = [{"success_rate": 0.9, "mean_return": 70.0}, {"success_rate": 0.0, "mean_return": None},
+               {"success_rate": 0.0, "mean_return": -50.0}]
+    first, restarted, real_zero = training_success(records)
+    assert first == 0.9 and math.isnan(restarted) and real_zero == 0.0
