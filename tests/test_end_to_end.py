@@ -8,6 +8,7 @@ and that `--resume` continues the counters where the first run stopped.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -81,8 +82,8 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
         "--stage", "semantic", "--num-actors", "2", "--run-dir", str(run_dir),
         "--set", "replay.capacity=20000", "--set", "actor.num_envs=4", "--set", "learner.weights_every=10",
         "--set", "network.hidden=[64,64]",
-        # bounds that any policy meets as soon as 5 episodes are in, so the phases follow each other
-        "--set", "learner.success_window=5", "--set", "learner.success_bound=0",
+        # bounds that any policy meets once 100 episodes are in, so the phases follow each other
+        "--set", "learner.success_window=100", "--set", "learner.success_bound=0",
         "--set", "learner.greedy_bound_semantic=0",
         "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
         "--max-env-steps", "200000",
@@ -99,3 +100,9 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
     # the restarted actors really train with the safety penalty
     log = (run_dir / "logs" / "actor-0.log").read_text()
     assert "human-violation penalty -10" in log and "human-violation penalty -37.5" in log
+    # the learner counts every actor's steps once: never more than all actor processes together took
+    # (it hears them up to a second late); the stopped phase-one actors used to be counted twice
+    taken = sum(int(m) for name in ("actor-0", "actor-1")
+                for m in re.findall(r"stops after (\d+) env steps", (run_dir / "logs" / f"{name}.log").read_text()))
+    assert len(re.findall(r"stops after", log)) == 2  # one phase-one and one safety-phase actor-0
+    assert 0 < meta["env_steps"] <= taken
