@@ -43,6 +43,7 @@ def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", eva
             "final_training_success": meta.get("success_rate"),
             "stop_reason": meta.get("stop_reason"),
             "safety_from_env_steps": meta.get("safety_from_env_steps"),
+            "selected": meta.get("selected"),
             "last_greedy_check": greedy[-1] if greedy else None,
         },
         "evaluation": evaluation,

@@ -121,14 +121,14 @@ class GreedyMonitor:
         self.last: GreedyResult | None = None
 
     def evaluate(self, net, version: int, stage: str, *, time_s: float, env_steps: int, updates: int,
-                 reason: str) -> GreedyResult:
+                 reason: str, episodes: int | None = None) -> GreedyResult:
         from common.network import state_to_arrays
 
         self.policy.load_weights(state_to_arrays(net), version)
         config = Config.from_dict(self.config.to_dict())
         config.arena.stage = stage
         lc = self.config.learner
-        result = evaluate_greedy(self.policy, config, lc.greedy_episodes, lc.greedy_seed)
+        result = evaluate_greedy(self.policy, config, episodes or lc.greedy_episodes, lc.greedy_seed)
         self.last = result
         evaluation = asdict(result)
         evaluation["evaluation_env_steps"] = evaluation.pop("env_steps")
@@ -138,7 +138,8 @@ class GreedyMonitor:
             f.write(json.dumps(record) + "\n")
         print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "
               f"= {result.success_rate:.1%}, collisions {result.collision_rate:.1%}, timeouts "
-              f"{result.timeout_rate:.1%} ({result.seconds:.1f} s)", flush=True)
+              f"{result.timeout_rate:.1%}, human-zone steps/episode {result.human_violation_steps_per_episode:.2f} "
+              f"({result.seconds:.1f} s)", flush=True)
         return result
 
     def periodic_due(self) -> bool:

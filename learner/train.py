@@ -25,7 +25,9 @@ Safety phase (`learner.safety_env_steps`, on by default): when a run whose last 
 meets its bounds, the actors restart with `rewards.safety_human_violation` as the human-violation
 penalty (the same switch as a curriculum stage), training goes on for that many more env steps, and
 the run stops the next time the bounds are met. The agent first learns to reach goals with the
-paper's rewards, then to keep away from humans at a price the DQN notices (see the config).
+paper's rewards, then to keep away from humans at a price the DQN notices (see the config). Meanwhile
+the learner evaluates its weights every `learner.safety_select_every_s` and ships the version with the
+fewest human-zone steps among those that reach the greedy bound (learner/safest.py), not the last one.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ from learner.checkpoint import (
 from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
 from learner.progress import Progress
+from learner.safest import SafestWeights
 from learner.sampler import BatchPrefetcher
 from learner.supervisor import Supervisor
 
@@ -225,6 +228,8 @@ class Training:
         self.stop_reason = ""
         self.solved = False
         self.safety_from_env_steps: int | None = None  # env steps when the safety phase began; None = not yet
+        self.safest = SafestWeights(lc.greedy_bound("semantic"))
+        self.last_safety_select_s = -float("inf")  # learner time of the last selection evaluation
         if setup.resume_from is not None:
             self._restore(setup.resume_from)
         elif lc.init_model:
@@ -361,6 +366,7 @@ class Training:
                 "safety_from_env_steps": -1 if self.safety_from_env_steps is None else self.safety_from_env_steps,
                 "elapsed_s": self.progress.elapsed_s,
             },
+            "safest": self.safest.state_dict(),
             "epsilon": {
                 "start": ac.epsilon_start,
                 "end": ac.epsilon_end,
@@ -407,6 +413,7 @@ class Training:
         self.stage_index = min(int(counters.get("stage_index", 0)), len(self.setup.stages) - 1)
         safety_from = int(counters.get("safety_from_env_steps", -1))
         self.safety_from_env_steps = safety_from if safety_from >= 0 else None
+        self.safest.load_state_dict(state.get("safest"))
         print(
             f"resumed from {path}: {self.dqn.updates} updates, {self.progress.env_steps} env steps, "
             f"{self.progress.episodes} episodes, weights v{self.weights_version}, stage {self.stage}",
@@ -438,6 +445,8 @@ class Training:
                 self._log_dashboard(record)
             if self.greedy.periodic_due():
                 self._greedy_evaluation("periodic")
+            if self._safety_select_due():
+                self._safety_select()
             if self.checkpointer.due():
                 self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
             if self._should_stop():
@@ -468,11 +477,26 @@ class Training:
             return True
         return False
 
-    def _greedy_evaluation(self, reason: str):
+    def _greedy_evaluation(self, reason: str, episodes: int | None = None):
         return self.greedy.evaluate(
             self.dqn.policy_net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
-            env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason,
+            env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason, episodes=episodes,
         )
+
+    def _safety_select_due(self) -> bool:
+        every = self.config.learner.safety_select_every_s
+        return (self.safety_from_env_steps is not None and every > 0
+                and self.progress.elapsed_s - self.last_safety_select_s >= every)
+
+    def _safety_select(self) -> None:
+        """Evaluate the current weights as a candidate for the shipped model (learner/safest.py)."""
+        self.last_safety_select_s = self.progress.elapsed_s
+        result = self._greedy_evaluation("safety-select", self.config.learner.safety_select_episodes)
+        if self.safest.consider(result, self.dqn.policy_net, env_steps=self.progress.env_steps,
+                                updates=self.dqn.updates, weights_version=self.weights_version,
+                                time_s=round(self.progress.elapsed_s, 3), seed=self.config.learner.greedy_seed):
+            print(f"safest weights so far: v{self.weights_version}, human-zone steps/episode "
+                  f"{result.human_violation_steps_per_episode:.2f} at {result.success_rate:.1%} success", flush=True)
 
     def _greedy_gate_passed(self) -> bool:
         """The training bound is met: does the greedy policy also reach the stage's greedy bound?"""
@@ -539,7 +563,13 @@ class Training:
             self._log_dashboard(record)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
         model_path = self.setup.run_dir / MODEL_FILE
-        save_model(model_path, self.dqn.policy_net.to("cpu"), {
+        shipped = self.dqn.policy_net.to("cpu")
+        if self.safest.weights is not None:
+            shipped = build_q_network(self.layout, self.config.network)
+            shipped.load_state_dict(self.safest.weights)
+            print(f"shipping the safest weights of the safety phase (v{self.safest.record['weights_version']}, "
+                  f"{self.safest.record['env_steps']} env steps), not the last (v{self.weights_version})", flush=True)
+        save_model(model_path, shipped, {
             "layout": self.layout,
             "stage": CURRICULUM if len(self.setup.stages) > 1 else self.stage,
             "stages_done": self.setup.stages[: self.stage_index + (1 if self.solved else 0)],
@@ -553,6 +583,7 @@ class Training:
             "weights_version": self.weights_version,
             "stop_reason": self.stop_reason,
             "safety_from_env_steps": self.safety_from_env_steps,  # None: no safety phase ran
+            "selected": self.safest.record,  # None: the last weights are shipped
             "git_commit": self.git_commit,
             "run_id": self.run_id,
         })

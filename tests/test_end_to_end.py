@@ -86,11 +86,13 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
         "--set", "learner.success_window=100", "--set", "learner.success_bound=0",
         "--set", "learner.greedy_bound_semantic=0",
         "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
+        # candidates for the shipped weights: evaluated often, on few episodes
+        "--set", "learner.safety_select_every_s=0.5", "--set", "learner.safety_select_episodes=20",
         "--max-env-steps", "200000",
     )  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
     assert "safety phase, human-violation penalty -10 -> -37.5 for 8000 more env steps" in run.stdout
-    _, meta = load_model(run_dir / "model.pt")
+    net, meta = load_model(run_dir / "model.pt")
     assert meta["stop_reason"].endswith("after the safety phase"), meta["stop_reason"]
     started = meta["safety_from_env_steps"]
     assert started is not None and meta["env_steps"] >= started + 8000
@@ -106,3 +108,15 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
                 for m in re.findall(r"stops after (\d+) env steps", (run_dir / "logs" / f"{name}.log").read_text()))
     assert len(re.findall(r"stops after", log)) == 2  # one phase-one and one safety-phase actor-0
     assert 0 < meta["env_steps"] <= taken
+    # the shipped weights are the candidate with the fewest human-zone steps, not the last ones
+    candidates = [g for g in _records(run_dir / "greedy.jsonl") if g["reason"] == "safety-select"]
+    assert candidates and all(g["env_steps"] >= started for g in candidates)
+    chosen = meta["selected"]
+    fewest = min(g["human_violation_steps_per_episode"] for g in candidates)
+    assert chosen["human_violation_steps_per_episode"] == fewest
+    assert chosen["weights_version"] in {g["weights_version"] for g in candidates}
+    assert "shipping the safest weights" in run.stdout
+    kept = torch.load(sorted((run_dir / "checkpoints").glob("step-*.pt"))[-1], weights_only=True)["safest"]
+    assert kept["record"] == chosen  # a resumed run goes on with the same candidate
+    for name, tensor in net.state_dict().items():
+        assert torch.equal(tensor, kept["weights"][name]), name
