@@ -208,12 +208,14 @@ class LearnerConfig:
     # rewards.safety_human_violation as the human-violation penalty, training goes on for this many
     # more env steps, and the run stops at the next time the bounds are met again. 0 = no such phase.
     safety_env_steps: int = 4_000_000
-    # During the safety phase the learner evaluates its weights this often (learner time) on
-    # safety_select_episodes greedy semantic episodes (greedy_seed) and ships the version with the
-    # fewest human-violation steps per episode among those reaching greedy_bound_semantic, not the
-    # last one (learner/safest.py says why); 0 = ship the last weights.
+    # During the safety phase the learner screens its weights this often (learner time) on
+    # safety_select_episodes greedy semantic episodes (greedy_seed), confirms a screen that beats the
+    # kept version on safety_confirm_episodes more (greedy_seed + 1), and ships the version with the
+    # fewest human-violation steps per episode over both among those reaching greedy_bound_semantic,
+    # not the last one (learner/safest.py says why); 0 = ship the last weights.
     safety_select_every_s: float = 30.0
     safety_select_episodes: int = 500
+    safety_confirm_episodes: int = 1500
     max_env_steps: int = 0  # 0 = no limit
     max_minutes: float = 0.0  # 0 = no limit
     checkpoint_every_s: float = 60.0
@@ -395,8 +397,10 @@ class Config:
             raise ConfigError("actor.chunk_size and actor.n_step must be >= 1")
         if self.replay.capacity < self.replay.min_size:
             raise ConfigError("replay.capacity must be >= replay.min_size")
-        if self.learner.safety_select_every_s < 0 or self.learner.safety_select_episodes < 1:
-            raise ConfigError("learner.safety_select_every_s must be >= 0 and learner.safety_select_episodes >= 1")
+        if (self.learner.safety_select_every_s < 0 or self.learner.safety_select_episodes < 1
+                or self.learner.safety_confirm_episodes < 0):
+            raise ConfigError("learner.safety_select_every_s must be >= 0, learner.safety_select_episodes >= 1 "
+                              "and learner.safety_confirm_episodes >= 0")
         if self.learner.safety_env_steps < 0:
             raise ConfigError("learner.safety_env_steps must be >= 0 (0 = no safety phase)")
         return self

@@ -102,6 +102,26 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
     )
 
 
+def combine_results(first: GreedyResult, second: GreedyResult) -> GreedyResult:
+    """One result for the episodes of both (same stage): counts add, rates and means weigh by episodes."""
+    n = first.episodes + second.episodes
+    successes = first.successes + second.successes
+    low, high = wilson_interval(successes, n)
+
+    def mean(field: str) -> float:
+        return (getattr(first, field) * first.episodes + getattr(second, field) * second.episodes) / n
+
+    return GreedyResult(
+        stage=first.stage, episodes=n, successes=successes, success_rate=successes / n, success_low=low,
+        success_high=high, collision_rate=mean("collision_rate"), timeout_rate=mean("timeout_rate"),
+        human_violation_steps_per_episode=mean("human_violation_steps_per_episode"),
+        robot_violation_steps_per_episode=mean("robot_violation_steps_per_episode"),
+        episodes_with_human_violation=mean("episodes_with_human_violation"), mean_return=mean("mean_return"),
+        mean_length=mean("mean_length"), env_steps=first.env_steps + second.env_steps,
+        seconds=first.seconds + second.seconds,
+    )
+
+
 class GreedyMonitor:
     """The learner's in-process greedy evaluations: the stopping gate and the greedy learning curve.
 
@@ -121,19 +141,20 @@ class GreedyMonitor:
         self.last: GreedyResult | None = None
 
     def evaluate(self, net, version: int, stage: str, *, time_s: float, env_steps: int, updates: int,
-                 reason: str, episodes: int | None = None) -> GreedyResult:
+                 reason: str, episodes: int | None = None, seed: int | None = None) -> GreedyResult:
         from common.network import state_to_arrays
 
         self.policy.load_weights(state_to_arrays(net), version)
         config = Config.from_dict(self.config.to_dict())
         config.arena.stage = stage
         lc = self.config.learner
-        result = evaluate_greedy(self.policy, config, episodes or lc.greedy_episodes, lc.greedy_seed)
+        seed = lc.greedy_seed if seed is None else seed
+        result = evaluate_greedy(self.policy, config, episodes or lc.greedy_episodes, seed)
         self.last = result
         evaluation = asdict(result)
         evaluation["evaluation_env_steps"] = evaluation.pop("env_steps")
         record = {**evaluation, "time_s": round(time_s, 3), "env_steps": env_steps, "updates": updates,
-                  "weights_version": version, "reason": reason}
+                  "weights_version": version, "reason": reason, "seed": seed}
         with open(self.path, "a") as f:
             f.write(json.dumps(record) + "\n")
         print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "

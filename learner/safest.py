@@ -4,11 +4,18 @@ A greedy DQN policy swings from one weight version to the next, and on `semantic
 time swings most: measured on three runs' last checkpoints (1000 greedy episodes each, 0.5 M env
 steps apart), 7.9 / 12.9 / 13.0, 7.5 / 14.5 / 11.0 and 9.5 / 14.6 / 8.7 steps per episode within
 0.7 m of the human, at 93-95 % success throughout. So during the safety phase the learner
-evaluates its weights every `learner.safety_select_every_s` on `learner.safety_select_episodes`
-seeded episodes (`learner.greedy_seed`, apart from the actors' and from every reported
-evaluation's seeds) and keeps the version with the fewest human-violation steps per episode among
-those whose success reaches the stage's greedy bound: a validation set, as an early-stopping
-learner keeps its best epoch. The figures the README reports come from other seeds.
+evaluates its weights every `learner.safety_select_every_s` and keeps the version with the fewest
+human-violation steps per episode among those whose success reaches the stage's greedy bound: a
+validation set, as an early-stopping learner keeps its best epoch. The figures the README reports
+come from other seeds.
+
+The count is heavy-tailed (an episode stuck beside the human adds hundreds of steps; over 2000
+episodes its standard deviation is 26-38 steps), so 500 episodes judge a version to about +-1.5
+steps, and the best of twenty such screens is mostly luck: one version chosen at 7.4 had 10.2 on
+4000 other episodes. A version is therefore first screened on `learner.safety_select_episodes`
+(`learner.greedy_seed`) and, only when the screen beats the kept candidate, confirmed on
+`learner.safety_confirm_episodes` more (`learner.greedy_seed + 1`); the kept candidate is judged by
+both together.
 """
 
 from __future__ import annotations
@@ -30,6 +37,10 @@ class SafestWeights:
 
     def qualifies(self, result: GreedyResult) -> bool:
         return result.success_rate >= self.success_bound
+
+    def promising(self, screen: GreedyResult) -> bool:
+        """Whether a screening result is worth confirming: it would beat the kept candidate as it is."""
+        return self.better(screen)
 
     def better(self, result: GreedyResult) -> bool:
         """Whether `result` beats the kept candidate: it qualifies and has fewer human-zone steps."""

@@ -26,8 +26,9 @@ meets its bounds, the actors restart with `rewards.safety_human_violation` as th
 penalty (the same switch as a curriculum stage), training goes on for that many more env steps, and
 the run stops the next time the bounds are met. The agent first learns to reach goals with the
 paper's rewards, then to keep away from humans at a price the DQN notices (see the config). Meanwhile
-the learner evaluates its weights every `learner.safety_select_every_s` and ships the version with the
-fewest human-zone steps among those that reach the greedy bound (learner/safest.py), not the last one.
+the learner screens its weights every `learner.safety_select_every_s` (confirming the promising ones
+on more episodes) and ships the version with the fewest human-zone steps among those that reach the
+greedy bound (learner/safest.py), not the last one.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ from learner.checkpoint import (
     load_checkpoint,
 )
 from learner.dqn import DQNLearner, default_torch_threads
-from learner.greedy_eval import GreedyMonitor
+from learner.greedy_eval import GreedyMonitor, combine_results
 from learner.progress import Progress
 from learner.safest import SafestWeights
 from learner.sampler import BatchPrefetcher
@@ -477,10 +478,11 @@ class Training:
             return True
         return False
 
-    def _greedy_evaluation(self, reason: str, episodes: int | None = None):
+    def _greedy_evaluation(self, reason: str, episodes: int | None = None, seed: int | None = None):
         return self.greedy.evaluate(
             self.dqn.policy_net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
             env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason, episodes=episodes,
+            seed=seed,
         )
 
     def _safety_select_due(self) -> bool:
@@ -490,11 +492,18 @@ class Training:
 
     def _safety_select(self) -> None:
         """Evaluate the current weights as a candidate for the shipped model (learner/safest.py)."""
+        lc = self.config.learner
         self.last_safety_select_s = self.progress.elapsed_s
-        result = self._greedy_evaluation("safety-select", self.config.learner.safety_select_episodes)
+        result = self._greedy_evaluation("safety-select", lc.safety_select_episodes)
+        if not self.safest.promising(result):
+            return
+        if lc.safety_confirm_episodes > 0:
+            confirm = self._greedy_evaluation("safety-confirm", lc.safety_confirm_episodes, lc.greedy_seed + 1)
+            result = combine_results(result, confirm)
         if self.safest.consider(result, self.dqn.policy_net, env_steps=self.progress.env_steps,
                                 updates=self.dqn.updates, weights_version=self.weights_version,
-                                time_s=round(self.progress.elapsed_s, 3), seed=self.config.learner.greedy_seed):
+                                time_s=round(self.progress.elapsed_s, 3),
+                                seeds=[lc.greedy_seed] + ([lc.greedy_seed + 1] if lc.safety_confirm_episodes else [])):
             print(f"safest weights so far: v{self.weights_version}, human-zone steps/episode "
                   f"{result.human_violation_steps_per_episode:.2f} at {result.success_rate:.1%} success", flush=True)
 

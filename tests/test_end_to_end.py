@@ -88,6 +88,7 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
         "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
         # candidates for the shipped weights: evaluated often, on few episodes
         "--set", "learner.safety_select_every_s=0.5", "--set", "learner.safety_select_episodes=20",
+        "--set", "learner.safety_confirm_episodes=30",
         "--max-env-steps", "200000",
     )  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
@@ -109,12 +110,19 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
     assert len(re.findall(r"stops after", log)) == 2  # one phase-one and one safety-phase actor-0
     assert 0 < meta["env_steps"] <= taken
     # the shipped weights are the candidate with the fewest human-zone steps, not the last ones
-    candidates = [g for g in _records(run_dir / "greedy.jsonl") if g["reason"] == "safety-select"]
-    assert candidates and all(g["env_steps"] >= started for g in candidates)
+    greedy = _records(run_dir / "greedy.jsonl")
+    screens = [g for g in greedy if g["reason"] == "safety-select"]
+    assert screens and all(g["env_steps"] >= started and g["episodes"] == 20 for g in screens)
+    # a version is judged by its screen and its confirmation (other seed) together
+    confirmed = {}
+    for screen, confirm in zip(greedy, greedy[1:], strict=False):
+        if screen["reason"] == "safety-select" and confirm["reason"] == "safety-confirm":
+            assert confirm["weights_version"] == screen["weights_version"] and confirm["seed"] == screen["seed"] + 1
+            confirmed[screen["weights_version"]] = (20 * screen["human_violation_steps_per_episode"]
+                                                    + 30 * confirm["human_violation_steps_per_episode"]) / 50
     chosen = meta["selected"]
-    fewest = min(g["human_violation_steps_per_episode"] for g in candidates)
-    assert chosen["human_violation_steps_per_episode"] == fewest
-    assert chosen["weights_version"] in {g["weights_version"] for g in candidates}
+    assert chosen["episodes"] == 50 and chosen["weights_version"] in confirmed
+    assert chosen["human_violation_steps_per_episode"] == pytest.approx(min(confirmed.values()))
     assert "shipping the safest weights" in run.stdout
     kept = torch.load(sorted((run_dir / "checkpoints").glob("step-*.pt"))[-1], weights_only=True)["safest"]
     assert kept["record"] == chosen  # a resumed run goes on with the same candidate

@@ -1,11 +1,14 @@
 """The safety phase's choice of shipped weights: fewest human-zone steps among those good enough."""
 
+import dataclasses
+
+import pytest
 import torch
 
 from common.arena.observation import layout_for
 from common.config import Config
 from common.network import build_q_network
-from learner.greedy_eval import GreedyResult
+from learner.greedy_eval import GreedyResult, combine_results
 from learner.safest import SafestWeights
 
 
@@ -59,3 +62,17 @@ def test_kept_weights_are_a_copy_and_survive_a_checkpoint(tmp_path):
     assert "seconds" not in restored.record
     restored.load_state_dict(None)
     assert restored.weights is None and restored.record is None
+
+
+def test_two_evaluations_combine_by_their_episodes():
+    first = _result(0.90, 6.0)
+    second = dataclasses.replace(_result(0.95, 10.0), episodes=300, successes=285)
+    both = combine_results(first, second)
+    assert both.episodes == 400 and both.successes == 375
+    assert both.success_rate == pytest.approx(375 / 400)
+    assert both.human_violation_steps_per_episode == pytest.approx((100 * 6.0 + 300 * 10.0) / 400)
+    assert both.env_steps == 20_000 and both.success_low < both.success_rate < both.success_high
+    # a screen that would not beat the kept candidate is not worth confirming
+    safest = SafestWeights(success_bound=0.9)
+    safest.consider(both, _net(1.0))
+    assert not safest.promising(_result(0.99, 9.5)) and safest.promising(_result(0.91, 8.0))
