@@ -51,8 +51,9 @@ class RewardConfig:
     # as much (discounting and -0.2 steps); measured (2000 greedy semantic episodes, seed 777): the
     # semantic agent's 13.2 steps per episode within 0.7 m of the human fell to 8.8 after 8 min more
     # training with -40 (14.1 with the same 8 min at -10 and a 0.05 stay share); a plain run with the
-    # phase (the shipped agent) has 11.7; the static agent 7.4. Trained from scratch with -50 it
-    # learned worse (20.4 steps, 88 % success).
+    # phase has 11.7 with its last weights, 8.3 with the version the learner chooses (the shipped
+    # agent; learner.safety_select_*); the static agent 7.4. Trained from scratch with -50 it learned
+    # worse (20.4 steps, 88 % success).
     safety_human_violation: float = -40.0
 
 
