@@ -114,15 +114,17 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
     screens = [g for g in greedy if g["reason"] == "safety-select"]
     assert screens and all(g["env_steps"] >= started and g["episodes"] == 20 for g in screens)
     # a version is judged by its screen and its confirmation (other seed) together
-    confirmed = {}
+    confirmed = []  # (combined human-zone steps, weights version); a version may be screened twice
     for screen, confirm in zip(greedy, greedy[1:], strict=False):
         if screen["reason"] == "safety-select" and confirm["reason"] == "safety-confirm":
             assert confirm["weights_version"] == screen["weights_version"] and confirm["seed"] == screen["seed"] + 1
-            confirmed[screen["weights_version"]] = (20 * screen["human_violation_steps_per_episode"]
-                                                    + 30 * confirm["human_violation_steps_per_episode"]) / 50
+            confirmed.append(((20 * screen["human_violation_steps_per_episode"]
+                               + 30 * confirm["human_violation_steps_per_episode"]) / 50, screen["weights_version"]))
     chosen = meta["selected"]
-    assert chosen["episodes"] == 50 and chosen["weights_version"] in confirmed
-    assert chosen["human_violation_steps_per_episode"] == pytest.approx(min(confirmed.values()))
+    fewest = min(confirmed)[0]
+    assert chosen["episodes"] == 50
+    assert chosen["human_violation_steps_per_episode"] == pytest.approx(fewest)
+    assert chosen["weights_version"] in {v for steps, v in confirmed if steps == pytest.approx(fewest)}
     assert "shipping the safest weights" in run.stdout
     kept = torch.load(sorted((run_dir / "checkpoints").glob("step-*.pt"))[-1], weights_only=True)["safest"]
     assert kept["record"] == chosen  # a resumed run goes on with the same candidate
