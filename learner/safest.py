@@ -38,10 +38,6 @@ class SafestWeights:
     def qualifies(self, result: GreedyResult) -> bool:
         return result.success_rate >= self.success_bound
 
-    def promising(self, screen: GreedyResult) -> bool:
-        """Whether a screening result is worth confirming: it would beat the kept candidate as it is."""
-        return self.better(screen)
-
     def better(self, result: GreedyResult) -> bool:
         """Whether `result` beats the kept candidate: it qualifies and has fewer human-zone steps."""
         if not self.qualifies(result):

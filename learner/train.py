@@ -495,7 +495,7 @@ class Training:
         lc = self.config.learner
         self.last_safety_select_s = self.progress.elapsed_s
         result = self._greedy_evaluation("safety-select", lc.safety_select_episodes)
-        if not self.safest.promising(result):
+        if not self.safest.better(result):  # only a screen that beats the kept version is worth confirming
             return
         if lc.safety_confirm_episodes > 0:
             confirm = self._greedy_evaluation("safety-confirm", lc.safety_confirm_episodes, lc.greedy_seed + 1)

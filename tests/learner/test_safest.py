@@ -75,4 +75,4 @@ def test_two_evaluations_combine_by_their_episodes():
     # a screen that would not beat the kept candidate is not worth confirming
     safest = SafestWeights(success_bound=0.9)
     safest.consider(both, _net(1.0))
-    assert not safest.promising(_result(0.99, 9.5)) and safest.promising(_result(0.91, 8.0))
+    assert not safest.better(_result(0.99, 9.5)) and safest.better(_result(0.91, 8.0))
