@@ -54,6 +54,17 @@ def wait_for_replay(session: zenoh.Session, keys: Keys, deadline_s: float = 20.0
     raise AssertionError("the replay service did not come up")
 
 
+def wait_for_replay_gone(session: zenoh.Session, keys: Keys, deadline_s: float = 20.0) -> None:
+    """Poll until the liveliness token of a stopped service has vanished from this session's view: a
+    token seen before the session noticed the old process's end would pass `wait_for_replay` at once."""
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline:
+        if not any(r.ok is not None for r in session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)):
+            return
+        time.sleep(0.05)
+    raise AssertionError("the stopped replay service's liveliness token did not go away")
+
+
 def insert(session, keys, chunk: Chunk) -> Ack:
     raw = query(session, keys.replay_insert, encode(chunk, RUN))
     assert raw is not None, "no ack"
@@ -194,6 +205,7 @@ def test_process_killed_with_sigkill_reopens_its_storage(tmp_path):
             acked.append((ack.actor, ack.seq))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
+        wait_for_replay_gone(client, keys)
         proc = _start_replay_process(endpoint, tmp_path)
         wait_for_replay(client, keys)
         # resends of everything acknowledged are duplicates; new chunks are stored
