@@ -497,13 +497,14 @@ class Training:
         result = self._greedy_evaluation("safety-select", lc.safety_select_episodes)
         if not self.safest.better(result):  # only a screen that beats the kept version is worth confirming
             return
+        seeds = [lc.greedy_seed]
         if lc.safety_confirm_episodes > 0:
-            confirm = self._greedy_evaluation("safety-confirm", lc.safety_confirm_episodes, lc.greedy_seed + 1)
+            seeds.append(lc.greedy_seed + 1)
+            confirm = self._greedy_evaluation("safety-confirm", lc.safety_confirm_episodes, seeds[-1])
             result = combine_results(result, confirm)
         if self.safest.consider(result, self.dqn.policy_net, env_steps=self.progress.env_steps,
                                 updates=self.dqn.updates, weights_version=self.weights_version,
-                                time_s=round(self.progress.elapsed_s, 3),
-                                seeds=[lc.greedy_seed] + ([lc.greedy_seed + 1] if lc.safety_confirm_episodes else [])):
+                                time_s=round(self.progress.elapsed_s, 3), seeds=seeds):
             print(f"safest weights so far: v{self.weights_version}, human-zone steps/episode "
                   f"{result.human_violation_steps_per_episode:.2f} at {result.success_rate:.1%} success", flush=True)
 
