@@ -55,6 +55,15 @@ class RewardConfig:
     # agent; learner.safety_select_*); the static agent 7.4. Trained from scratch with -50 it learned
     # worse (20.4 steps, 88 % success).
     safety_human_violation: float = -40.0
+    # Per step inside a human's zone while the goal lies outside every human's zone (rewards.py):
+    # time near a human the robot could have avoided. Not in the paper's table (0); a semantic run's
+    # safety phase uses safety_human_linger. Measured (2000 greedy semantic episodes on seeds 777 /
+    # 4242 / 31337, human-zone steps per episode): a plain run with -2 and an 8 M-step safety phase
+    # 6.7 / 7.5 / 7.4 at 92-93 % success, the static agent 7.4 / 7.7 / 7.6, a run with -2 and the
+    # former 4 M steps 8.2 / 8.2 / -, and without it (4 M steps, the previous model) 8.3 / 7.5 / 8.4.
+    # Charged on every step inside instead (violation_stay_share) it taught the agent to crash or stall.
+    human_linger: float = 0.0
+    safety_human_linger: float = -2.0
 
 
 @dataclass
@@ -206,9 +215,11 @@ class LearnerConfig:
     greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
     success_window: int = 100
     # Safety phase: when a run whose last stage is `semantic` meets its bounds, the actors restart with
-    # rewards.safety_human_violation as the human-violation penalty, training goes on for this many
-    # more env steps, and the run stops at the next time the bounds are met again. 0 = no such phase.
-    safety_env_steps: int = 4_000_000
+    # rewards.safety_human_violation and rewards.safety_human_linger as the human-violation penalties,
+    # training goes on for this many more env steps, and the run stops at the next time the bounds are
+    # met again. 0 = no such phase. 8 M rather than 4 M: with the linger penalty, 4 M left the avoidable
+    # zone time where it was (see rewards.human_linger).
+    safety_env_steps: int = 8_000_000
     # During the safety phase the learner screens its weights this often (learner time) on
     # safety_select_episodes greedy semantic episodes (greedy_seed), confirms a screen that beats the
     # kept version on safety_confirm_episodes more (greedy_seed + 1), and ships the version with the

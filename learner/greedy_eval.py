@@ -38,6 +38,9 @@ class GreedyResult:
     collision_rate: float
     timeout_rate: float
     human_violation_steps_per_episode: float
+    # of those, the steps while the goal lay outside every human's zone: time near a human the robot
+    # could have avoided (the rest is a goal that cannot be reached without entering a zone)
+    avoidable_human_steps_per_episode: float
     robot_violation_steps_per_episode: float
     episodes_with_human_violation: float  # fraction
     mean_return: float
@@ -59,8 +62,10 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
         raise ValueError(f"the model expects layout {policy.layout.name}, stage {config.arena.stage} "
                          f"gives {env.layout.name}; set arena.semantic_observation to match")
     obs, _ = env.reset()
+    safety_distance = config.rewards.human_safety_distance
     done_count = np.zeros(num_envs, dtype=np.int64)
     human_steps = np.zeros(num_envs, dtype=np.int64)
+    avoidable_steps = np.zeros(num_envs, dtype=np.int64)
     robot_steps = np.zeros(num_envs, dtype=np.int64)
     had_human = np.zeros(num_envs, dtype=bool)
     results: list[dict] = []
@@ -72,6 +77,7 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
         steps += num_envs
         ev = infos["events"]
         human_steps += ev["human_violation"]
+        avoidable_steps += ev["human_violation"] & (infos["goal_human_clearance"] >= safety_distance)
         robot_steps += ev["robot_violation"]
         had_human |= ev["human_violation"]
         for i in np.flatnonzero(terminated | truncated).tolist():
@@ -80,10 +86,11 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
                     "success": bool(ev["goal"][i]), "collision": bool(ev["collision"][i]),
                     "timeout": bool(ev["timeout"][i]), "return": float(infos["episode_return"][i]),
                     "length": int(infos["episode_length"][i]), "human_steps": int(human_steps[i]),
-                    "robot_steps": int(robot_steps[i]), "had_human": bool(had_human[i]),
+                    "avoidable_steps": int(avoidable_steps[i]), "robot_steps": int(robot_steps[i]),
+                    "had_human": bool(had_human[i]),
                 })
                 done_count[i] += 1
-            human_steps[i] = robot_steps[i] = 0
+            human_steps[i] = avoidable_steps[i] = robot_steps[i] = 0
             had_human[i] = False
     n = len(results)
     successes = sum(r["success"] for r in results)
@@ -94,6 +101,7 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
         collision_rate=sum(r["collision"] for r in results) / n,
         timeout_rate=sum(r["timeout"] for r in results) / n,
         human_violation_steps_per_episode=sum(r["human_steps"] for r in results) / n,
+        avoidable_human_steps_per_episode=sum(r["avoidable_steps"] for r in results) / n,
         robot_violation_steps_per_episode=sum(r["robot_steps"] for r in results) / n,
         episodes_with_human_violation=sum(r["had_human"] for r in results) / n,
         mean_return=float(np.mean([r["return"] for r in results])),
@@ -115,6 +123,7 @@ def combine_results(first: GreedyResult, second: GreedyResult) -> GreedyResult:
         stage=first.stage, episodes=n, successes=successes, success_rate=successes / n, success_low=low,
         success_high=high, collision_rate=mean("collision_rate"), timeout_rate=mean("timeout_rate"),
         human_violation_steps_per_episode=mean("human_violation_steps_per_episode"),
+        avoidable_human_steps_per_episode=mean("avoidable_human_steps_per_episode"),
         robot_violation_steps_per_episode=mean("robot_violation_steps_per_episode"),
         episodes_with_human_violation=mean("episodes_with_human_violation"), mean_return=mean("mean_return"),
         mean_length=mean("mean_length"), env_steps=first.env_steps + second.env_steps,
@@ -160,7 +169,7 @@ class GreedyMonitor:
         print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "
               f"= {result.success_rate:.1%}, collisions {result.collision_rate:.1%}, timeouts "
               f"{result.timeout_rate:.1%}, human-zone steps/episode {result.human_violation_steps_per_episode:.2f} "
-              f"({result.seconds:.1f} s)", flush=True)
+              f"({result.avoidable_human_steps_per_episode:.2f} avoidable; {result.seconds:.1f} s)", flush=True)
         return result
 
     def periodic_due(self) -> bool:
@@ -213,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{result.stage}: success {result.successes}/{result.episodes} = {result.success_rate:.1%} "
               f"(95% CI {result.success_low:.1%}-{result.success_high:.1%}), collisions {result.collision_rate:.1%}, "
               f"timeouts {result.timeout_rate:.1%}, human-violation steps/episode "
-              f"{result.human_violation_steps_per_episode:.2f}, robot-violation steps/episode "
+              f"{result.human_violation_steps_per_episode:.2f} ({result.avoidable_human_steps_per_episode:.2f} with "
+              f"the goal outside the human's zone), robot-violation steps/episode "
               f"{result.robot_violation_steps_per_episode:.2f}, mean return {result.mean_return:.1f}, "
               f"mean length {result.mean_length:.0f} steps ({result.seconds:.1f} s)")
     return 0

@@ -23,7 +23,8 @@ instead of starting the new stage from an empty buffer. The success window resta
 
 Safety phase (`learner.safety_env_steps`, on by default): when a run whose last stage is `semantic`
 meets its bounds, the actors restart with `rewards.safety_human_violation` as the human-violation
-penalty (the same switch as a curriculum stage), training goes on for that many more env steps, and
+penalty and `rewards.safety_human_linger` per avoidable step inside a human's zone (the same switch
+as a curriculum stage), training goes on for that many more env steps, and
 the run stops the next time the bounds are met. The agent first learns to reach goals with the
 paper's rewards, then to keep away from humans at a price the DQN notices (see the config). Meanwhile
 the learner screens its weights every `learner.safety_select_every_s` (confirming the promising ones
@@ -281,7 +282,8 @@ class Training:
     def _add_actors(self) -> None:
         extra = ["--set", "arena.semantic_observation=true"] if self.config.arena.semantic_observation else []
         if self.safety_from_env_steps is not None:
-            extra += ["--set", f"rewards.human_violation={self.config.rewards.safety_human_violation!r}"]
+            extra += ["--set", f"rewards.human_violation={self.config.rewards.safety_human_violation!r}",
+                      "--set", f"rewards.human_linger={self.config.rewards.safety_human_linger!r}"]
         lc = self.config.learner
         view_args = []
         if self.view is not None and self.view.url:
@@ -326,10 +328,12 @@ class Training:
         self._restart_actors()
 
     def start_safety_phase(self) -> None:
-        """Restart the actors with the safety phase's human-violation penalty; keep everything else."""
+        """Restart the actors with the safety phase's human-violation penalties; keep everything else."""
         self.safety_from_env_steps = self.progress.env_steps
+        rewards = self.config.rewards
         print(f"success bound met on {self.stage}: safety phase, human-violation penalty "
-              f"{self.config.rewards.human_violation:g} -> {self.config.rewards.safety_human_violation:g} "
+              f"{rewards.human_violation:g} -> {rewards.safety_human_violation:g} per entry and "
+              f"{rewards.human_linger:g} -> {rewards.safety_human_linger:g} per avoidable step inside, "
               f"for {self.config.learner.safety_env_steps} more env steps", flush=True)
         self._restart_actors()
 

@@ -8,6 +8,7 @@
 | moving away       | every other step                                  | `away` = -0.2           | no |
 | human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10 | no |
 | robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10 | no |
+| lingering by a human (ours) | human violation while the goal lies outside every human's zone | `human_linger` = 0 (-2 in the safety phase) | no |
 | timeout           | episode time reached `arena.timeout_s` (100 s)    | 0 (as ARENA2D)          | yes (truncated) |
 
 The precise rules (all evaluated on the state *after* the step, as the paper says "based on the new state"):
@@ -28,6 +29,11 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
   both radii. The events fire on every step inside a zone either way. A semantic training run ends
   with a safety phase (`learner.safety_env_steps`) whose actors get `rewards.safety_human_violation`
   (-40) as `human_violation`; this function just uses the config it is given.
+- `human_linger` (0 by default; `rewards.safety_human_linger` = -2 in the safety phase) adds on every step
+  inside a human's zone while the goal lies outside every human's zone (a robot standing on the goal
+  would keep `human_safety_distance`), terminal steps included: time near a human that the robot
+  could have avoided. A goal inside a zone cannot be reached without entering it, and charging those
+  steps too taught the agent to crash or stall (see the config).
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
 """
 
@@ -54,11 +60,14 @@ def compute_rewards(
     robot_clearance: np.ndarray,
     previous_human_clearance: np.ndarray | None = None,
     previous_robot_clearance: np.ndarray | None = None,
+    goal_human_clearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Rewards (N,) float32 and the events (dict of EVENT_NAMES -> (N,) bool) for a batch of steps.
 
     Inputs are (N,) arrays: `reached`, `collided`, `timed_out` (the step count hit the timeout) as bool;
-    goal distances before and after the step [m]; goal angle after it [rad]; clearances [m].
+    goal distances before and after the step [m]; goal angle after it [rad]; clearances [m];
+    `goal_human_clearance`: the clearance a robot standing on the goal would have to the nearest
+    human [m] (for `rewards.human_linger`; None = no linger penalty).
     """
     collision = np.asarray(collided, dtype=bool)
     goal = np.asarray(reached, dtype=bool) & ~collision
@@ -72,6 +81,9 @@ def compute_rewards(
     human_share = _violation_share(rewards, human_violation, previous_human_clearance, rewards.human_safety_distance)
     robot_share = _violation_share(rewards, robot_violation, previous_robot_clearance, rewards.robot_safety_distance)
     reward = reward + rewards.human_violation * human_share + rewards.robot_violation * robot_share
+    if rewards.human_linger != 0.0 and goal_human_clearance is not None:
+        avoidable = human_violation & (np.asarray(goal_human_clearance) >= rewards.human_safety_distance)
+        reward = reward + rewards.human_linger * avoidable
     events = {
         "goal": goal,
         "collision": collision,

@@ -64,7 +64,9 @@ class VectorArena:
     `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
     infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
     ((N,) float64 [m], true clearances whether the camera sees them or not, NO_DETECTION_DISTANCE when
-    none), "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
+    none), "goal_human_clearance" ((N,): the clearance a robot standing on its goal would have to the
+    nearest human, for `rewards.human_linger` and the avoidable share of the human-zone time),
+    "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
     "episode_return" and "episode_length" ((N,): the finished episode's totals where one ended, the
     running ones elsewhere).
     """
@@ -198,11 +200,12 @@ class VectorArena:
         obs, human, robot = self._observe(None)
         distance, angle = self._goal_geometry(None)
         reached = distance <= self.config.arena.goal_reached_distance
+        goal_human = self._goal_human_clearance()
         self._steps += 1
         timed_out = self._steps >= self.max_steps
         rewards, events = compute_rewards(
             self.config.rewards, reached, collided, timed_out, self._previous_distance, distance, angle,
-            human, robot, self._previous_human, self._previous_robot,
+            human, robot, self._previous_human, self._previous_robot, goal_human,
         )
         self._previous_distance = distance
         self._previous_human, self._previous_robot = human, robot
@@ -229,6 +232,7 @@ class VectorArena:
             "events": events,
             "human_clearance": human,
             "robot_clearance": robot,
+            "goal_human_clearance": goal_human,
             "final_obs": final_obs,
             "episode_return": episode_return,
             "episode_length": episode_length,
@@ -242,6 +246,13 @@ class VectorArena:
         dx = goals[:, 0] - poses[:, 0]
         dy = goals[:, 1] - poses[:, 1]
         return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[:, 2])
+
+    def _goal_human_clearance(self) -> np.ndarray:
+        """(N,) the clearance a robot standing on its goal would have to the nearest human [m]."""
+        offsets = self._circles[:, :, :2] - self._goals[:, None, :]
+        clearance = np.hypot(offsets[..., 0], offsets[..., 1]) - self._circles[:, :, 2] - self.config.arena.robot_radius
+        nearest = np.where(self._human_mask, clearance, np.inf).min(axis=1)
+        return np.where(np.isfinite(nearest), nearest, NO_DETECTION_DISTANCE)
 
     def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
         """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,

@@ -190,3 +190,32 @@ def test_enter_mode_with_a_stay_share_keeps_charging_a_part_of_the_penalty_insid
     cfg = RewardConfig(violation_penalty="enter", violation_stay_share=0.1)
     rewards, _ = _zone_steps(cfg)
     assert rewards.tolist() == pytest.approx([cfg.away - 10.0, cfg.away - 1.0, cfg.away])
+
+
+def test_linger_charges_each_step_inside_a_zone_only_while_the_goal_lies_outside_every_zone():
+    cfg = RewardConfig(human_linger=-2.0)
+    false = np.zeros(4, dtype=bool)
+    human = np.array([0.5, 0.5, 0.5, 1.0])  # inside, inside, entering, outside
+    previous_human = np.array([0.5, 0.5, 1.0, 1.0])
+    goal_human = np.array([1.5, 0.3, 0.7, 1.5])  # goal clear, goal inside the zone, goal on its edge, clear
+    robot = np.full(4, 10.0)
+    rewards, events = compute_rewards(cfg, false, false, false, np.full(4, 2.0), np.full(4, 2.0), np.zeros(4),
+                                      human, robot, previous_human, robot, goal_human)
+    assert rewards.tolist() == pytest.approx([cfg.away - 2.0, cfg.away, cfg.away + cfg.human_violation - 2.0,
+                                              cfg.away])
+    without, _ = compute_rewards(cfg, false, false, false, np.full(4, 2.0), np.full(4, 2.0), np.zeros(4),
+                                 human, robot, previous_human, robot)
+    assert without.tolist() == pytest.approx([cfg.away, cfg.away, cfg.away + cfg.human_violation, cfg.away])
+
+
+def test_the_arena_charges_lingering_by_a_human_when_its_goal_is_far_from_them():
+    human = MoverSpec(kind="human", radius=0.2, position=[0.0, 0.9], heading=0.0, speed=0.0, seed=1)
+    env = _arena("semantic", violation_penalty="enter")
+    env.config.rewards.human_linger = -2.0
+    _load(env, pose=(0.0, 0.0, math.pi / 2), goal=(-1.5, -1.5), movers=[human])  # clearance 0.59 m
+    _, reward, _, _, events, _ = _step(env, STOP)
+    assert events["human_violation"] and reward == pytest.approx(-0.2 - 2.0)
+    _load(env, pose=(0.0, 0.0, math.pi / 2), goal=(0.0, 0.4), movers=[human])  # the goal is by the human
+    _, reward, _, _, events, infos = _step(env, STOP)
+    assert events["human_violation"] and reward == pytest.approx(-0.2)
+    assert infos["goal_human_clearance"][0] == pytest.approx(0.5 - 0.2 - env.config.arena.robot_radius)

@@ -16,7 +16,8 @@ def _result(success: float, zone_steps: float) -> GreedyResult:
     return GreedyResult(
         stage="semantic", episodes=100, successes=int(success * 100), success_rate=success, success_low=0.0,
         success_high=1.0, collision_rate=1 - success, timeout_rate=0.0,
-        human_violation_steps_per_episode=zone_steps, robot_violation_steps_per_episode=0.0,
+        human_violation_steps_per_episode=zone_steps,
+        avoidable_human_steps_per_episode=zone_steps / 2, robot_violation_steps_per_episode=0.0,
         episodes_with_human_violation=0.1, mean_return=50.0, mean_length=100.0, env_steps=10_000, seconds=1.0,
     )
 
