@@ -8,8 +8,10 @@
 | moving away       | every other step                                  | `away` = -0.2           | no |
 | human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10 | no |
 | robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10 | no |
-| lingering by a human (ours) | human violation while the goal lies outside every human's zone | `human_linger` = 0 (-2 in the safety phase) | no |
+| human lingering   | human violation, goal outside every human's zone  | `human_linger` = 0 (*)  | no |
 | timeout           | episode time reached `arena.timeout_s` (100 s)    | 0 (as ARENA2D)          | yes (truncated) |
+
+(*) not in the paper's table; -2 in a semantic run's safety phase (`safety_human_linger`).
 
 The precise rules (all evaluated on the state *after* the step, as the paper says "based on the new state"):
 
