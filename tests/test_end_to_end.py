@@ -86,13 +86,15 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
         "--set", "learner.success_window=100", "--set", "learner.success_bound=0",
         "--set", "learner.greedy_bound_semantic=0",
         "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
+        "--set", "rewards.safety_human_linger=-1.5",
         # candidates for the shipped weights: evaluated often, on few episodes
         "--set", "learner.safety_select_every_s=0.5", "--set", "learner.safety_select_episodes=20",
         "--set", "learner.safety_confirm_episodes=30",
         "--max-env-steps", "200000",
     )  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "safety phase, human-violation penalty -10 -> -37.5 for 8000 more env steps" in run.stdout
+    assert ("safety phase, human-violation penalty -10 -> -37.5 per entry and 0 -> -1.5 per avoidable step "
+            "inside, for 8000 more env steps") in run.stdout
     net, meta = load_model(run_dir / "model.pt")
     assert meta["stop_reason"].endswith("after the safety phase"), meta["stop_reason"]
     started = meta["safety_from_env_steps"]
