@@ -249,6 +249,8 @@ class VectorArena:
 
     def _goal_human_clearance(self) -> np.ndarray:
         """(N,) the clearance a robot standing on its goal would have to the nearest human [m]."""
+        if not self._human_mask.any():  # stages without humans skip the arithmetic on every step
+            return np.full(self.num_envs, NO_DETECTION_DISTANCE)
         offsets = self._circles[:, :, :2] - self._goals[:, None, :]
         clearance = np.hypot(offsets[..., 0], offsets[..., 1]) - self._circles[:, :, 2] - self.config.arena.robot_radius
         nearest = np.where(self._human_mask, clearance, np.inf).min(axis=1)
