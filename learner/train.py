@@ -24,9 +24,9 @@ instead of starting the new stage from an empty buffer. The success window resta
 Safety phase (`learner.safety_env_steps`, on by default): when a run whose last stage is `semantic`
 meets its bounds, the actors restart with `rewards.safety_human_violation` as the human-violation
 penalty and `rewards.safety_human_linger` per avoidable step inside a human's zone (the same switch
-as a curriculum stage), training goes on for that many more env steps, and
-the run stops the next time the bounds are met. The agent first learns to reach goals with the
-paper's rewards, then to keep away from humans at a price the DQN notices (see the config). Meanwhile
+as a curriculum stage), training goes on for that many more env steps, and the run stops the next
+time the bounds are met. The agent first learns to reach goals with the paper's rewards, then to
+keep away from humans at a price the DQN notices (see the config). Meanwhile
 the learner screens its weights every `learner.safety_select_every_s` (confirming the promising ones
 on more episodes) and ships the version with the fewest human-zone steps among those that reach the
 greedy bound (learner/safest.py), not the last one.

@@ -253,8 +253,7 @@ class VectorArena:
             return np.full(self.num_envs, NO_DETECTION_DISTANCE)
         offsets = self._circles[:, :, :2] - self._goals[:, None, :]
         clearance = np.hypot(offsets[..., 0], offsets[..., 1]) - self._circles[:, :, 2] - self.config.arena.robot_radius
-        nearest = np.where(self._human_mask, clearance, np.inf).min(axis=1)
-        return np.where(np.isfinite(nearest), nearest, NO_DETECTION_DISTANCE)
+        return _nearest_clearance(clearance, self._human_mask)
 
     def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
         """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,
@@ -266,8 +265,6 @@ class VectorArena:
         robots = self._robot_mask if idx is None else self._robot_mask[idx]
         relative = to_robot_frame(poses, circles[:, :, :2])
         clearance = np.hypot(relative[..., 0], relative[..., 1]) - circles[:, :, 2] - arena.robot_radius
-        true_human = np.where(humans, clearance, np.inf).min(axis=1)
-        true_robot = np.where(robots, clearance, np.inf).min(axis=1)
         noise = None
         if arena.detection_noise > 0:
             envs = range(self.num_envs) if idx is None else idx.tolist()
@@ -276,11 +273,7 @@ class VectorArena:
         visible, reported = detect(relative, humans | robots, arena.detection_fov_deg, arena.detection_range, noise)
         seen_human = nearest_detection(reported, visible & humans, circles[:, :, 2], arena.robot_radius)
         seen_robot = nearest_detection(reported, visible & robots, circles[:, :, 2], arena.robot_radius)
-        return (
-            seen_human, seen_robot,
-            np.where(np.isfinite(true_human), true_human, NO_DETECTION_DISTANCE),
-            np.where(np.isfinite(true_robot), true_robot, NO_DETECTION_DISTANCE),
-        )
+        return seen_human, seen_robot, _nearest_clearance(clearance, humans), _nearest_clearance(clearance, robots)
 
     def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
@@ -312,6 +305,12 @@ class VectorArena:
     def snapshot(self, i: int) -> dict:
         """`ArenaWorld.snapshot()` of env i (for viewers)."""
         return self.worlds[i].snapshot()
+
+
+def _nearest_clearance(clearance: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(N,) the smallest of the (N, C) clearances where `mask` holds; NO_DETECTION_DISTANCE where none."""
+    nearest = np.where(mask, clearance, np.inf).min(axis=1)
+    return np.where(np.isfinite(nearest), nearest, NO_DETECTION_DISTANCE)
 
 
 __all__ = ["VectorArena", "EVENT_NAMES", "check_arena_config"]
