@@ -3,17 +3,19 @@
 All keys of a run live under ``<namespace>/<run_id>/``, so two runs (or two namespaces) on one
 network never see each other's messages:
 
-| key                           | payload kind    |
-|-------------------------------|-----------------|
-| `replay/insert`               | chunk -> ack (query) |
-| `replay/sample`               | sample_request -> batches (query) |
-| `replay/stats`                | replay_stats    |
-| `weights`                     | weights         |
-| `weights/latest`              | weights (query, late joiners) |
-| `episodes/<actor_id>`         | episodes        |
-| `actors/<actor_id>/stats`     | actor_stats     |
-| `alive/<role>/<id>`           | liveliness token |
-| `control/stop`                | control         |
+| key                       | who, how                                               | payload kind          |
+|---------------------------|--------------------------------------------------------|-----------------------|
+| `replay/insert`           | replay queryable; actors query, the reply is the ack   | `chunk` -> `ack`      |
+| `replay/sample`           | replay queryable; the learner queries                  | `sample_request` -> `batch` |
+| `replay/stats`            | replay publishes, 1 Hz                                 | `replay_stats`        |
+| `weights`                 | the learner publishes (congestion control BLOCK)       | `weights`             |
+| `weights/latest`          | learner queryable, for late joiners                    | `weights`             |
+| `episodes/<actor_id>`     | actors publish (BLOCK)                                 | `episodes`            |
+| `actors/<actor_id>/stats` | actors publish, 1 Hz                                   | `actor_stats`         |
+| `alive/<role>/<id>`       | every process holds a liveliness token                 | -                     |
+| `control/stop`            | the learner publishes                                  | `control`             |
+
+The messages themselves are declared in `common/wire.py`.
 
 >>> k = Keys("arenaz", "run1")
 >>> k.replay_insert, k.episodes("a0"), k.alive_role("actor")

@@ -2,14 +2,13 @@
 
 Layout
 ------
-A chunk from an actor is one env's contiguous segment: M observations and K transitions whose
-`obs_index` / `next_obs_index` point into those M rows (M is about K + n). The buffer keeps
+A chunk from an actor (`common.wire.Chunk`, where its fields are declared) holds M observations and
+K transitions that point into those M rows (M is about K + n). The buffer keeps
 
 * an observation ring of `obs_capacity = ceil(obs_capacity_factor * capacity)` rows of D values
   (float32 or float16, `replay.obs_dtype`), where each chunk's M rows are written once;
 * a transition ring of `capacity` slots: obs slot, next-obs slot (int32 indices into the
-  observation ring), action (int32), reward (float32, the n-step discounted sum), discount
-  (float32, gamma^k, 0 where the episode terminated);
+  observation ring), action (int32), reward and discount (float32, as in the chunk);
 * a chunk table (`capacity // 8 + 16` rows): actor, seq, weights version and where the chunk's
   transitions and observations start in the two rings, as monotonically increasing write positions.
 

@@ -1,14 +1,7 @@
 """The replay service: a `ReplayBuffer` served over zenoh.
 
-Keys (all under `<namespace>/<run_id>/`, see `common.keys.Keys`):
-
-| key             | how                          | payload                                   |
-|-----------------|------------------------------|-------------------------------------------|
-| `replay/insert` | queryable                    | `Chunk` -> `Ack` (stored/duplicate/rejected) |
-| `replay/sample` | queryable                    | `SampleRequest` -> `Batches` (ok / wait)  |
-| `replay/stats`  | put every `stats_period_s`   | `ReplayStats`                             |
-| `control/stop`  | subscriber                   | `Control("stop")` ends the service        |
-| `alive/replay/0`| liveliness token             | -                                         |
+It serves `replay/insert` and `replay/sample`, publishes `replay/stats`, ends on `control/stop` and
+holds `alive/replay/0` (the key table: `common/keys.py`).
 
 Threads and queues (every queue bounded):
 * insert queries wait in a zenoh `FifoChannel(replay.insert_queue)` served by one worker thread;

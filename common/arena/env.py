@@ -35,9 +35,7 @@ half of `arena.detection_fov_deg` (360 deg: all around) of the heading and `aren
 (`arena.noise`: none, low, medium, high) and detection noise come from the env's seeded generator.
 
 ## Rewards
-The paper's table, see `common/arena/rewards.py`: goal +100, collision -100, moving towards the goal
-(|angle| <= 30 deg and distance shrank) +0.1, otherwise -0.2, human clearance < 0.7 m -10, robot
-clearance < 0.2 m -10.
+The paper's table with this project's departures; the table and its rules: `common/arena/rewards.py`.
 
 ## Starting State
 `reset(seed=s)`: the robot at the arena's centre with a random heading, a new random stage. After an

@@ -1,4 +1,6 @@
-"""The paper's reward table (Kästner et al., CASE 2020, Table "Rewards and penalties") and the event flags.
+"""The reward table (after Kästner et al., CASE 2020, Table "Rewards and penalties") and the event flags.
+
+The one source of the reward table; every value is a field of `config.rewards` (defaults shown).
 
 | event             | condition                                         | reward (config.rewards) | ends episode |
 |-------------------|---------------------------------------------------|-------------------------|--------------|
@@ -6,12 +8,17 @@
 | collision         | robot touches a wall, an obstacle or a mover      | `collision` = -100      | yes (terminated) |
 | moving towards    | \\|alpha\\| <= 30 deg AND goal distance shrank     | `towards` = +0.1        | no |
 | moving away       | every other step                                  | `away` = -0.2           | no |
-| human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10 | no |
-| robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10 | no |
-| human lingering   | human violation, goal outside every human's zone  | `human_linger` = 0 (*)  | no |
-| timeout           | episode time reached `arena.timeout_s` (100 s)    | 0 (as ARENA2D)          | yes (truncated) |
+| human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10, once per entry (*) | no |
+| robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10, once per entry (*) | no |
+| human lingering   | inside a human's zone, goal outside every human's zone | `human_linger` = 0 (**) | no |
+| timeout           | episode time reached `arena.timeout_s` (100 s)    | nothing extra (as ARENA2D) | yes (truncated) |
 
-(*) not in the paper's table; -2 in a semantic run's safety phase (`safety_human_linger`).
+(*) The paper's table charges every step inside (`violation_penalty = "step"`); here the default
+(`"enter"`) charges the step that enters the zone, and `violation_stay_share` (0) of it on every
+further step inside.
+(**) Not in the paper's table. A semantic run's safety phase uses `safety_human_violation` (-40) as
+`human_violation` and `safety_human_linger` (-2) as `human_linger`.
+Why the defaults depart from the paper: `docs/experiments.md`.
 
 The precise rules (all evaluated on the state *after* the step, as the paper says "based on the new state"):
 
@@ -23,19 +30,15 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
 - A goal or collision step gets that terminal reward instead of the shaping term. If the robot reaches
   the goal and collides in the same step, the collision wins (the move was undone; the goal was not
   reached).
-- The two violation penalties add on top, terminal steps included: by default
-  (`rewards.violation_penalty = "enter"`) in full on the step that enters the zone (the clearance was
-  at or above the distance before the step) and `violation_stay_share` of it (0 by default) on every
-  further step inside; with "step" in full on every step where they hold (the paper's table
-  read per step; see the config for why that is not the default). Clearance = centre distance minus
-  both radii. The events fire on every step inside a zone either way. A semantic training run ends
-  with a safety phase (`learner.safety_env_steps`) whose actors get `rewards.safety_human_violation`
-  (-40) as `human_violation`; this function just uses the config it is given.
-- `human_linger` (0 by default; `rewards.safety_human_linger` = -2 in the safety phase) adds on every step
-  inside a human's zone while the goal lies outside every human's zone (a robot standing on the goal
-  would keep `human_safety_distance`), terminal steps included: time near a human that the robot
-  could have avoided. A goal inside a zone cannot be reached without entering it, and charging those
-  steps too taught the agent to crash or stall (see the config).
+- The two violation penalties add on top, terminal steps included: with "enter" in full on the step
+  that enters the zone (the clearance was at or above the distance before the step; without the
+  previous clearances, on every step inside) and `violation_stay_share` of it on every further step
+  inside; with "step" in full on every step where they hold. Clearance = centre distance minus both
+  radii. The events fire on every step inside a zone either way. This function uses the config it is
+  given: the safety phase's values reach it as `human_violation` and `human_linger`.
+- `human_linger` adds on every step inside a human's zone while the goal lies outside every human's
+  zone (a robot standing on the goal would keep `human_safety_distance`), terminal steps included:
+  time near a human that the robot could have avoided.
 - Timeout (truncation) fires only when neither goal nor collision did; its step keeps its shaping reward.
 """
 
