@@ -1,18 +1,29 @@
 """The one configuration object of arenaz.
 
-Every default of every process lives here, as a field of a small dataclass with a docstring-like
-comment; the paper's values (Kästner, Marx, Lambrecht, CASE 2020) are the defaults unless noted.
+Every default of every process lives here, as a field of a small dataclass: its comment says what it
+is and its unit, and `setting(...)` declares the values it may take, which `Config.validate` checks.
+The defaults are the paper's values (Kästner, Marx, Lambrecht, CASE 2020) where it gives one; where
+they depart from it, and how every default was found, is in docs/experiments.md.
 A `Config` loads from TOML (`Config.from_toml(path)`), is overridden from the command line with
 `--set section.field=value` (see `apply_overrides`), and is written into every run folder
 (`Config.to_toml()`), so a run is reproducible from its folder alone.
 
 Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `zenoh`,
 `bridge`, `dwa`, `nav`, `evaluation`, `view`.
+
+>>> Config().validate().arena.stage
+'static'
+>>> apply_overrides(Config(), ["arena.dt=0"]).validate()
+Traceback (most recent call last):
+...
+common.config.ConfigError: arena.dt must be > 0, got 0.0
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import operator
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -23,222 +34,187 @@ STAGES = ("static", "dynamic", "semantic")
 NOISE_LEVELS = ("none", "low", "medium", "high")
 
 
+def setting(default: Any = dataclasses.MISSING, *, factory: Any = None, gt: float | None = None,
+            ge: float | None = None, lt: float | None = None, le: float | None = None,
+            choices: tuple | None = None) -> Any:
+    """A config field with its default and the values it may take: numbers within the bounds given
+    (`gt` >, `ge` >=, `lt` <, `le` <=), or one of `choices`; for a list, every element."""
+    allowed = {k: v for k, v in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le), ("choices", choices))
+               if v is not None}
+    if factory is not None:
+        return field(default_factory=factory, metadata=allowed)
+    return field(default=default, metadata=allowed)
+
+
 @dataclass
 class RewardConfig:
-    """The paper's reward table; every value configurable."""
+    """The reward table (common/arena/rewards.py has the table and its rules)."""
 
-    goal: float = 100.0  # goal reached (episode ends)
-    towards: float = 0.1  # moving towards the goal, |angle to goal| <= towards_angle_deg
-    away: float = -0.2  # moving away from the goal, |angle to goal| > towards_angle_deg
-    towards_angle_deg: float = 30.0
-    collision: float = -100.0  # hit a wall or an obstacle (episode ends)
-    human_violation: float = -10.0  # clearance to a human below human_safety_distance
-    robot_violation: float = -10.0  # clearance to another robot below robot_safety_distance
-    human_safety_distance: float = 0.7  # [m] clearance = centre distance minus both radii
-    robot_safety_distance: float = 0.2  # [m]
-    # "enter" (default): the violation penalty comes once, on the step the clearance falls below the
-    # distance (the events still fire on every step inside); "step": on every step inside a zone (the
-    # paper's table read per step). Measured with "step" (runs with 3, 2 and 1 humans, MSE and Huber):
-    # the DQN learned to end episodes by crashing (-100) rather than pay a stream of -10s, greedy
-    # success fell from ~90 % to 21-58 %; with "enter" the semantic agent reaches 95 % (README).
-    violation_penalty: str = "enter"
-    # "enter": the share of the penalty each further step inside a zone pays. Measured on `semantic`
-    # (from scratch, one run each): 0.02 learned (93.6 % greedy, 11.2 human-zone steps per episode
-    # against 13.6 with 0); 0.05 and 0.1 did not (training success <= 25 % after 5 min).
-    violation_stay_share: float = 0.0
-    # The human-violation penalty of a semantic run's safety phase (learner.safety_env_steps): the
-    # paper's -10 per entry teaches little, since a detour around a human's zone costs the agent about
-    # as much (discounting and -0.2 steps); measured (2000 greedy semantic episodes, seed 777): the
-    # semantic agent's 13.2 steps per episode within 0.7 m of the human fell to 8.8 after 8 min more
-    # training with -40 (14.1 with the same 8 min at -10 and a 0.05 stay share); a plain run with the
-    # phase has 11.7 with its last weights, 8.3 with the version the learner chooses (the shipped
-    # agent; learner.safety_select_*); the static agent 7.4. Trained from scratch with -50 it learned
-    # worse (20.4 steps, 88 % success).
-    safety_human_violation: float = -40.0
-    # Per step inside a human's zone while the goal lies outside every human's zone (rewards.py):
-    # time near a human the robot could have avoided. Not in the paper's table (0); a semantic run's
-    # safety phase uses safety_human_linger. Measured (2000 greedy semantic episodes on seeds 777 /
-    # 4242 / 31337, human-zone steps per episode): a plain run with -2 and an 8 M-step safety phase
-    # 6.7 / 7.5 / 7.4 at 92-93 % success, the static agent 7.4 / 7.7 / 7.6, a run with -2 and the
-    # former 4 M steps 8.2 / 8.2 / -, and without it (4 M steps, the previous model) 8.3 / 7.5 / 8.4.
-    # Charged on every step inside instead (violation_stay_share) it taught the agent to crash or stall.
-    human_linger: float = 0.0
-    safety_human_linger: float = -2.0
+    goal: float = setting(100.0, ge=0)  # reward for reaching the goal (the episode ends)
+    towards: float = 0.1  # reward per step moving towards the goal (within towards_angle_deg)
+    away: float = -0.2  # reward per step not moving towards the goal
+    towards_angle_deg: float = setting(30.0, ge=0, le=180)  # [deg] largest |goal angle| that counts as towards
+    collision: float = setting(-100.0, le=0)  # reward for hitting a wall, an obstacle or a mover (the episode ends)
+    human_violation: float = setting(-10.0, le=0)  # penalty for a clearance to a human below human_safety_distance
+    robot_violation: float = setting(-10.0, le=0)  # penalty for a clearance to a robot below robot_safety_distance
+    human_safety_distance: float = setting(0.7, ge=0)  # [m] clearance = centre distance minus both radii
+    robot_safety_distance: float = setting(0.2, ge=0)  # [m]
+    # When a violation penalty is charged: "enter" once, on the step that enters a zone; "step" on every
+    # step inside (the paper's table read per step).
+    violation_penalty: str = setting("enter", choices=("enter", "step"))
+    violation_stay_share: float = setting(0.0, ge=0, le=1)  # with "enter": share of the penalty per further step inside
+    # human_violation during a semantic run's safety phase (learner.safety_env_steps)
+    safety_human_violation: float = setting(-40.0, le=0)
+    # Penalty per step inside a human's zone while the goal lies outside every human's zone; 0 = none
+    human_linger: float = setting(0.0, le=0)
+    safety_human_linger: float = setting(-2.0, le=0)  # human_linger during a semantic run's safety phase
 
 
 @dataclass
 class ArenaConfig:
     """The simulated world: arena, robot, laser, stage contents, episodes."""
 
-    stage: str = "static"  # one of STAGES
-    size: float = 4.0  # [m] side of the square arena, walls on its border
-    dt: float = 0.1  # [s] simulated time per control step
-    physics_substeps: int = 2  # pymunk steps per control step
-    timeout_s: float = 100.0  # [s] simulated time before an episode is truncated
+    stage: str = setting("static", choices=STAGES)  # the stage every episode is drawn from
+    size: float = setting(4.0, gt=0)  # [m] side of the square arena, walls on its border
+    dt: float = setting(0.1, gt=0)  # [s] simulated time per control step
+    physics_substeps: int = setting(2, ge=1)  # pymunk steps per control step
+    timeout_s: float = setting(100.0, gt=0)  # [s] simulated time before an episode is truncated
     # Robot (Turtlebot3 Burger)
-    robot_radius: float = 0.11  # [m] collision radius
+    robot_radius: float = setting(0.11, gt=0)  # [m] collision radius
     # Goal
-    goal_radius: float = 0.05  # [m] the goal disc (0.1 m diameter, as ARENA2D)
-    goal_reached_distance: float = 0.15  # [m] centre distance robot-goal that counts as reached
-    goal_distance_min: float = 0.5  # [m] new goals at least this far from the robot
-    goal_distance_max: float = 2.5  # [m] and at most this far
+    goal_radius: float = setting(0.05, ge=0)  # [m] radius of the goal disc
+    goal_reached_distance: float = setting(0.15, gt=0)  # [m] robot-goal centre distance that counts as reached
+    goal_distance_min: float = setting(0.5, ge=0)  # [m] least distance of a new goal from the robot
+    goal_distance_max: float = setting(2.5, gt=0)  # [m] largest distance of a new goal; >= goal_distance_min
     # Laser (LDS-01)
-    num_beams: int = 360
-    range_min: float = 0.12  # [m]
-    range_max: float = 3.5  # [m] a beam that hits nothing reads this
-    noise: str = "none"  # one of NOISE_LEVELS
-    # Spawning: nothing is placed within this free margin [m] of the robot or the goal (beyond both
-    # shapes), so every episode starts collision-free and the goal is approachable from all sides.
-    spawn_clearance: float = 0.25  # [m]
-    # static stage. Defaults keep the stage solvable at 0.15 m/s: 8 obstacles of mean bounding radius
-    # ~0.22 m cover ~8 % of the 16 m^2 floor, and spawn_clearance keeps robot and goal free.
-    num_static_obstacles: int = 8
-    obstacle_size_min: float = 0.05  # [m] half-extent / radius range of static obstacles
-    obstacle_size_max: float = 0.4
-    obstacle_circle_fraction: float = 0.25  # share of static obstacles that are circles (rest: 3-6 gons)
-    # dynamic stage (movers are all slower than the robot's 0.15 m/s, so it can always evade them)
-    num_dynamic_obstacles: int = 4
-    dynamic_obstacle_radius: float = 0.15  # [m]
-    dynamic_obstacle_speed: float = 0.08  # [m/s]
-    dynamic_obstacle_turn_rate: float = 0.1  # probability per control step of a heading change of U(+-30 deg)
-    # semantic stage: humans (0.1 m/s) and robots (0.1 m/s) are slower than the robot. A human's 0.7 m
-    # safety clearance is a 1.01 m centre-distance zone (3.2 m^2 of the 16 m^2 floor each). Measured
-    # with the -10 charged every step inside (violation_penalty "step"): with 3 humans (and 2) the DQN,
-    # started from the dynamic agent, learned to end episodes by crashing (-100) rather than pay a
-    # stream of -10s (training success fell from 78 % to 25 %, collisions rose to 64 %); random
-    # driving spends 18 % of its steps inside the zones of 2 humans. One walking human (plus the two
-    # robots) leaves room to keep away from it, so the stage stays solvable without violations.
-    num_humans: int = 1
-    human_radius: float = 0.2  # [m]
-    human_speed: float = 0.1  # [m/s]
-    human_stop_rate: float = 0.05  # probability per control step that a walking human stops
-    human_stop_duration_s: float = 2.0  # [s]
-    num_robots: int = 2
-    other_robot_radius: float = 0.11  # [m]
-    other_robot_speed: float = 0.1  # [m/s]
-    other_robot_turn_change_rate: float = 0.1  # probability per control step of a new turn rate U(+-1 rad/s)
-    # The onboard camera's pose estimation (common/arena/detection.py), the source of the semantic
-    # inputs in training and on the bridge alike. All around by default: with ARENA2D's 90 deg view
-    # (set 90) the semantic agent spent 16.9 steps per episode within 0.7 m of the human, with
-    # 360 deg 13.6 (2000 greedy episodes; the dynamic agent 16.4, the faster static agent 7.4).
-    detection_fov_deg: float = 360.0  # centred on the heading; 360 = all around
-    detection_range: float = 3.5  # [m] robot centre to mover centre
-    detection_noise: float = 0.05  # [m] std of the reported positions, per axis
-    # Observation: None = the stage's own layout (semantic inputs only on `semantic`);
-    # True forces the semantic layout on every stage (the curriculum trains one network with it).
+    num_beams: int = setting(360, ge=1)  # beams per scan, evenly spaced, beam 0 straight ahead
+    range_min: float = setting(0.12, ge=0)  # [m] a nearer hit reads this
+    range_max: float = setting(3.5, gt=0)  # [m] a beam that hits nothing reads this; > range_min
+    noise: str = setting("none", choices=NOISE_LEVELS)  # named laser noise level (common/arena/noise.py)
+    spawn_clearance: float = setting(0.25, ge=0)  # [m] free margin around robot and goal (beyond both shapes)
+    # static stage
+    num_static_obstacles: int = setting(8, ge=0)
+    obstacle_size_min: float = setting(0.05, gt=0)  # [m] least half-extent / radius of a static obstacle
+    obstacle_size_max: float = setting(0.4, gt=0)  # [m] largest; >= obstacle_size_min
+    obstacle_circle_fraction: float = setting(0.25, ge=0, le=1)  # share of circles (the rest: 3-6-gons)
+    # dynamic stage
+    num_dynamic_obstacles: int = setting(4, ge=0)
+    dynamic_obstacle_radius: float = setting(0.15, gt=0)  # [m]
+    dynamic_obstacle_speed: float = setting(0.08, ge=0)  # [m/s]
+    dynamic_obstacle_turn_rate: float = setting(0.1, ge=0, le=1)  # probability per step of a U(+-30 deg) turn
+    # semantic stage
+    num_humans: int = setting(1, ge=0)
+    human_radius: float = setting(0.2, gt=0)  # [m]
+    human_speed: float = setting(0.1, ge=0)  # [m/s]
+    human_stop_rate: float = setting(0.05, ge=0, le=1)  # probability per control step that a walking human stops
+    human_stop_duration_s: float = setting(2.0, ge=0)  # [s]
+    num_robots: int = setting(2, ge=0)  # other robots
+    other_robot_radius: float = setting(0.11, gt=0)  # [m]
+    other_robot_speed: float = setting(0.1, ge=0)  # [m/s]
+    # probability per control step of a new turn rate U(+-1 rad/s)
+    other_robot_turn_change_rate: float = setting(0.1, ge=0, le=1)
+    # The onboard camera's detections of humans and robots (common/arena/detection.py): the semantic inputs
+    detection_fov_deg: float = setting(360.0, gt=0, le=360)  # [deg] field of view centred on the heading
+    detection_range: float = setting(3.5, ge=0)  # [m] robot centre to mover centre
+    detection_noise: float = setting(0.05, ge=0)  # [m] std of the reported positions, per axis
+    # Observation layout: None = the stage's own (semantic inputs only on `semantic`); True = the semantic
+    # layout on every stage (the curriculum); False = never the semantic inputs
     semantic_observation: bool | None = None
 
 
 @dataclass
 class NetworkConfig:
-    """The fully connected Q-network (paper: dense layers, a dropout layer, 7 outputs)."""
+    """The fully connected Q-network: hidden layers, then one output per action."""
 
-    # Widths measured on the 2-core machine (learner alone, batch 64, double DQN, 1 thread):
-    # 64x64 686-868 updates/s, 128x128 478-614, 256x256 343-385. 64x64 (ARENA2D's own fc net) learns
-    # `static` to the success bound in minutes, so it is the default: updates are the bottleneck.
-    hidden: list[int] = field(default_factory=lambda: [64, 64])
-    dropout: float = 0.0  # ARENA2D used 0.5 after the hidden stack; off by default, configurable
+    hidden: list[int] = setting(factory=lambda: [64, 64], ge=1)  # widths of the hidden layers
+    dropout: float = setting(0.0, ge=0, lt=1)  # dropout probability after the hidden stack; 0 = none
 
 
 @dataclass
 class ActorConfig:
     """One actor process: a batch of arenas stepped with the shared policy."""
 
-    num_envs: int = 16  # arenas per actor process (vectorized)
-    n_step: int = 2  # n-step transitions built locally
-    chunk_size: int = 64  # transitions per published chunk (>= 50)
-    epsilon_start: float = 1.0
-    epsilon_end: float = 0.05
-    epsilon_decay_steps: int = 100_000  # env steps (all actors together) from start to end
-    apex_epsilon: bool = False  # Ape-X per-actor epsilon 0.4^(1 + 7 i / (N - 1)) instead
-    apex_alpha: float = 7.0
-    apex_base: float = 0.4
-    ack_timeout_s: float = 2.0  # resend an unacknowledged chunk after this long
-    max_unacked_chunks: int = 64  # the actor waits (backpressure) beyond this many in flight
-    torch_threads: int = 1
+    num_envs: int = setting(16, ge=1)  # arenas per actor process (vectorized)
+    n_step: int = setting(2, ge=1)  # steps per n-step transition
+    chunk_size: int = setting(64, ge=1, le=4096)  # transitions per chunk sent to the replay
+    epsilon_start: float = setting(1.0, ge=0, le=1)  # exploration probability at the start
+    epsilon_end: float = setting(0.05, ge=0, le=1)  # and after epsilon_decay_steps
+    epsilon_decay_steps: int = setting(100_000, ge=0)  # env steps (all actors together), linear from start to end
+    apex_epsilon: bool = False  # Ape-X per-actor epsilon apex_base^(1 + apex_alpha i / (N - 1)) instead
+    apex_alpha: float = setting(7.0, ge=0)
+    apex_base: float = setting(0.4, gt=0, le=1)
+    ack_timeout_s: float = setting(2.0, gt=0)  # [s] resend an unacknowledged chunk after this long
+    max_unacked_chunks: int = setting(64, ge=1)  # chunks in flight; beyond it the actor waits (backpressure)
+    torch_threads: int = setting(1, ge=1)  # torch threads of an actor process
 
 
 @dataclass
 class ReplayConfig:
     """The central replay service."""
 
-    capacity: int = 1_000_000  # transitions
-    min_size: int = 64  # no sampling before this many transitions (the paper's training start)
-    samples_per_insert: float = 8.0  # limit on sampled transitions / inserted transitions
-    samples_per_insert_tolerance: float = 10_000.0  # transitions of slack around that ratio
-    prioritized: bool = False
-    priority_alpha: float = 0.6
-    priority_beta: float = 0.4
-    obs_dtype: str = "float32"  # float32 or float16 storage of observations
-    storage_dir: str = ""  # memory-mapped storage; empty = <run_dir>/replay
-    stats_period_s: float = 1.0
-    obs_capacity_factor: float = 1.1  # observation slots per transition slot (chunks carry ~K + n obs)
-    max_actors: int = 4096  # distinct actor ids the dedup table holds (restarted actors may take new ids)
-    fsync: bool = False  # msync data + header on every insert: survives power loss, much slower
-    insert_queue: int = 256  # pending insert queries; full = zenoh back-pressure on the actors
-    sample_queue: int = 64  # pending sample queries
-    max_batches_per_request: int = 64  # larger sample requests are refused
+    capacity: int = setting(1_000_000, ge=1)  # transitions kept; >= min_size
+    min_size: int = setting(64, ge=1)  # transitions stored before sampling starts
+    samples_per_insert: float = setting(8.0, gt=0)  # target ratio of sampled to inserted transitions
+    samples_per_insert_tolerance: float = setting(10_000.0, ge=0)  # transitions of slack around that ratio
+    prioritized: bool = False  # prioritized sampling
+    priority_alpha: float = setting(0.6, ge=0)  # priority exponent
+    priority_beta: float = setting(0.4, ge=0, le=1)  # importance-sampling exponent
+    obs_dtype: str = setting("float32", choices=("float32", "float16"))  # storage type of observations
+    storage_dir: str = ""  # folder of the memory-mapped storage; empty = <run_dir>/replay
+    stats_period_s: float = setting(1.0, gt=0)  # [s] between published stats
+    obs_capacity_factor: float = setting(1.1, ge=1)  # observation slots per transition slot
+    max_actors: int = setting(4096, ge=1)  # distinct actor ids the dedup table holds
+    fsync: bool = False  # msync data and header on every insert: survives power loss, much slower
+    insert_queue: int = setting(256, ge=1)  # pending insert queries; when full, the actors are held back
+    sample_queue: int = setting(64, ge=1)  # pending sample queries
+    max_batches_per_request: int = setting(64, ge=1)  # larger sample requests are refused
 
 
 @dataclass
 class LearnerConfig:
-    """The DQN learner (paper's hyperparameters)."""
+    """The DQN learner, its stopping rule and the run around it."""
 
-    discount: float = 0.99
-    learning_rate: float = 2.5e-4
-    batch_size: int = 64
-    target_sync_steps: int = 2000  # learner updates between target-network syncs
-    double_dqn: bool = True
-    loss: str = "mse"  # mse (paper) or huber
-    grad_clip: float = 10.0  # max gradient norm; 0 disables
-    average_tau: float = 0.0  # Polyak average of the online weights, evaluated and shipped; 0 = off
-    weights_every: int = 50  # broadcast weights after every K updates
-    prefetch_batches: int = 16  # batches kept ready ahead of the learner
-    batches_per_request: int = 4  # batches fetched per replay query
-    # Stopping. The paper stops when the mean success of the last 100 training episodes reaches its
-    # "mean success bound" (1.0). Training episodes explore (epsilon 0.05), and with moving obstacles
-    # 1.0 is out of reach of a good policy, so the bound here is 0.95 and a greedy gate is added:
-    # the run also needs greedy (epsilon 0) success >= the stage's greedy bound over greedy_episodes seeded
-    # episodes, checked in-process whenever the training bound is met, in greedy_passes consecutive
-    # checks: a greedy DQN policy swings by several points between weight versions, and one lucky
-    # check would ship a weaker model.
-    success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
-    # Greedy bounds per stage, a little above the stage's bar (static 0.95, dynamic and semantic 0.90)
-    # because the gate's estimate is noisy (200 episodes); 0 = the paper's rule alone.
-    greedy_bound_static: float = 0.96
-    greedy_bound_dynamic: float = 0.92
-    greedy_bound_semantic: float = 0.92
-    greedy_episodes: int = 200
-    greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
-    greedy_passes: int = 2  # consecutive gate checks (each on newer weights) that must all pass
-    greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
-    greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
-    success_window: int = 100
-    # Safety phase: when a run whose last stage is `semantic` meets its bounds, the actors restart with
-    # rewards.safety_human_violation and rewards.safety_human_linger as the human-violation penalties,
-    # training goes on for this many more env steps, and the run stops at the next time the bounds are
-    # met again. 0 = no such phase. 8 M rather than 4 M: with the linger penalty, 4 M left the avoidable
-    # zone time where it was (see rewards.human_linger).
-    safety_env_steps: int = 8_000_000
-    # During the safety phase the learner screens its weights this often (learner time) on
-    # safety_select_episodes greedy semantic episodes (greedy_seed), confirms a screen that beats the
-    # kept version on safety_confirm_episodes more (greedy_seed + 1), and ships the version with the
-    # fewest human-violation steps per episode over both among those reaching greedy_bound_semantic,
-    # not the last one (learner/safest.py says why); 0 = ship the last weights.
-    safety_select_every_s: float = 30.0
-    safety_select_episodes: int = 500
-    safety_confirm_episodes: int = 1500
-    max_env_steps: int = 0  # 0 = no limit
-    max_minutes: float = 0.0  # 0 = no limit
-    checkpoint_every_s: float = 60.0
-    device: str = "cpu"
-    seed: int = 0
-    actors_per_core: int = 1
-    num_actors: int = 0  # 0 = actors_per_core x CPU cores
-    run_dir: str = ""  # empty = runs/<stage>-<timestamp>
-    init_model: str = ""  # a model file to start the network from (same layout); empty = random init
-    actor_niceness: int = 10  # actor processes run at this nice level above the learner's, so updates get the CPU first
-    curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
+    discount: float = setting(0.99, ge=0, le=1)  # gamma, per env step
+    learning_rate: float = setting(2.5e-4, gt=0)  # Adam step size
+    batch_size: int = setting(64, ge=1)  # transitions per update
+    target_sync_steps: int = setting(2000, ge=1)  # updates between target-network syncs
+    double_dqn: bool = True  # double DQN targets (the online network picks the next action)
+    loss: str = setting("mse", choices=("mse", "huber"))  # TD loss
+    grad_clip: float = setting(10.0, ge=0)  # largest gradient norm; 0 = no clipping
+    average_tau: float = setting(0.0, ge=0, le=1)  # Polyak weight of the evaluated and shipped average; 0 = off
+    weights_every: int = setting(50, ge=1)  # updates between weight broadcasts
+    prefetch_batches: int = setting(16, ge=1)  # batches kept ready ahead of the learner
+    batches_per_request: int = setting(4, ge=1)  # batches fetched per replay query
+    # Stopping: training success over the last success_window episodes >= success_bound, and greedy
+    # (epsilon 0) success >= the stage's greedy bound in greedy_passes consecutive checks
+    success_bound: float = setting(0.95, ge=0, le=1)  # mean training success that stops the run
+    greedy_bound_static: float = setting(0.96, ge=0, le=1)  # greedy success the gate needs on `static`; 0 = no gate
+    greedy_bound_dynamic: float = setting(0.92, ge=0, le=1)  # the same on `dynamic`
+    greedy_bound_semantic: float = setting(0.92, ge=0, le=1)  # the same on `semantic`
+    greedy_episodes: int = setting(200, ge=1)  # seeded episodes per greedy check
+    greedy_every_s: float = setting(60.0, ge=0)  # [s] between greedy checks for the learning curve; 0 = off
+    greedy_passes: int = setting(2, ge=1)  # consecutive gate checks (each on newer weights) that must pass
+    greedy_recheck_s: float = setting(20.0, ge=0)  # [s] at least this long between gate checks
+    greedy_seed: int = setting(1_000_003, ge=0)  # seed of the greedy episodes (apart from the actors')
+    success_window: int = setting(100, ge=1)  # training episodes in the success mean
+    # Env steps of a semantic run's safety phase, after it first meets its bounds; 0 = no phase
+    safety_env_steps: int = setting(8_000_000, ge=0)
+    # Weight selection in the safety phase (learner/safest.py): screens of safety_select_episodes greedy
+    # episodes this often, confirmed on safety_confirm_episodes more; 0 s = ship the last weights
+    safety_select_every_s: float = setting(30.0, ge=0)  # [s] learner time between screens
+    safety_select_episodes: int = setting(500, ge=1)  # greedy semantic episodes per screen
+    safety_confirm_episodes: int = setting(1500, ge=0)  # more episodes to confirm a better screen
+    max_env_steps: int = setting(0, ge=0)  # stop after this many env steps; 0 = no limit
+    max_minutes: float = setting(0.0, ge=0)  # [min] stop after this long; 0 = no limit
+    checkpoint_every_s: float = setting(60.0, gt=0)  # [s] between checkpoints
+    device: str = "cpu"  # torch device of the learner
+    seed: int = setting(0, ge=0)  # root seed of the run
+    actors_per_core: int = setting(1, ge=1)  # actor processes per CPU core, when num_actors is 0
+    num_actors: int = setting(0, ge=0)  # actor processes; 0 = actors_per_core x CPU cores
+    run_dir: str = ""  # folder of the run; empty = runs/<stage>-<timestamp>
+    init_model: str = ""  # model file to start the network from (same layout); empty = random weights
+    actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
+    curriculum: bool = False  # static -> dynamic -> semantic, semantic layout throughout (--stage curriculum)
 
     def greedy_bound(self, stage: str) -> float:
         """The greedy gate's success bound on `stage`."""
@@ -249,111 +225,107 @@ class LearnerConfig:
 class ZenohConfig:
     """Zenoh sessions. The embedded default is peer mode on loopback, multicast scouting off."""
 
-    mode: str = "peer"  # peer or client (client: connect to a router)
-    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    connect: list[str] = field(default_factory=list)
+    mode: str = setting("peer", choices=("peer", "client", "router"))  # client: connect to a router
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])  # endpoints to listen on
+    connect: list[str] = field(default_factory=list)  # endpoints to connect to
     namespace: str = "arenaz"  # every key lives under <namespace>/<run_id>/...
     run_id: str = ""  # empty = generated by the learner
-    # TLS for multi-machine runs (endpoints then use tls/host:port)
+    # TLS for multi-machine runs (endpoints then use tls/host:port); file paths, empty = none
     tls_root_ca: str = ""
     tls_certificate: str = ""
     tls_private_key: str = ""
-    tls_verify_name: bool = True
-    tls_mutual: bool = True  # mutual TLS: peers must present a certificate signed by tls_root_ca
-    shared_memory: bool = True
-    # Security default: listening on a non-loopback address must be switched on explicitly
-    listen_beyond_loopback: bool = False
-    link_lease_ms: int = 3000  # a silent peer is declared dead after this long (liveliness)
+    tls_verify_name: bool = True  # check the peer's certificate name against its address
+    tls_mutual: bool = True  # peers must present a certificate signed by tls_root_ca
+    shared_memory: bool = True  # zenoh shared memory between processes of one machine
+    listen_beyond_loopback: bool = False  # allow listening on a non-loopback address
+    link_lease_ms: int = setting(3000, ge=1)  # [ms] a silent peer is declared dead after this long
 
 
 @dataclass
 class BridgeConfig:
     """The hardware-less Turtlebot3 bridge."""
 
-    robot_namespace: str = ""  # e.g. tb3_0: keys tb3_0/scan, tb3_0/cmd_vel, ...
-    # Where the bridge listens and the agent and planners connect when no --listen / --connect (and no
-    # zenoh.listen / zenoh.connect) is given, so they find each other out of the box; 7447 is zenoh's port.
+    robot_namespace: str = ""  # robot namespace, e.g. tb3_0: keys tb3_0/scan, tb3_0/cmd_vel, ...
+    # Where the bridge listens and the agent and planners connect when no endpoint is configured
     endpoint: str = "tcp/127.0.0.1:7447"
-    cmd_vel_type: str = "Twist"  # Twist or TwistStamped
-    scan_rate_hz: float = 5.0
-    odom_rate_hz: float = 20.0
-    max_linear_velocity: float = 0.22  # [m/s]
-    max_angular_velocity: float = 2.84  # [rad/s]
-    max_linear_acceleration: float = 2.5  # [m/s^2]
-    max_angular_acceleration: float = 3.2  # [rad/s^2]
-    watchdog_s: float = 0.5
-    odom_drift_linear: float = 0.01  # relative std of wheel odometry distance error
-    odom_drift_angular: float = 0.02  # relative std of odometry heading error
-    marker_noise: float = 0.02  # [m] std of the camera's goal-position estimate
-    marker_dropout: float = 0.1  # probability a marker detection is missed
-    camera_rate_hz: float = 10.0  # marker and pose-estimation detections per simulated second
-    time_factor: float = 1.0  # simulated seconds per wall second; 0 = as fast as possible
+    cmd_vel_type: str = setting("Twist", choices=("Twist", "TwistStamped"))  # ROS type of cmd_vel
+    scan_rate_hz: float = setting(5.0, gt=0)  # [Hz] laser scans per simulated second
+    odom_rate_hz: float = setting(20.0, gt=0)  # [Hz] odometry messages per simulated second
+    max_linear_velocity: float = setting(0.22, gt=0)  # [m/s]
+    max_angular_velocity: float = setting(2.84, gt=0)  # [rad/s]
+    max_linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2]
+    max_angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2]
+    watchdog_s: float = setting(0.5, gt=0)  # [s] the robot stops when no command came for this long
+    odom_drift_linear: float = setting(0.01, ge=0)  # relative std of the odometry's distance error
+    odom_drift_angular: float = setting(0.02, ge=0)  # relative std of the odometry's heading error
+    marker_noise: float = setting(0.02, ge=0)  # [m] std of the camera's goal-position estimate
+    marker_dropout: float = setting(0.1, ge=0, le=1)  # probability a marker detection is missed
+    camera_rate_hz: float = setting(10.0, gt=0)  # [Hz] camera detections per simulated second
+    time_factor: float = setting(1.0, ge=0)  # simulated seconds per wall second; 0 = as fast as possible
 
 
 @dataclass
 class DwaConfig:
-    """Dynamic Window Approach (Fox, Burgard, Thrun 1997); Turtlebot3 navigation defaults where they fit.
+    """Dynamic Window Approach (Fox, Burgard, Thrun 1997), with the agent's velocity limits, rate and
+    time-out (action table |v| <= 0.15 m/s, |w| <= 1.5 rad/s, 10 Hz), so the comparison is fair."""
 
-    Velocity limits, control rate and time-out are the agent's (action table |v| <= 0.15 m/s,
-    |w| <= 1.5 rad/s, 10 Hz, evaluation.time_limit_s), so the comparison is fair.
-    """
-
-    max_linear_velocity: float = 0.15  # [m/s] same limits as the agent's action table
-    min_linear_velocity: float = -0.15  # [m/s] the agent drives backwards at 0.15 m/s too
-    max_angular_velocity: float = 1.5  # [rad/s] the agent's "strong left/right"
-    linear_acceleration: float = 2.5  # [m/s^2] TB3 acc_lim_x; also the braking deceleration
-    angular_acceleration: float = 3.2  # [rad/s^2] TB3 acc_lim_theta; also the angular braking
-    control_rate_hz: float = 10.0  # the agent's rate (arena.dt = 0.1 s); the window spans one period
-    linear_samples: int = 21  # TB3 vx_samples 20, odd so that v = 0 is sampled exactly
-    angular_samples: int = 41  # TB3 vtheta_samples 40, odd so that w = 0 is sampled exactly
-    sim_time: float = 1.5  # [s] rollout horizon (TB3 sim_time)
-    sim_dt: float = 0.1  # [s] rollout step (0.015 m of arc at full speed)
-    heading_weight: float = 0.8  # Fox's alpha: heading to the goal at the predicted pose, in [0, 1]
-    clearance_weight: float = 0.2  # Fox's beta: clearance along the arc, capped at clearance_cap
-    velocity_weight: float = 0.2  # Fox's gamma: forward speed / max speed
-    progress_weight: float = 1.0  # goal-distance reduction over the horizon (ROS goal_distance_bias)
-    clearance_cap: float = 0.5  # [m] clearance at or above this scores 1 (normalises Fox's dist term)
-    safety_margin: float = 0.03  # [m] added to the robot radius for collision checks
-    goal_tolerance: float = 0.05  # [m] stop when the goal is this close (TB3 xy_goal_tolerance)
+    max_linear_velocity: float = setting(0.15, gt=0)  # [m/s]
+    min_linear_velocity: float = -0.15  # [m/s] negative = backwards; <= max_linear_velocity
+    max_angular_velocity: float = setting(1.5, gt=0)  # [rad/s]
+    linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2] also the braking deceleration
+    angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2] also the angular braking
+    control_rate_hz: float = setting(10.0, gt=0)  # [Hz] the window spans one period
+    linear_samples: int = setting(21, ge=1)  # sampled linear velocities (odd: v = 0 is sampled)
+    angular_samples: int = setting(41, ge=1)  # sampled angular velocities (odd: w = 0 is sampled)
+    sim_time: float = setting(1.5, gt=0)  # [s] rollout horizon
+    sim_dt: float = setting(0.1, gt=0)  # [s] rollout step
+    heading_weight: float = setting(0.8, ge=0)  # Fox's alpha: heading to the goal at the predicted pose
+    clearance_weight: float = setting(0.2, ge=0)  # Fox's beta: clearance along the arc, capped at clearance_cap
+    velocity_weight: float = setting(0.2, ge=0)  # Fox's gamma: forward speed / max speed
+    progress_weight: float = setting(1.0, ge=0)  # goal-distance reduction over the horizon
+    clearance_cap: float = setting(0.5, gt=0)  # [m] clearance at or above this scores 1
+    safety_margin: float = setting(0.03, ge=0)  # [m] added to the robot radius for collision checks
+    goal_tolerance: float = setting(0.05, ge=0)  # [m] stop when the goal is this close
 
 
 @dataclass
 class NavConfig:
     """The traditional stack: global planner on the static map + DWA."""
 
-    grid_resolution: float = 0.05  # [m] cell size of the pre-built map (TB3 map resolution)
-    inflation: float = 0.05  # [m] beyond the robot radius: cells there cost more, but stay passable
-    inflation_cost: float = 5.0  # extra cost factor at the inscribed radius, falling linearly to 0
-    replan_period_s: float = 1.0  # [s] global replanning period (move_base planner_frequency 1 Hz)
-    lookahead: float = 0.4  # [m] local goal distance along the path
-    blocked_distance: float = 0.6  # [m] laser points on the path within this distance ahead => blocked
-    laser_obstacle_radius: float = 0.05  # [m] laser points marked on the map (around the hit) on replans
+    grid_resolution: float = setting(0.05, gt=0)  # [m] cell size of the pre-built map
+    inflation: float = setting(0.05, ge=0)  # [m] band beyond the robot radius where cells cost more
+    inflation_cost: float = setting(5.0, ge=0)  # extra cost factor at the inscribed radius, falling to 0
+    replan_period_s: float = setting(1.0, gt=0)  # [s] between global replans
+    lookahead: float = setting(0.4, gt=0)  # [m] local goal distance along the path
+    blocked_distance: float = setting(0.6, ge=0)  # [m] laser points on the path this close ahead block it
+    laser_obstacle_radius: float = setting(0.05, ge=0)  # [m] radius marked around a laser hit on replans
 
 
 @dataclass
 class EvaluationConfig:
     """The evaluation protocol."""
 
-    time_limit_s: float = 60.0  # [s] simulated; the paper's cut-off, the same for every planner
-    num_goals: int = 10  # paper protocol: goals at distances spaced evenly in [min, max]
-    runs_per_goal: int = 3  # paper protocol: runs per goal (movers re-seeded per run)
-    goal_distance_min: float = 0.2  # [m]
-    goal_distance_max: float = 2.5  # [m]
-    start_x: float = -1.5  # [m] the paper protocol's fixed start (arena centred at the origin)
+    time_limit_s: float = setting(60.0, gt=0)  # [s] simulated time per run, the same for every planner
+    num_goals: int = setting(10, ge=1)  # paper protocol: goals at distances spaced evenly in [min, max]
+    runs_per_goal: int = setting(3, ge=1)  # paper protocol: runs per goal (movers re-seeded per run)
+    goal_distance_min: float = setting(0.2, ge=0)  # [m]
+    goal_distance_max: float = setting(2.5, gt=0)  # [m] >= goal_distance_min
+    # [m] the paper protocol's fixed start, inside the arena (centred at the origin)
+    start_x: float = -1.5
     start_y: float = -1.5  # [m]
-    start_theta: float = 0.785  # [rad] facing the arena's centre
-    seeded_scenarios: int = 100  # scenarios per stage in the seeded protocol
-    seed: int = 0  # the protocol seed: every scenario (layout, goals, mover seeds) derives from it
-    out_dir: str = ""  # empty = runs/eval-<timestamp>
+    start_theta: float = setting(0.785, ge=-math.pi, le=math.pi)  # [rad] start heading
+    seeded_scenarios: int = setting(100, ge=1)  # scenarios per stage in the seeded protocol
+    seed: int = setting(0, ge=0)  # protocol seed: every scenario (layout, goals, mover seeds) derives from it
+    out_dir: str = ""  # output folder; empty = runs/eval-<timestamp>
 
 
 @dataclass
 class ViewConfig:
     """Rerun live view."""
 
-    max_rate_hz: float = 5.0  # arena frames per second of wall time (the rest are skipped); 0 = every call
-    web_port: int = 9090  # HTTP port of the web viewer (--web), on 127.0.0.1
-    dashboard_rate_hz: float = 2.0  # training dashboard points per second of wall time
+    max_rate_hz: float = setting(5.0, ge=0)  # [Hz] arena frames per wall second (the rest skipped); 0 = all
+    web_port: int = setting(9090, ge=1, le=65535)  # HTTP port of the web viewer (--web), on 127.0.0.1
+    dashboard_rate_hz: float = setting(2.0, ge=0)  # [Hz] training dashboard points per wall second; 0 = all
 
 
 @dataclass
@@ -401,25 +373,62 @@ class Config:
         return dump_toml(self.to_dict())
 
     def validate(self) -> Config:
-        if self.arena.stage not in STAGES:
-            raise ConfigError(f"unknown stage {self.arena.stage!r}; allowed: {', '.join(STAGES)}")
-        if self.arena.noise not in NOISE_LEVELS:
-            raise ConfigError(f"unknown noise level {self.arena.noise!r}; allowed: {', '.join(NOISE_LEVELS)}")
-        if self.actor.chunk_size < 1 or self.actor.n_step < 1:
-            raise ConfigError("actor.chunk_size and actor.n_step must be >= 1")
-        if self.replay.capacity < self.replay.min_size:
-            raise ConfigError("replay.capacity must be >= replay.min_size")
-        if (self.learner.safety_select_every_s < 0 or self.learner.safety_select_episodes < 1
-                or self.learner.safety_confirm_episodes < 0):
-            raise ConfigError("learner.safety_select_every_s must be >= 0, learner.safety_select_episodes >= 1 "
-                              "and learner.safety_confirm_episodes >= 0")
-        if self.learner.safety_env_steps < 0:
-            raise ConfigError("learner.safety_env_steps must be >= 0 (0 = no safety phase)")
+        """Check every value against what its field allows, and the values that bound each other;
+        raise ConfigError naming the field and what is allowed. Returns the config itself."""
+        for section in dataclasses.fields(self):
+            part = getattr(self, section.name)
+            for f in dataclasses.fields(part):
+                value = getattr(part, f.name)
+                if f.metadata or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+                    _check_value(f"{section.name}.{f.name}", value, f.metadata)
+        _check_relations(self)
         return self
 
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says which and why."""
+
+
+_BOUNDS = {"gt": (">", operator.gt), "ge": (">=", operator.ge), "lt": ("<", operator.lt), "le": ("<=", operator.le)}
+
+
+def _check_value(name: str, value: Any, allowed: typing.Mapping[str, Any]) -> None:
+    """Raise ConfigError unless `value` (every element of a list) is within `allowed` (see `setting`)."""
+    for v in value if isinstance(value, list) else [value]:
+        if "choices" in allowed:
+            if v not in allowed["choices"]:
+                raise ConfigError(f"{name} = {v!r} is not allowed; allowed: {', '.join(map(str, allowed['choices']))}")
+            continue
+        bounds = {key: allowed[key] for key in _BOUNDS if key in allowed}
+        number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if not number or not all(_BOUNDS[key][1](v, bound) for key, bound in bounds.items()):
+            wanted = " and ".join(f"{_BOUNDS[key][0]} {bound:g}" for key, bound in bounds.items())
+            raise ConfigError(f"{name} must be {wanted or 'a finite number'}, got {v!r}")
+
+
+def _check_relations(config: Config) -> None:
+    """The values that bound each other: least <= largest, and the evaluation's start inside the arena."""
+    pairs = (("arena.goal_distance_min", "arena.goal_distance_max"),
+             ("arena.obstacle_size_min", "arena.obstacle_size_max"),
+             ("evaluation.goal_distance_min", "evaluation.goal_distance_max"),
+             ("dwa.min_linear_velocity", "dwa.max_linear_velocity"),
+             ("replay.min_size", "replay.capacity"))
+    for low, high in pairs:
+        if _get(config, low) > _get(config, high):
+            raise ConfigError(f"{low} must be <= {high}, got {_get(config, low)} > {_get(config, high)}")
+    if not config.arena.range_min < config.arena.range_max:
+        raise ConfigError(f"arena.range_min must be < arena.range_max, got {config.arena.range_min} "
+                          f">= {config.arena.range_max}")
+    half = config.arena.size / 2
+    for name in ("evaluation.start_x", "evaluation.start_y"):
+        if not abs(_get(config, name)) < half:
+            raise ConfigError(f"{name} must be inside the arena, within +-{half:g} m "
+                              f"(arena.size / 2), got {_get(config, name)}")
+
+
+def _get(config: Config, name: str) -> Any:
+    section, key = name.split(".")
+    return getattr(getattr(config, section), key)
 
 
 def _from_dict(cls: type, data: dict[str, Any], prefix: str, dropped: list[str] | None = None):

@@ -2,20 +2,20 @@
 
 The one source of the reward table; every value is a field of `config.rewards` (defaults shown).
 
-| event             | condition                                         | reward (config.rewards) | ends episode |
-|-------------------|---------------------------------------------------|-------------------------|--------------|
-| goal reached      | robot centre within goal_reached_distance of goal | `goal` = +100           | yes (terminated) |
-| collision         | robot touches a wall, an obstacle or a mover      | `collision` = -100      | yes (terminated) |
-| moving towards    | \\|alpha\\| <= 30 deg AND goal distance shrank     | `towards` = +0.1        | no |
-| moving away       | every other step                                  | `away` = -0.2           | no |
-| human violation   | clearance to the nearest human < 0.7 m            | `human_violation` = -10, once per entry (*) | no |
-| robot violation   | clearance to the nearest other robot < 0.2 m      | `robot_violation` = -10, once per entry (*) | no |
-| human lingering   | inside a human's zone, goal outside every human's zone | `human_linger` = 0 (**) | no |
-| timeout           | episode time reached `arena.timeout_s` (100 s)    | nothing extra (as ARENA2D) | yes (truncated) |
+| event           | condition                                        | reward (config.rewards)  | ends episode     |
+|-----------------|--------------------------------------------------|--------------------------|------------------|
+| goal reached    | robot centre within goal_reached_distance of it  | `goal` = +100            | yes (terminated) |
+| collision       | robot touches a wall, an obstacle or a mover     | `collision` = -100       | yes (terminated) |
+| moving towards  | \\|alpha\\| <= 30 deg AND goal distance shrank    | `towards` = +0.1         | no               |
+| moving away     | every other step                                 | `away` = -0.2            | no               |
+| human violation | clearance to the nearest human < 0.7 m           | `human_violation` = -10 (*) | no            |
+| robot violation | clearance to the nearest other robot < 0.2 m     | `robot_violation` = -10 (*) | no            |
+| human lingering | inside a human's zone, goal outside all of them  | `human_linger` = 0 (**)  | no               |
+| timeout         | episode time reached `arena.timeout_s` (100 s)   | nothing extra (ARENA2D)  | yes (truncated)  |
 
-(*) The paper's table charges every step inside (`violation_penalty = "step"`); here the default
-(`"enter"`) charges the step that enters the zone, and `violation_stay_share` (0) of it on every
-further step inside.
+(*) Once per entry into the zone: the default `violation_penalty = "enter"` charges the step that
+enters it, and `violation_stay_share` (0) of it on every further step inside; `"step"` charges every
+step inside (the paper's table read per step).
 (**) Not in the paper's table. A semantic run's safety phase uses `safety_human_violation` (-40) as
 `human_violation` and `safety_human_linger` (-2) as `human_linger`.
 Why the defaults depart from the paper: `docs/experiments.md`.

@@ -30,26 +30,12 @@ from common.arena.observation import NO_DETECTION_DISTANCE, layout_for, wrap_ang
 from common.arena.rewards import EVENT_NAMES, compute_rewards
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
-from common.config import NOISE_LEVELS, STAGES, Config
+from common.config import Config
 
 
 def check_arena_config(config: Config) -> None:
-    """Raise ValueError naming the allowed values for an unknown stage or noise level."""
-    arena = config.arena
-    if arena.stage not in STAGES:
-        raise ValueError(f"unknown stage {arena.stage!r}; allowed: {', '.join(STAGES)}")
-    if arena.noise not in NOISE_LEVELS:
-        raise ValueError(f"unknown noise level {arena.noise!r}; allowed: {', '.join(NOISE_LEVELS)}")
-    noise_parameters(arena.noise)
-    if config.rewards.violation_penalty not in ("step", "enter"):
-        raise ValueError(f"unknown rewards.violation_penalty {config.rewards.violation_penalty!r}; "
-                         "allowed: step, enter")
-    if not 0 < arena.detection_fov_deg <= 360 or not arena.detection_range >= 0 or not arena.detection_noise >= 0:
-        raise ValueError("arena.detection_fov_deg must be in (0, 360] and arena.detection_range and "
-                         f"arena.detection_noise >= 0, got {arena.detection_fov_deg}, {arena.detection_range}, "
-                         f"{arena.detection_noise}")
-    if not arena.dt > 0 or not arena.timeout_s > 0:
-        raise ValueError(f"arena.dt and arena.timeout_s must be > 0, got {arena.dt} and {arena.timeout_s}")
+    """Refuse a config the arena cannot run: `Config.validate` (ConfigError naming what is allowed)."""
+    config.validate()
 
 
 def fresh_seed() -> int:

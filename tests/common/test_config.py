@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
+import math
 import subprocess
 import sys
 
@@ -115,3 +118,55 @@ def test_the_greedy_gate_bound_is_per_stage():
     assert learner.greedy_bound("static") == 0.96
     assert learner.greedy_bound("dynamic") == learner.greedy_bound("semantic") == 0.92
     assert apply_overrides(Config(), ["learner.greedy_bound_dynamic=0.9"]).learner.greedy_bound("dynamic") == 0.9
+
+
+@pytest.mark.parametrize("override, allowed", [
+    ("arena.stage=outdoor", "allowed: static, dynamic, semantic"),
+    ("arena.noise=loud", "allowed: none, low, medium, high"),
+    ("rewards.violation_penalty=always", "allowed: enter, step"),
+    ("arena.detection_fov_deg=0", "arena.detection_fov_deg must be > 0 and <= 360"),
+    ("arena.detection_fov_deg=400", "arena.detection_fov_deg must be > 0 and <= 360"),
+    ("arena.detection_range=-1", "arena.detection_range must be >= 0"),
+    ("arena.detection_noise=-0.1", "arena.detection_noise must be >= 0"),
+    ("arena.dt=0", "arena.dt must be > 0"),
+    ("arena.timeout_s=-5", "arena.timeout_s must be > 0"),
+    ("actor.chunk_size=0", "actor.chunk_size must be >= 1"),
+    ("learner.safety_select_episodes=0", "learner.safety_select_episodes must be >= 1"),
+    ("learner.safety_env_steps=-1", "learner.safety_env_steps must be >= 0"),
+    ("learner.greedy_bound_semantic=1.2", "learner.greedy_bound_semantic must be >= 0 and <= 1"),
+    ("network.hidden=[64, 0]", "network.hidden must be >= 1"),
+    ("learner.loss=l1", "allowed: mse, huber"),
+    ("rewards.towards=nan", "rewards.towards must be a finite number"),
+    ("arena.range_min=4.0", "arena.range_min must be < arena.range_max"),
+    ("replay.capacity=10", "replay.min_size must be <= replay.capacity"),
+    ("arena.goal_distance_min=3.0", "arena.goal_distance_min must be <= arena.goal_distance_max"),
+    ("evaluation.start_x=2.5", "evaluation.start_x must be inside the arena"),
+])
+def test_every_check_raises_a_config_error_naming_what_is_allowed(override, allowed):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, [override])
+    assert allowed in str(e.value)
+
+
+def test_the_arena_refuses_a_bad_config_with_the_same_error():
+    from common.arena.env import ArenaEnv
+    from common.arena.vector import VectorArena
+
+    config = Config()
+    config.arena.noise = "loud"
+    with pytest.raises(ConfigError, match="allowed: none, low, medium, high"):
+        VectorArena(config, 1, seed=0)
+    with pytest.raises(ConfigError, match="allowed: static, dynamic, semantic"):
+        ArenaEnv(stage="outdoor")
+
+
+def test_every_number_is_checked_and_the_defaults_pass():
+    assert Config().validate() == Config()
+    config = Config()
+    for section in dataclasses.fields(config):
+        for f in dataclasses.fields(getattr(config, section.name)):
+            if type(getattr(getattr(config, section.name), f.name)) in (int, float):
+                bad = copy.deepcopy(config)
+                setattr(getattr(bad, section.name), f.name, math.inf)
+                with pytest.raises(ConfigError, match=f"{section.name}.{f.name}"):
+                    bad.validate()
