@@ -14,6 +14,7 @@ network never see each other's messages:
 | `actors/<actor_id>/stats`     | actor_stats     |
 | `alive/<role>/<id>`           | liveliness token |
 | `control/stop`                | control         |
+| `control/phase`               | phase (put, and query for the current one) |
 
 >>> k = Keys("arenaz", "run1")
 >>> k.replay_insert, k.episodes("a0"), k.alive_role("actor")
@@ -86,6 +87,10 @@ class Keys:
     @property
     def control(self) -> str:
         return f"{self.prefix}/control/stop"
+
+    @property
+    def phase(self) -> str:
+        return f"{self.prefix}/control/phase"
 
     # ---- per actor ----
     def episodes(self, actor_id: str) -> str:

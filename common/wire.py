@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import typing
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +40,7 @@ import msgpack
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
+from common.config import STAGES, RewardConfig
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
@@ -168,6 +170,7 @@ class EpisodeResult:
     robot_violations: int
     weights_version: int
     stage: str
+    phase: int = 0  # the index of the run's phase (`Phase.index`) the episode was played in
 
 
 @dataclass
@@ -214,8 +217,27 @@ class Control:
     command: str
 
 
+@dataclass
+class Phase:
+    """The run's current phase, from the learner to every actor (`control/phase`).
+
+    Fields: ``index`` (>= 0) numbers the phases of the run's schedule; ``stage`` is the arena stage to
+    play; ``rewards`` maps `RewardConfig` float field names to the values that replace the config's
+    for this phase (finite numbers; empty = the config's own); ``seed`` (>= 0) is the run's seed of the
+    phase, from which each actor derives its env seed (actors/actor.py `phase_seed`).
+    """
+
+    index: int
+    stage: str
+    rewards: dict[str, float]
+    seed: int
+
+
 CONTROL_COMMANDS = ("stop",)
 ACK_STATUSES = ("stored", "duplicate", "rejected")
+# The reward values a phase may override: RewardConfig's float fields (not violation_penalty, a mode).
+PHASE_REWARD_FIELDS = tuple(f.name for f in dataclasses.fields(RewardConfig)
+                            if typing.get_type_hints(RewardConfig)[f.name] is float)
 BATCHES_STATUSES = ("ok", "wait")
 
 
@@ -225,6 +247,7 @@ def _snake(name: str) -> str:
 
 MESSAGE_TYPES: tuple[type, ...] = (
     Chunk, Ack, SampleRequest, Batch, Batches, Weights, EpisodeResult, Episodes, ReplayStats, ActorStats, Control,
+    Phase,
 )
 KIND_OF: dict[type, str] = {t: _snake(t.__name__) for t in MESSAGE_TYPES}  # Chunk -> "chunk", ...
 TYPE_OF: dict[str, type] = {k: t for t, k in KIND_OF.items()}
@@ -464,7 +487,7 @@ def _dec_episode_result(m: dict, obs_size: int | None) -> EpisodeResult:
         length=_int(m, "length"), success=_bool(m, "success"), collisions=_int(m, "collisions"),
         timeout=_bool(m, "timeout"), human_violations=_int(m, "human_violations"),
         robot_violations=_int(m, "robot_violations"), weights_version=_int(m, "weights_version", lo=-1),
-        stage=_str(m, "stage"),
+        stage=_str(m, "stage"), phase=_int(m, "phase"),
     )
 
 
@@ -496,10 +519,25 @@ def _dec_control(m: dict, obs_size: int | None) -> Control:
     return Control(_str(m, "command", allowed=CONTROL_COMMANDS))
 
 
+def _dec_phase(m: dict, obs_size: int | None) -> Phase:
+    index = _int(m, "index")
+    stage = _str(m, "stage", allowed=STAGES)
+    raw = m["rewards"]
+    if type(raw) is not dict:
+        raise WireError("field", "rewards must be a map of RewardConfig field -> number")
+    if len(raw) > len(PHASE_REWARD_FIELDS):
+        raise WireError("size", f"rewards has {len(raw)} entries, at most {len(PHASE_REWARD_FIELDS)} allowed")
+    unknown = sorted(str(k)[:64] for k in raw if k not in PHASE_REWARD_FIELDS)
+    if unknown:
+        raise WireError("field", f"rewards: unknown fields {unknown}; allowed: {', '.join(PHASE_REWARD_FIELDS)}")
+    rewards = {name: _float(raw, name) for name in raw}
+    return Phase(index, stage, rewards, _int(m, "seed"))
+
+
 _DECODERS = {
     Chunk: _dec_chunk, Ack: _dec_ack, SampleRequest: _dec_sample_request, Batch: _dec_batch,
     Batches: _dec_batches, Weights: _dec_weights, EpisodeResult: _dec_episode_result, Episodes: _dec_episodes,
-    ReplayStats: _dec_replay_stats, ActorStats: _dec_actor_stats, Control: _dec_control,
+    ReplayStats: _dec_replay_stats, ActorStats: _dec_actor_stats, Control: _dec_control, Phase: _dec_phase,
 }
 
 # ---- encoding ---------------------------------------------------------------------------------
@@ -536,6 +574,8 @@ def _fields_to_map(msg: Any) -> dict:
             v = [_fields_to_map(b) for b in v]
         elif t is Episodes and name == "results":
             v = [_fields_to_map(r) for r in v]
+        elif t is Phase and name == "rewards":
+            v = {str(k): float(x) for k, x in v.items()}
         out[name] = v
     return out
 
