@@ -2,15 +2,22 @@
 
 The core (`ActorLoop`) knows nothing about zenoh: it steps the `VectorArena` epsilon-greedily with the
 `Policy`, builds n-step chunks (`NStepBuilder`) and episode results (`EpisodeTracker`). The process
-shell (`run_actor`) wires it to the run: chunks go to `ChunkSender` (acked, resent, backpressure),
-weights come from `WeightsFollower` (decoded off the simulation's path, applied between steps), and
-it publishes
+shell (`ActorShell`, run by `run_actor`) wires it to the run: chunks go to `ChunkSender` (acked,
+resent, backpressure), weights come from `WeightsFollower` (decoded off the simulation's path, applied
+between steps), the run's phase from `PhaseFollower` (actors/phase.py), and it publishes
 
 - `episodes/<actor_id>`: `Episodes`, batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results (BLOCK);
 - `actors/<actor_id>/stats`: `ActorStats` about once a second;
 - liveliness token `alive/actor/<actor_id>` (the learner restarts an actor whose token disappears),
 
 and stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefly, close the session.
+
+Phases: the learner announces each phase of the run (`wire.Phase`: stage, reward overrides, seed).
+On one with another index the actor sends what the old phase produced (episode results, finished
+transitions), then plays on a new env batch for the phase's stage and rewards, seeded as
+`phase_seed` says, with a fresh n-step builder and episode tracker; its session, sender, weights,
+epsilon and counters carry on. Its episode results carry the phase index, so the learner can tell
+the phases apart.
 
 Exploration: epsilon comes with every `Weights` message (the learner owns the schedule, so it survives
 a learner restart); before the first weights it is `actor.epsilon_start`. With `actor.apex_epsilon`
@@ -24,6 +31,7 @@ for duplicates of its previous life's.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import secrets
 import threading
@@ -36,10 +44,12 @@ import torch
 import zenoh
 
 from actors.nstep import ChunkPayload, NStepBuilder
+from actors.phase import PhaseFollower
 from actors.sender import ChunkSender
 from actors.weights import WeightsFollower
 from common import wire
-from common.config import Config
+from common.arena.observation import layout_for
+from common.config import Config, ConfigError
 from common.keys import Keys
 from common.policy import Policy, apex_epsilons
 
@@ -62,12 +72,29 @@ def env_seed(seed: int, actor_index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(actor_index)]).generate_state(1, np.uint32)[0])
 
 
+def phase_config(config: Config, phase: wire.Phase) -> Config:
+    """`config` for playing `phase`: its stage, and its reward values in place of the config's."""
+    return dataclasses.replace(config, arena=dataclasses.replace(config.arena, stage=phase.stage),
+                               rewards=dataclasses.replace(config.rewards, **phase.rewards))
+
+
+def phase_seed(seed: int, phase: wire.Phase, config: Config) -> int:
+    """The seed of an actor started with `seed` (its seed in the run's first phase) in `phase`.
+
+    The phase's seed lies as far from the run's seed (`learner.seed`) as this actor's seed moves: every
+    actor of a phase gets `phase.seed + 1000 x index + 100000 x restarts`, the seeds the learner's
+    supervisor gives actor processes (learner/supervisor.py).
+    """
+    return max(0, int(seed) + phase.seed - config.learner.seed)
+
+
 class EpisodeTracker:
     """Per-env running totals; turns finished episodes into `wire.EpisodeResult`s."""
 
-    def __init__(self, num_envs: int, actor: str, stage: str):
+    def __init__(self, num_envs: int, actor: str, stage: str, phase: int = 0):
         self.actor = actor
         self.stage = stage
+        self.phase = phase
         self.returns = np.zeros(num_envs, dtype=np.float64)
         self.lengths = np.zeros(num_envs, dtype=np.int64)
         self.human = np.zeros(num_envs, dtype=np.int64)
@@ -95,6 +122,7 @@ class EpisodeTracker:
                 success=bool(goal[e]) if goal is not None else False, collisions=int(self.collisions[e]),
                 timeout=bool(timeout[e]) if timeout is not None else False, human_violations=int(self.human[e]),
                 robot_violations=int(self.robot[e]), weights_version=int(weights_version), stage=self.stage,
+                phase=self.phase,
             ))
             self.returns[e] = 0.0
             self.lengths[e] = self.human[e] = self.robot[e] = self.collisions[e] = 0
@@ -111,17 +139,23 @@ class ActorLoop:
     """
 
     def __init__(self, env, policy: Policy, builder: NStepBuilder, tracker: EpisodeTracker,
-                 rng: np.random.Generator, epsilon: float):
-        self.env = env
+                 rng: np.random.Generator, epsilon: float, phase: int = -1):
         self.policy = policy
+        self.epsilon = float(epsilon)
+        self.env_steps = 0
+        self.view = None  # an ArenaView of env 0, set by run_actor with --view
+        self.view_episode = 0
+        self.restart(env, builder, tracker, rng, phase)
+
+    def restart(self, env, builder: NStepBuilder, tracker: EpisodeTracker, rng: np.random.Generator,
+                phase: int) -> None:
+        """Play on a new env batch (a new phase of the run); policy, epsilon, counters and view carry on."""
+        self.env = env
         self.builder = builder
         self.tracker = tracker
         self.rng = rng
-        self.epsilon = float(epsilon)
-        self.env_steps = 0
+        self.phase = phase  # the run's phase index being played; -1 = the config's own, none announced
         self.obs, _ = env.reset()
-        self.view = None  # an ArenaView of env 0, set by run_actor with --view
-        self.view_episode = 0
 
     def step(self) -> tuple[list[ChunkPayload], list[wire.EpisodeResult]]:
         obs = self.obs
@@ -153,17 +187,43 @@ class ActorLoop:
                             episode=self.view_episode)
 
 
-def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0) -> ActorLoop:
-    """The env batch, policy, n-step builder and episode tracker of one actor."""
+def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0, phase: int = -1) -> ActorLoop:
+    """The env batch, policy, n-step builder and episode tracker of one actor, playing `config`."""
+    policy = Policy(layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation),
+                    config.network)
+    return ActorLoop(policy=policy, epsilon=config.actor.epsilon_start, phase=phase,
+                     **_phase_parts(config, actor_id, seed, actor_index, phase))
+
+
+def _phase_parts(config: Config, actor_id: str, seed: int, actor_index: int, phase: int) -> dict:
+    """What a phase renews: the env batch (seeded from `seed`), n-step builder, tracker and rng."""
     from common.arena.vector import VectorArena  # the simulator is heavy to import; only actors need it
 
     a = config.actor
     env = VectorArena(config, a.num_envs, seed=env_seed(seed, actor_index))
-    policy = Policy(env.layout, config.network)
-    builder = NStepBuilder(a.num_envs, a.n_step, config.learner.discount, a.chunk_size, env.layout.size)
-    tracker = EpisodeTracker(a.num_envs, actor_id, config.arena.stage)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(actor_index), 1]))
-    return ActorLoop(env, policy, builder, tracker, rng, a.epsilon_start)
+    return {
+        "env": env,
+        "builder": NStepBuilder(a.num_envs, a.n_step, config.learner.discount, a.chunk_size, env.layout.size),
+        "tracker": EpisodeTracker(a.num_envs, actor_id, config.arena.stage, max(phase, 0)),
+        "rng": np.random.default_rng(np.random.SeedSequence([int(seed), int(actor_index), 1])),
+    }
+
+
+def switch_phase(loop: ActorLoop, config: Config, phase: wire.Phase, seed: int, actor_id: str,
+                 actor_index: int) -> Config:
+    """Play `phase` from now on (`config` is the run's, `seed` the actor's own); returns the phase's config.
+
+    Raises ConfigError, leaving `loop` as it was, when the phase cannot be played with this actor's
+    network (another observation layout) or its rewards make an invalid arena.
+    """
+    played = phase_config(config, phase)
+    layout = layout_for(phase.stage, config.arena.num_beams, config.arena.semantic_observation)
+    if layout != loop.env.layout:
+        raise ConfigError(f"phase {phase.index} ({phase.stage}) needs layout {layout.name}, this actor's network "
+                          f"is {loop.env.layout.name}")
+    loop.restart(**_phase_parts(played, actor_id, phase_seed(seed, phase, config), actor_index, phase.index),
+                 phase=phase.index)
+    return played
 
 
 @dataclass
@@ -177,6 +237,8 @@ class ActorResult:
     unacked_at_exit: int
     weights_version: int
     weights_rejected: int
+    phase: int = -1
+    phases_rejected: int = 0
 
 
 def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, stop: threading.Event,
@@ -184,138 +246,200 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     """Run one actor until `stop` is set, a `control/stop` arrives or `max_env_steps` (0 = no limit).
 
     `config.zenoh.run_id` must be set. The zenoh session is opened here and closed on every path.
+    It plays the run's current phase (asked from the learner at start, `control/phase`) or, without
+    one, `config` as it is, and switches phase without restarting when the learner announces one.
     `view_recording` (a Rerun stream, `common.view.ViewSession.recording`) shows env 0 live; the caller
     owns and closes it.
     """
     from common.transport import close_session, open_session
 
     torch.set_num_threads(max(1, config.actor.torch_threads))
-    run = config.zenoh.run_id
-    keys = Keys(config.zenoh.namespace, run)
+    keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
     actor_id = actor_id or actor_name(actor_index)
-    chunk_actor = f"{actor_id}.{secrets.token_hex(4)}"
-    loop = build_loop(config, actor_id, seed, actor_index)
-    if view_recording is not None:
-        from common.view import ArenaView  # rerun is imported only when a view is asked for
-
-        loop.view = ArenaView(view_recording, config.view, config.rewards, range_max=config.arena.range_max)
-    a = config.actor
-    apex_eps = float(apex_epsilons(num_actors, a.apex_alpha, a.apex_base)[actor_index]) if a.apex_epsilon else None
-    if apex_eps is not None:
-        loop.epsilon = apex_eps
-    log.info("actor %s (chunks as %s): %d envs, stage %s, layout %s, seed %d, epsilon %s, human-violation "
-             "penalty %g", actor_id, chunk_actor, a.num_envs, config.arena.stage, loop.env.layout.name, seed,
-             f"{apex_eps:.4f} (Ape-X)" if apex_eps is not None else "from the learner", config.rewards.human_violation)
-
     session = open_session(config.zenoh)
-    sender = follower = token = None
-    episodes_pub = control_sub = None
+    shell = None
     try:
-        control_rejected = [0]
+        shell = ActorShell(config, session, keys, actor_id, actor_index, num_actors, seed, stop)
+        if view_recording is not None:
+            from common.view import ArenaView  # rerun is imported only when a view is asked for
 
-        def on_control(sample: zenoh.Sample) -> None:
-            # A zenoh callback: decode the tiny message and set the event, nothing else.
-            try:
-                msg = wire.decode(sample.payload.to_bytes(), wire.Control, run)
-            except wire.WireError as e:
-                control_rejected[0] += 1
-                if control_rejected[0] <= 10 or control_rejected[0] % 1000 == 0:
-                    log.warning("control message rejected (%d so far): %s", control_rejected[0], e)
-                return
-            if msg.command == "stop":
-                log.info("control/stop received")
-                stop.set()
-
-        control_sub = session.declare_subscriber(keys.control, on_control)
-        token = session.liveliness().declare_token(keys.alive("actor", actor_id))
-        episodes_pub = session.declare_publisher(keys.episodes(actor_id),
-                                                 congestion_control=zenoh.CongestionControl.BLOCK)
-        sender = ChunkSender(session, keys.replay_insert, run, chunk_actor, a.ack_timeout_s, a.max_unacked_chunks)
-        shapes = {name: tuple(t.shape) for name, t in loop.policy.net.state_dict().items()}
-        follower = WeightsFollower(session, keys, run, loop.env.layout, expected_shapes=shapes,
-                                   hidden=list(config.network.hidden))
-        episodes = _run(loop, sender, follower, session, keys, run, actor_id, episodes_pub, stop, apex_eps,
-                        max_env_steps)
-        left = sender.close(FLUSH_TIMEOUT_S)
-        c = sender.counters()
-        return ActorResult(loop.env_steps, episodes, c.sent, c.acked, left, loop.policy.version,
-                           follower.rejected_total)
+            shell.loop.view = ArenaView(view_recording, config.view, config.rewards, range_max=config.arena.range_max)
+        episodes = shell.run(max_env_steps)
+        left = shell.sender.close(FLUSH_TIMEOUT_S)
+        c = shell.sender.counters()
+        return ActorResult(shell.loop.env_steps, episodes, c.sent, c.acked, left, shell.loop.policy.version,
+                           shell.follower.rejected_total, shell.loop.phase, shell.phases.rejected_total)
     finally:
-        if sender is not None:
-            sender.close(0.0)
-        if follower is not None:
-            follower.close()
-        for thing in (control_sub, episodes_pub, token):
+        if shell is not None:
+            shell.close()
+        close_session(session)
+
+
+class ActorShell:
+    """One actor's zenoh side around its `ActorLoop`: chunks out, weights and phases in, reports out.
+
+    Publishes `episodes/<actor_id>` (batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results,
+    BLOCK), `actors/<actor_id>/stats` about once a second, and holds the liveliness token.
+    """
+
+    def __init__(self, config: Config, session: zenoh.Session, keys: Keys, actor_id: str, actor_index: int,
+                 num_actors: int, seed: int, stop: threading.Event):
+        self.config = config
+        self.session = session
+        self.keys = keys
+        self.run_id = run = config.zenoh.run_id
+        self.actor_id = actor_id
+        self.actor_index = actor_index
+        self.seed = seed
+        self.stop = stop
+        self.control_rejected = 0
+        self.sender = self.follower = self.token = self.episodes_pub = self.control_sub = None
+        self.phases = PhaseFollower(session, keys, run)
+        phase = self.phases.poll()
+        played = phase_config(config, phase) if phase is not None else config
+        self.loop = build_loop(played, actor_id, phase_seed(seed, phase, config) if phase is not None else seed,
+                               actor_index, phase.index if phase is not None else -1)
+        a = config.actor
+        self.apex_eps = (float(apex_epsilons(num_actors, a.apex_alpha, a.apex_base)[actor_index])
+                         if a.apex_epsilon else None)
+        if self.apex_eps is not None:
+            self.loop.epsilon = self.apex_eps
+        chunk_actor = f"{actor_id}.{secrets.token_hex(4)}"
+        log.info("actor %s (chunks as %s): %d envs, layout %s, seed %d, epsilon %s", actor_id, chunk_actor,
+                 a.num_envs, self.loop.env.layout.name, seed,
+                 f"{self.apex_eps:.4f} (Ape-X)" if self.apex_eps is not None else "from the learner")
+        self._log_phase(played)
+        self.control_sub = session.declare_subscriber(keys.control, self._on_control)
+        self.token = session.liveliness().declare_token(keys.alive("actor", actor_id))
+        self.episodes_pub = session.declare_publisher(keys.episodes(actor_id),
+                                                      congestion_control=zenoh.CongestionControl.BLOCK)
+        self.sender = ChunkSender(session, keys.replay_insert, run, chunk_actor, a.ack_timeout_s,
+                                  a.max_unacked_chunks)
+        shapes = {name: tuple(t.shape) for name, t in self.loop.policy.net.state_dict().items()}
+        self.follower = WeightsFollower(session, keys, run, self.loop.env.layout, expected_shapes=shapes,
+                                        hidden=list(config.network.hidden))
+        self.pending_results: list[wire.EpisodeResult] = []
+        self.recent = deque(maxlen=100)  # (success, return) of the latest episodes, for the progress line
+        self.total_episodes = 0
+
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        # A zenoh callback: decode the tiny message and set the event, nothing else.
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.Control, self.run_id)
+        except wire.WireError as e:
+            self.control_rejected += 1
+            if self.control_rejected <= 10 or self.control_rejected % 1000 == 0:
+                log.warning("control message rejected (%d so far): %s", self.control_rejected, e)
+            return
+        if msg.command == "stop":
+            log.info("control/stop received")
+            self.stop.set()
+
+    def _log_phase(self, played: Config) -> None:
+        log.info("%s plays phase %d: stage %s, human-violation penalty %g, human linger %g", self.actor_id,
+                 self.loop.phase, played.arena.stage, played.rewards.human_violation, played.rewards.human_linger)
+
+    def run(self, max_env_steps: int) -> int:
+        """The actor's main loop; returns the number of episodes finished."""
+        loop = self.loop
+        start = last_stats = last_progress = self.last_episodes = time.monotonic()
+        steps_at_stats = 0
+        self.rate = 0.0
+        while not self.stop.is_set():
+            self._take_weights()
+            self._take_phase()
+            chunks, results = loop.step()
+            for c in chunks:
+                if self.sender.submit(c, loop.policy.version, abort=self.stop) is None:
+                    break  # stopping while blocked on backpressure
+            if results:
+                self.pending_results += results
+                self.total_episodes += len(results)
+                self.recent.extend((r.success, r.episode_return) for r in results)
+            now = time.monotonic()
+            if self.pending_results and (len(self.pending_results) >= EPISODES_BATCH
+                                         or now - self.last_episodes >= EPISODES_PERIOD_S):
+                self._publish_episodes(now)
+            if now - last_stats >= STATS_PERIOD_S:
+                self.rate = (loop.env_steps - steps_at_stats) / (now - last_stats)
+                steps_at_stats, last_stats = loop.env_steps, now
+                self._publish_stats()
+            if now - last_progress >= PROGRESS_PERIOD_S:
+                last_progress = now
+                self._log_progress()
+            if max_env_steps and loop.env_steps >= max_env_steps:
+                break
+        self._publish_episodes(time.monotonic())
+        # Completed transitions not yet in a full chunk go out as shorter chunks, as far as the
+        # backpressure allows without waiting (the pending ones, < n per env, are lost with the process).
+        for c in loop.builder.flush():
+            if self.sender.counters().unacked >= self.sender.max_unacked or self.sender.submit(
+                    c, loop.policy.version) is None:
+                break
+        log.info("%s stops after %d env steps in %.1f s, %d episodes", self.actor_id, loop.env_steps,
+                 time.monotonic() - start, self.total_episodes)
+        return self.total_episodes
+
+    def _take_weights(self) -> None:
+        w = self.follower.poll()
+        if w is None:
+            return
+        try:
+            self.loop.policy.load_weights(w.state, w.version)
+            if self.apex_eps is None:
+                self.loop.epsilon = w.epsilon
+        except ValueError as e:  # the follower checked names and shapes; this is the last line of defence
+            log.warning("weights version %d not applied: %s", w.version, e)
+
+    def _take_phase(self) -> None:
+        """A newly announced phase: send what the old one produced, then play the new one."""
+        phase = self.phases.poll()
+        if phase is None or phase.index == self.loop.phase:
+            return
+        self._publish_episodes(time.monotonic())
+        for c in self.loop.builder.flush():  # the finished transitions of the old phase; the rest end here
+            if self.sender.submit(c, self.loop.policy.version, abort=self.stop) is None:
+                return  # stopping while blocked on backpressure
+        try:
+            played = switch_phase(self.loop, self.config, phase, self.seed, self.actor_id, self.actor_index)
+        except (ConfigError, ValueError) as e:
+            self.phases.reject("unplayable", f"phase {phase.index} not played: {e}")
+            return
+        self._log_phase(played)
+
+    def _publish_episodes(self, now: float) -> None:
+        if self.pending_results:
+            self.episodes_pub.put(wire.encode(wire.Episodes(self.actor_id, self.pending_results), self.run_id))
+            self.pending_results = []
+        self.last_episodes = now
+
+    def _publish_stats(self) -> None:
+        c = self.sender.counters()
+        stats = wire.ActorStats(self.actor_id, self.loop.env_steps, self.rate, self.loop.policy.version, c.sent,
+                                c.acked, c.resent, c.unacked, c.rejected)
+        self.session.put(self.keys.actor_stats(self.actor_id), wire.encode(stats, self.run_id))
+
+    def _log_progress(self) -> None:
+        c = self.sender.counters()
+        recent = self.recent
+        success = np.mean([s for s, _ in recent]) if recent else float("nan")
+        mean_return = np.mean([r for _, r in recent]) if recent else float("nan")
+        log.info("%s: %d steps (%.0f/s), %d episodes (success %.2f, return %.1f over the last %d), phase %d, "
+                 "weights v%d, epsilon %.3f, chunks sent %d acked %d resent %d unacked %d rejected %d",
+                 self.actor_id, self.loop.env_steps, self.rate, self.total_episodes, success, mean_return,
+                 len(recent), self.loop.phase, self.loop.policy.version, self.loop.epsilon, c.sent, c.acked,
+                 c.resent, c.unacked, c.rejected)
+
+    def close(self) -> None:
+        """Stop the sender and followers and undeclare everything (before the session closes)."""
+        if self.sender is not None:
+            self.sender.close(0.0)
+        if self.follower is not None:
+            self.follower.close()
+        self.phases.close()
+        for thing in (self.control_sub, self.episodes_pub, self.token):
             if thing is not None:
                 try:
                     thing.undeclare()
                 except Exception as e:  # already gone with a closing session
                     log.debug("undeclare: %s", e)
-        close_session(session)
-
-
-def _run(loop: ActorLoop, sender: ChunkSender, follower: WeightsFollower, session: zenoh.Session, keys: Keys,
-         run: str, actor_id: str, episodes_pub, stop: threading.Event, apex_eps: float | None,
-         max_env_steps: int) -> int:
-    """The actor's main loop; returns the number of episodes finished."""
-    stats_key = keys.actor_stats(actor_id)
-    pending_results: list[wire.EpisodeResult] = []
-    recent = deque(maxlen=100)  # (success, return) of the latest episodes, for the progress line
-    total_episodes = 0
-    bad_weights = 0
-    start = last_episodes = last_stats = last_progress = time.monotonic()
-    steps_at_stats = 0
-    rate = 0.0
-    while not stop.is_set():
-        w = follower.poll()
-        if w is not None:
-            try:
-                loop.policy.load_weights(w.state, w.version)
-                if apex_eps is None:
-                    loop.epsilon = w.epsilon
-            except ValueError as e:  # the follower checked names and shapes; this is the last line of defence
-                bad_weights += 1
-                log.warning("weights version %d not applied: %s", w.version, e)
-
-        chunks, results = loop.step()
-        for c in chunks:
-            if sender.submit(c, loop.policy.version, abort=stop) is None:
-                break  # stopping while blocked on backpressure
-        if results:
-            pending_results += results
-            total_episodes += len(results)
-            recent.extend((r.success, r.episode_return) for r in results)
-
-        now = time.monotonic()
-        if pending_results and (len(pending_results) >= EPISODES_BATCH or now - last_episodes >= EPISODES_PERIOD_S):
-            episodes_pub.put(wire.encode(wire.Episodes(actor_id, pending_results), run))
-            pending_results = []
-            last_episodes = now
-        if now - last_stats >= STATS_PERIOD_S:
-            rate = (loop.env_steps - steps_at_stats) / (now - last_stats)
-            steps_at_stats, last_stats = loop.env_steps, now
-            c = sender.counters()
-            stats = wire.ActorStats(actor_id, loop.env_steps, rate, loop.policy.version, c.sent, c.acked, c.resent,
-                                    c.unacked, c.rejected)
-            session.put(stats_key, wire.encode(stats, run))
-        if now - last_progress >= PROGRESS_PERIOD_S:
-            last_progress = now
-            c = sender.counters()
-            success = np.mean([s for s, _ in recent]) if recent else float("nan")
-            mean_return = np.mean([r for _, r in recent]) if recent else float("nan")
-            log.info("%s: %d steps (%.0f/s), %d episodes (success %.2f, return %.1f over the last %d), "
-                     "weights v%d, epsilon %.3f, chunks sent %d acked %d resent %d unacked %d rejected %d",
-                     actor_id, loop.env_steps, rate, total_episodes, success, mean_return, len(recent),
-                     loop.policy.version, loop.epsilon, c.sent, c.acked, c.resent, c.unacked, c.rejected)
-        if max_env_steps and loop.env_steps >= max_env_steps:
-            break
-    if pending_results:
-        episodes_pub.put(wire.encode(wire.Episodes(actor_id, pending_results), run))
-    # Completed transitions not yet in a full chunk go out as shorter chunks, as far as the
-    # backpressure allows without waiting (the pending ones, < n per env, are lost with the process).
-    for c in loop.builder.flush():
-        if sender.counters().unacked >= sender.max_unacked or sender.submit(c, loop.policy.version) is None:
-            break
-    log.info("%s stops after %d env steps in %.1f s, %d episodes", actor_id, loop.env_steps,
-             time.monotonic() - start, total_episodes)
-    return total_episodes
