@@ -6,14 +6,21 @@
     config = config_from_args(args)      # exits with code 2 and a clear message on a bad config
 
 Precedence: defaults (common/config.py) < ``--config`` TOML < ``--set section.field=value`` <
-``--connect``/``--listen``/``--namespace``/``--run-id``.
+a process's config flags < ``--connect``/``--listen``/``--namespace``/``--run-id``.
+
+A config flag is a shorthand for one config field (``--max-minutes 30`` is
+``--set learner.max_minutes=30``), declared once in a `ConfigFlag` table and added with
+`add_config_flags`; the field stays the one place the value lives.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 from common.config import Config, ConfigError, load_config
 
@@ -34,6 +41,42 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     group.add_argument("--namespace", metavar="NS", default=None, help="key namespace (default from zenoh.namespace)")
     group.add_argument("--run-id", metavar="ID", default=None, dest="run_id", help="run id every key lives under")
     return parser
+
+
+@dataclass(frozen=True)
+class ConfigFlag:
+    """A command-line flag that sets one config field (`field`: "section.name")."""
+
+    flag: str  # e.g. "--max-minutes"
+    field: str  # e.g. "learner.max_minutes"
+    type: type  # int, float or str
+    metavar: str
+    help: str
+
+    @property
+    def dest(self) -> str:
+        return self.flag.lstrip("-").replace("-", "_")
+
+    def override(self, value) -> str:
+        """The `--set` string the flag's value stands for."""
+        text = json.dumps(value) if isinstance(value, str) else repr(value)  # a TOML string or number
+        return f"{self.field}={text}"
+
+
+def add_config_flags(parser: argparse.ArgumentParser, flags: Sequence[ConfigFlag],
+                     group: argparse._ArgumentGroup | None = None) -> None:
+    """Add each flag to `group` (default: `parser`), unset by default so the config decides;
+    `config_from_args` applies the ones given."""
+    for f in flags:
+        (group or parser).add_argument(f.flag, type=f.type, default=None, metavar=f.metavar, dest=f.dest,
+                                       help=f"{f.help} ({f.field})")
+    parser.set_defaults(config_flags=(*(parser.get_default("config_flags") or ()), *flags))
+
+
+def config_flag_overrides(args: argparse.Namespace) -> list[str]:
+    """The `--set` strings of the config flags given on the command line, in table order."""
+    flags = getattr(args, "config_flags", ())
+    return [f.override(getattr(args, f.dest)) for f in flags if getattr(args, f.dest, None) is not None]
 
 
 def apply_transport_arguments(config: Config, args: argparse.Namespace) -> Config:
@@ -59,7 +102,8 @@ def config_from_args(args: argparse.Namespace, *, exit_on_error: bool = True) ->
     unless ``exit_on_error`` is False, in which case the ConfigError propagates.
     """
     try:
-        config = load_config(getattr(args, "config", None), getattr(args, "overrides", None) or [])
+        overrides = [*(getattr(args, "overrides", None) or []), *config_flag_overrides(args)]
+        config = load_config(getattr(args, "config", None), overrides)
         config = apply_transport_arguments(config, args)
         _check_transport(config)
         return config

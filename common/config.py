@@ -6,7 +6,7 @@ A `Config` loads from TOML (`Config.from_toml(path)`), is overridden from the co
 `--set section.field=value` (see `apply_overrides`), and is written into every run folder
 (`Config.to_toml()`), so a run is reproducible from its folder alone.
 
-Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `zenoh`,
+Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `schedule`, `zenoh`,
 `bridge`, `dwa`, `nav`, `evaluation`, `view`.
 """
 
@@ -46,15 +46,6 @@ class RewardConfig:
     # (from scratch, one run each): 0.02 learned (93.6 % greedy, 11.2 human-zone steps per episode
     # against 13.6 with 0); 0.05 and 0.1 did not (training success <= 25 % after 5 min).
     violation_stay_share: float = 0.0
-    # The human-violation penalty of a semantic run's safety phase (learner.safety_env_steps): the
-    # paper's -10 per entry teaches little, since a detour around a human's zone costs the agent about
-    # as much (discounting and -0.2 steps); measured (2000 greedy semantic episodes, seed 777): the
-    # semantic agent's 13.2 steps per episode within 0.7 m of the human fell to 8.8 after 8 min more
-    # training with -40 (14.1 with the same 8 min at -10 and a 0.05 stay share); a plain run with the
-    # phase has 11.7 with its last weights, 8.3 with the version the learner chooses (the shipped
-    # agent; learner.safety_select_*); the static agent 7.4. Trained from scratch with -50 it learned
-    # worse (20.4 steps, 88 % success).
-    safety_human_violation: float = -40.0
     # Per step inside a human's zone while the goal lies outside every human's zone (rewards.py):
     # time near a human the robot could have avoided. Not in the paper's table (0); a semantic run's
     # safety phase uses safety_human_linger. Measured (2000 greedy semantic episodes on seeds 777 /
@@ -63,7 +54,6 @@ class RewardConfig:
     # former 4 M steps 8.2 / 8.2 / -, and without it (4 M steps, the previous model) 8.3 / 7.5 / 8.4.
     # Charged on every step inside instead (violation_stay_share) it taught the agent to crash or stall.
     human_linger: float = 0.0
-    safety_human_linger: float = -2.0
 
 
 @dataclass
@@ -200,34 +190,10 @@ class LearnerConfig:
     # 1.0 is out of reach of a good policy, so the bound here is 0.95 and a greedy gate is added:
     # the run also needs greedy (epsilon 0) success >= the stage's greedy bound over greedy_episodes seeded
     # episodes, checked in-process whenever the training bound is met, in greedy_passes consecutive
-    # checks: a greedy DQN policy swings by several points between weight versions, and one lucky
-    # check would ship a weaker model.
+    # checks (schedule.greedy_*): a greedy DQN policy swings by several points between weight
+    # versions, and one lucky check would ship a weaker model.
     success_bound: float = 0.95  # stop when the mean success of the last 100 episodes reaches it
-    # Greedy bounds per stage, a little above the stage's bar (static 0.95, dynamic and semantic 0.90)
-    # because the gate's estimate is noisy (200 episodes); 0 = the paper's rule alone.
-    greedy_bound_static: float = 0.96
-    greedy_bound_dynamic: float = 0.92
-    greedy_bound_semantic: float = 0.92
-    greedy_episodes: int = 200
-    greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
-    greedy_passes: int = 2  # consecutive gate checks (each on newer weights) that must all pass
-    greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
-    greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
     success_window: int = 100
-    # Safety phase: when a run whose last stage is `semantic` meets its bounds, the actors restart with
-    # rewards.safety_human_violation and rewards.safety_human_linger as the human-violation penalties,
-    # training goes on for this many more env steps, and the run stops at the next time the bounds are
-    # met again. 0 = no such phase. 8 M rather than 4 M: with the linger penalty, 4 M left the avoidable
-    # zone time where it was (see rewards.human_linger).
-    safety_env_steps: int = 8_000_000
-    # During the safety phase the learner screens its weights this often (learner time) on
-    # safety_select_episodes greedy semantic episodes (greedy_seed), confirms a screen that beats the
-    # kept version on safety_confirm_episodes more (greedy_seed + 1), and ships the version with the
-    # fewest human-violation steps per episode over both among those reaching greedy_bound_semantic,
-    # not the last one (learner/safest.py says why); 0 = ship the last weights.
-    safety_select_every_s: float = 30.0
-    safety_select_episodes: int = 500
-    safety_confirm_episodes: int = 1500
     max_env_steps: int = 0  # 0 = no limit
     max_minutes: float = 0.0  # 0 = no limit
     checkpoint_every_s: float = 60.0
@@ -239,6 +205,48 @@ class LearnerConfig:
     init_model: str = ""  # a model file to start the network from (same layout); empty = random init
     actor_niceness: int = 10  # actor processes run at this nice level above the learner's, so updates get the CPU first
     curriculum: bool = False  # set by --stage curriculum: static -> dynamic -> semantic, semantic layout throughout
+
+
+@dataclass
+class ScheduleConfig:
+    """The run's schedule beyond the paper's stopping rule (learner/schedule.py, learner/selection.py):
+    the greedy gate every phase must pass, the semantic safety phase, and the choice of the shipped
+    weights in it. Experiment knobs: the paper has none of them."""
+
+    # Greedy bounds per stage, a little above the stage's bar (static 0.95, dynamic and semantic 0.90)
+    # because the gate's estimate is noisy (200 episodes); 0 = the paper's rule alone.
+    greedy_bound_static: float = 0.96
+    greedy_bound_dynamic: float = 0.92
+    greedy_bound_semantic: float = 0.92
+    greedy_episodes: int = 200
+    greedy_every_s: float = 60.0  # also evaluate greedily this often, for the learning curve; 0 = off
+    greedy_passes: int = 2  # consecutive gate checks (each on newer weights) that must all pass
+    greedy_recheck_s: float = 20.0  # at most one gate check per this many seconds
+    greedy_seed: int = 1_000_003  # evaluation episodes are seeded apart from the actors' (and reports')
+    # Safety phase: when a run whose last stage is `semantic` meets its bounds, the actors switch to
+    # safety_human_violation and safety_human_linger as the human-violation penalties,
+    # training goes on for this many more env steps, and the run stops at the next time the bounds are
+    # met again. 0 = no such phase. 8 M rather than 4 M: with the linger penalty, 4 M left the avoidable
+    # zone time where it was (see rewards.human_linger).
+    safety_env_steps: int = 8_000_000
+    # During the safety phase the learner screens its weights this often (learner time) on
+    # safety_select_episodes greedy semantic episodes (greedy_seed), confirms a screen that beats the
+    # kept version on safety_confirm_episodes more (greedy_seed + 1), and ships the version with the
+    # fewest human-violation steps per episode over both among those reaching greedy_bound_semantic,
+    # not the last one (learner/selection.py says why); 0 = ship the last weights.
+    safety_select_every_s: float = 30.0
+    safety_select_episodes: int = 500
+    safety_confirm_episodes: int = 1500
+    # The human-violation penalty of a semantic run's safety phase (safety_env_steps): the
+    # paper's -10 per entry teaches little, since a detour around a human's zone costs the agent about
+    # as much (discounting and -0.2 steps); measured (2000 greedy semantic episodes, seed 777): the
+    # semantic agent's 13.2 steps per episode within 0.7 m of the human fell to 8.8 after 8 min more
+    # training with -40 (14.1 with the same 8 min at -10 and a 0.05 stay share); a plain run with the
+    # phase has 11.7 with its last weights, 8.3 with the version the learner chooses (the shipped
+    # agent; safety_select_*); the static agent 7.4. Trained from scratch with -50 it learned
+    # worse (20.4 steps, 88 % success).
+    safety_human_violation: float = -40.0
+    safety_human_linger: float = -2.0  # rewards.human_linger during the safety phase
 
     def greedy_bound(self, stage: str) -> float:
         """The greedy gate's success bound on `stage`."""
@@ -364,6 +372,7 @@ class Config:
     actor: ActorConfig = field(default_factory=ActorConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     bridge: BridgeConfig = field(default_factory=BridgeConfig)
     dwa: DwaConfig = field(default_factory=DwaConfig)
@@ -374,14 +383,14 @@ class Config:
     # ---- loading and saving -------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
-        return _from_dict(cls, data, "")
+        return _from_dict(cls, _moved_to_new_places(data), "")
 
     @classmethod
     def from_stored(cls, data: dict[str, Any]) -> tuple[Config, list[str]]:
         """The config stored with a model by an earlier version: keys this version no longer has are
         dropped (their names returned, for a warning) rather than refused; values are still checked."""
         dropped: list[str] = []
-        return _from_dict(cls, data, "", dropped), dropped
+        return _from_dict(cls, _moved_to_new_places(data), "", dropped), dropped
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
@@ -409,17 +418,55 @@ class Config:
             raise ConfigError("actor.chunk_size and actor.n_step must be >= 1")
         if self.replay.capacity < self.replay.min_size:
             raise ConfigError("replay.capacity must be >= replay.min_size")
-        if (self.learner.safety_select_every_s < 0 or self.learner.safety_select_episodes < 1
-                or self.learner.safety_confirm_episodes < 0):
-            raise ConfigError("learner.safety_select_every_s must be >= 0, learner.safety_select_episodes >= 1 "
-                              "and learner.safety_confirm_episodes >= 0")
-        if self.learner.safety_env_steps < 0:
-            raise ConfigError("learner.safety_env_steps must be >= 0 (0 = no safety phase)")
+        if (self.schedule.safety_select_every_s < 0 or self.schedule.safety_select_episodes < 1
+                or self.schedule.safety_confirm_episodes < 0):
+            raise ConfigError("schedule.safety_select_every_s must be >= 0, schedule.safety_select_episodes >= 1 "
+                              "and schedule.safety_confirm_episodes >= 0")
+        if self.schedule.safety_env_steps < 0:
+            raise ConfigError("schedule.safety_env_steps must be >= 0 (0 = no safety phase)")
         return self
 
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says which and why."""
+
+
+# Keys an earlier version kept in another section: old dotted name -> its place now. Configs written
+# then (run folders' config.toml, models' stored configs) and `--set` with the old name still work.
+MOVED = {
+    **{f"learner.{name}": f"schedule.{name}" for name in (
+        "greedy_bound_static", "greedy_bound_dynamic", "greedy_bound_semantic", "greedy_episodes", "greedy_every_s",
+        "greedy_passes", "greedy_recheck_s", "greedy_seed", "safety_env_steps", "safety_select_every_s",
+        "safety_select_episodes", "safety_confirm_episodes")},
+    "rewards.safety_human_violation": "schedule.safety_human_violation",
+    "rewards.safety_human_linger": "schedule.safety_human_linger",
+}
+
+
+def _moved_to_new_places(data: Any) -> Any:
+    """A copy of `data` (a nested config dict) with every key of `MOVED` at its new place; a value
+    already at the new place wins."""
+    if not isinstance(data, dict):
+        return data  # _from_dict says what is wrong with it
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in MOVED.items():
+        (old_section, old_name), (new_section, new_name) = old.split("."), new.split(".")
+        section = data.get(old_section)
+        if isinstance(section, dict) and old_name in section:
+            value = section.pop(old_name)
+            target = data.setdefault(new_section, {})
+            if isinstance(target, dict):
+                target.setdefault(new_name, value)
+    return data
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in MOVED.items():
+        (old_section, old_name), (new_section, new_name) = old.split("."), new.split(".")
+        if isinstance(data.get(old_section), dict) and old_name in data[old_section]:
+            value = data[old_section].pop(old_name)
+            target = data.setdefault(new_section, {})
+            if isinstance(target, dict):
+                target.setdefault(new_name, value)
+    return data
 
 
 def _from_dict(cls: type, data: dict[str, Any], prefix: str, dropped: list[str] | None = None):
@@ -508,7 +555,7 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
     data = config.to_dict()
     for item in overrides:
         key, sep, raw = item.partition("=")
-        parts = key.strip().split(".")
+        parts = MOVED.get(key.strip(), key.strip()).split(".")
         if not sep or len(parts) != 2:
             raise ConfigError(f"--set takes section.field=value, got {item!r}")
         section, name = parts

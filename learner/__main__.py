@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from common.cli import add_common_arguments
+from common.cli import ConfigFlag, add_common_arguments, add_config_flags
 from common.view import add_view_arguments
 
 EXAMPLES = """\
@@ -30,6 +30,21 @@ The run folder gets config.toml, checkpoints/, model.pt, metrics.jsonl, episodes
 Ctrl-C stops every child, writes a final checkpoint and model.pt, and exits 0.
 """
 
+# Shorthands for config fields: `--max-minutes 30` is `--set learner.max_minutes=30`.
+CONFIG_FLAGS = (
+    ConfigFlag("--actors-per-core", "learner.actors_per_core", int, "N", "actor processes per CPU core"),
+    ConfigFlag("--num-actors", "learner.num_actors", int, "N", "actor processes in total; 0 = --actors-per-core"),
+    ConfigFlag("--max-env-steps", "learner.max_env_steps", int, "N",
+               "stop after this many env steps of all actors together (0 = no limit)"),
+    ConfigFlag("--max-minutes", "learner.max_minutes", float, "M",
+               "stop after M minutes of wall time, counting earlier sessions of a resumed run (0 = no limit)"),
+    ConfigFlag("--run-dir", "learner.run_dir", str, "DIR", "run folder (empty: runs/<stage>-<time>)"),
+    ConfigFlag("--device", "learner.device", str, "cpu|cuda", "where the learner trains"),
+    ConfigFlag("--init-model", "learner.init_model", str, "MODEL",
+               "start the network (and its target) from a trained model of the same observation layout, "
+               "e.g. a dynamic run from models/static.pt"),
+)
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -42,23 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
     run = parser.add_argument_group("the run")
     run.add_argument("--stage", choices=["static", "dynamic", "semantic", "curriculum"], default=None,
                      help="training stage (default: arena.stage of the config, i.e. static)")
-    run.add_argument("--actors-per-core", type=int, default=None, metavar="N",
-                     help="actor processes per CPU core (learner.actors_per_core, default 1)")
-    run.add_argument("--num-actors", type=int, default=None, metavar="N",
-                     help="actor processes in total; overrides --actors-per-core")
-    run.add_argument("--max-env-steps", type=int, default=None, metavar="N",
-                     help="stop after this many env steps of all actors together (0 = no limit)")
-    run.add_argument("--max-minutes", type=float, default=None, metavar="M",
-                     help="stop after M minutes of wall time, counting earlier sessions of a resumed run")
-    run.add_argument("--run-dir", default=None, metavar="DIR", help="run folder (default runs/<stage>-<time>)")
-    run.add_argument("--device", default=None, metavar="cpu|cuda", help="where the learner trains (default cpu)")
+    add_config_flags(parser, CONFIG_FLAGS, run)
     run.add_argument("--no-spawn", action="store_true",
                      help="do not start replay and actors; attach to ones started elsewhere")
     run.add_argument("--resume", default=None, metavar="RUN_DIR",
                      help="continue the run in RUN_DIR from its newest checkpoint")
-    run.add_argument("--init-model", default=None, metavar="MODEL",
-                     help="start the network (and its target) from a trained model of the same observation "
-                          "layout, e.g. a dynamic run from models/static.pt (learner.init_model)")
     run.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     add_common_arguments(parser)
     add_view_arguments(parser)

@@ -110,32 +110,11 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
     )
 
 
-def combine_results(first: GreedyResult, second: GreedyResult) -> GreedyResult:
-    """One result for the episodes of both (same stage): counts add, rates and means weigh by episodes."""
-    n = first.episodes + second.episodes
-    successes = first.successes + second.successes
-    low, high = wilson_interval(successes, n)
-
-    def mean(field: str) -> float:
-        return (getattr(first, field) * first.episodes + getattr(second, field) * second.episodes) / n
-
-    return GreedyResult(
-        stage=first.stage, episodes=n, successes=successes, success_rate=successes / n, success_low=low,
-        success_high=high, collision_rate=mean("collision_rate"), timeout_rate=mean("timeout_rate"),
-        human_violation_steps_per_episode=mean("human_violation_steps_per_episode"),
-        avoidable_human_steps_per_episode=mean("avoidable_human_steps_per_episode"),
-        robot_violation_steps_per_episode=mean("robot_violation_steps_per_episode"),
-        episodes_with_human_violation=mean("episodes_with_human_violation"), mean_return=mean("mean_return"),
-        mean_length=mean("mean_length"), env_steps=first.env_steps + second.env_steps,
-        seconds=first.seconds + second.seconds,
-    )
-
-
 class GreedyMonitor:
     """The learner's in-process greedy evaluations: the stopping gate and the greedy learning curve.
 
     Copies the learner's current weights into a CPU `Policy`, runs `evaluate_greedy` on the stage being
-    trained (always the same seeded episodes, `learner.greedy_seed`), and appends one line per
+    trained (always the same seeded episodes, `schedule.greedy_seed`), and appends one line per
     evaluation to `<run_dir>/greedy.jsonl`.
     """
 
@@ -156,9 +135,9 @@ class GreedyMonitor:
         self.policy.load_weights(state_to_arrays(net), version)
         config = Config.from_dict(self.config.to_dict())
         config.arena.stage = stage
-        lc = self.config.learner
-        seed = lc.greedy_seed if seed is None else seed
-        result = evaluate_greedy(self.policy, config, episodes or lc.greedy_episodes, seed)
+        sc = self.config.schedule
+        seed = sc.greedy_seed if seed is None else seed
+        result = evaluate_greedy(self.policy, config, episodes or sc.greedy_episodes, seed)
         self.last = result
         evaluation = asdict(result)
         evaluation["evaluation_env_steps"] = evaluation.pop("env_steps")
@@ -173,14 +152,14 @@ class GreedyMonitor:
         return result
 
     def periodic_due(self) -> bool:
-        every = self.config.learner.greedy_every_s
+        every = self.config.schedule.greedy_every_s
         if every > 0 and time.monotonic() - self.last_periodic >= every:
             self.last_periodic = time.monotonic()
             return True
         return False
 
     def gate_due(self) -> bool:
-        if time.monotonic() - self.last_check >= self.config.learner.greedy_recheck_s:
+        if time.monotonic() - self.last_check >= self.config.schedule.greedy_recheck_s:
             self.last_check = time.monotonic()
             return True
         return False

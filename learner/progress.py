@@ -47,7 +47,7 @@ class Progress:
     actors: dict[str, ActorView] = field(default_factory=dict)
     replay: dict[str, Any] = field(default_factory=dict)
     updates: int = 0
-    env_steps_offset: int = 0  # env steps of earlier stages / before a restart of all actors
+    env_steps_offset: int = 0  # env steps before a --resume, and of actors' earlier lives
     _window_updates: int = 0
     _loss_sum: float = 0.0
     _q_sum: float = 0.0
@@ -67,11 +67,13 @@ class Progress:
             self._metrics_file = open(self.run_dir / "metrics.jsonl", "a", buffering=1)
 
     # ---- inputs ---------------------------------------------------------------------------
-    def add_episode(self, result: Any, stage: str = "") -> None:
-        """One `common.wire.EpisodeResult`."""
+    def add_episode(self, result: Any, stage: str = "", in_window: bool = True) -> None:
+        """One `common.wire.EpisodeResult`; `in_window=False` logs and counts it but leaves it out of the
+        success window (an episode of the run's previous phase)."""
         self.episodes += 1
-        self.recent_success.append(1.0 if result.success else 0.0)
-        self.recent_return.append(float(result.episode_return))
+        if in_window:
+            self.recent_success.append(1.0 if result.success else 0.0)
+            self.recent_return.append(float(result.episode_return))
         if self._episodes_file is not None:
             record = {
                 "episode": self.episodes,
@@ -89,6 +91,7 @@ class Progress:
                 "robot_violations": int(result.robot_violations),
                 "weights_version": int(result.weights_version),
                 "stage": result.stage or stage,
+                "phase": int(result.phase),
             }
             self._episodes_file.write(json.dumps(record) + "\n")
 
@@ -120,13 +123,8 @@ class Progress:
         self._loss_sum += metrics.get("losses/td_loss", 0.0)
         self._q_sum += metrics.get("losses/mean_q", 0.0)
 
-    def forget_actors(self) -> None:
-        """Actors restarted from zero env steps (a new curriculum stage): keep the total."""
-        self.env_steps_offset = self.env_steps
-        self.actors.clear()
-
     def reset_window(self) -> None:
-        """Start the success window afresh (a new curriculum stage)."""
+        """Start the success window afresh (a new phase of the run)."""
         self.recent_success.clear()
         self.recent_return.clear()
 

@@ -75,8 +75,8 @@ def test_training_run_on_loopback_then_resume(tmp_path):
 
 @pytest.mark.timeout(300)
 def test_semantic_run_goes_through_the_safety_phase(tmp_path):
-    """Bounds met on `semantic`: the actors restart with the safety penalty, and the run stops only
-    after learner.safety_env_steps more env steps, when the bounds are met again."""
+    """Bounds met on `semantic`: the actors switch to the safety penalty (a phase message, no restart),
+    and the run stops only after schedule.safety_env_steps more env steps, when the bounds are met again."""
     run_dir = tmp_path / "run"
     run = _learner(
         "--stage", "semantic", "--num-actors", "2", "--run-dir", str(run_dir),
@@ -84,12 +84,12 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
         "--set", "network.hidden=[64,64]",
         # bounds that any policy meets once 100 episodes are in, so the phases follow each other
         "--set", "learner.success_window=100", "--set", "learner.success_bound=0",
-        "--set", "learner.greedy_bound_semantic=0",
-        "--set", "learner.safety_env_steps=8000", "--set", "rewards.safety_human_violation=-37.5",
-        "--set", "rewards.safety_human_linger=-1.5",
+        "--set", "schedule.greedy_bound_semantic=0",
+        "--set", "schedule.safety_env_steps=8000", "--set", "schedule.safety_human_violation=-37.5",
+        "--set", "schedule.safety_human_linger=-1.5",
         # candidates for the shipped weights: evaluated often, on few episodes
-        "--set", "learner.safety_select_every_s=0.5", "--set", "learner.safety_select_episodes=20",
-        "--set", "learner.safety_confirm_episodes=30",
+        "--set", "schedule.safety_select_every_s=0.5", "--set", "schedule.safety_select_episodes=20",
+        "--set", "schedule.safety_confirm_episodes=30",
         "--max-env-steps", "200000",
     )  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
@@ -102,14 +102,17 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
     assert _checkpoint_counters(run_dir)["safety_from_env_steps"] == started  # --resume goes on in the phase
     metrics = _records(run_dir / "metrics.jsonl")
     assert {r["stage"] for r in metrics} == {"semantic", "semantic+safety"}
-    # the restarted actors really train with the safety penalty
+    # the same actors really train with the safety penalty once the phase is announced
     log = (run_dir / "logs" / "actor-0.log").read_text()
-    assert "human-violation penalty -10" in log and "human-violation penalty -37.5" in log
+    assert "plays phase 0: stage semantic, human-violation penalty -10" in log
+    assert "plays phase 1: stage semantic, human-violation penalty -37.5, human linger -1.5" in log
     # the learner counts every actor's steps once: never more than all actor processes together took
-    # (it hears them up to a second late); the stopped phase-one actors used to be counted twice
+    # (it hears them up to a second late), although the actors' counters carry on across the phases
     taken = sum(int(m) for name in ("actor-0", "actor-1")
                 for m in re.findall(r"stops after (\d+) env steps", (run_dir / "logs" / f"{name}.log").read_text()))
-    assert len(re.findall(r"stops after", log)) == 2  # one phase-one and one safety-phase actor-0
+    assert len(re.findall(r"stops after", log)) == 1  # one actor-0 process for both phases, not restarted
+    episodes = _records(run_dir / "episodes.jsonl")
+    assert {e["phase"] for e in episodes} == {0, 1}
     assert 0 < meta["env_steps"] <= taken
     # the shipped weights are the candidate with the fewest human-zone steps, not the last ones
     greedy = _records(run_dir / "greedy.jsonl")

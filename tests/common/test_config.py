@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from common.cli import add_common_arguments, config_from_args
-from common.config import Config, ConfigError, apply_overrides, load_config
+from common.config import Config, ConfigError, apply_overrides, dump_toml, load_config
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -111,7 +111,24 @@ def test_a_stored_config_of_an_earlier_version_loads_without_its_retired_keys():
 
 
 def test_the_greedy_gate_bound_is_per_stage():
-    learner = Config().learner
-    assert learner.greedy_bound("static") == 0.96
-    assert learner.greedy_bound("dynamic") == learner.greedy_bound("semantic") == 0.92
-    assert apply_overrides(Config(), ["learner.greedy_bound_dynamic=0.9"]).learner.greedy_bound("dynamic") == 0.9
+    schedule = Config().schedule
+    assert schedule.greedy_bound("static") == 0.96
+    assert schedule.greedy_bound("dynamic") == schedule.greedy_bound("semantic") == 0.92
+    assert apply_overrides(Config(), ["schedule.greedy_bound_dynamic=0.9"]).schedule.greedy_bound("dynamic") == 0.9
+
+
+def test_the_experiment_knobs_moved_to_schedule_and_their_old_names_still_load(tmp_path):
+    old = Config().to_dict()
+    del old["schedule"]
+    old["learner"].update(safety_env_steps=1234, greedy_bound_semantic=0.5, greedy_seed=7)
+    old["rewards"].update(safety_human_violation=-37.5, safety_human_linger=-1.5)
+    for config in (Config.from_stored(old)[0], Config.from_dict(old)):
+        s = config.schedule
+        assert (s.safety_env_steps, s.greedy_bound_semantic, s.greedy_seed) == (1234, 0.5, 7)
+        assert (s.safety_human_violation, s.safety_human_linger) == (-37.5, -1.5)
+    assert Config.from_stored(old)[1] == []  # moved, not dropped
+    path = tmp_path / "config.toml"  # an old run folder's config, as --resume reads it
+    path.write_text(dump_toml(old))
+    assert Config.from_toml(path).schedule.safety_env_steps == 1234
+    moved = apply_overrides(Config(), ["learner.safety_env_steps=99", "rewards.safety_human_linger=-3"])
+    assert moved.schedule.safety_env_steps == 99 and moved.schedule.safety_human_linger == -3.0

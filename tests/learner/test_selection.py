@@ -8,8 +8,8 @@ import torch
 from common.arena.observation import layout_for
 from common.config import Config
 from common.network import build_q_network
-from learner.greedy_eval import GreedyResult, combine_results
-from learner.safest import SafestWeights
+from learner.greedy_eval import GreedyResult
+from learner.selection import SafestWeights, combine_results
 
 
 def _result(success: float, zone_steps: float) -> GreedyResult:

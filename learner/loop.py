@@ -1,0 +1,292 @@
+"""The learner's loop: batches in, updates, weights out, reports folded in, phases announced, checkpoints.
+
+Each turn of `Training.run()`:
+
+1. fold in what the actors and the replay service reported (episode results, actor and replay stats);
+2. take a prefetched batch (learner/sampler.py) and update the DQN; every `learner.weights_every`
+   updates broadcast the weights (learner/broadcast.py);
+3. print and log progress (and the Rerun dashboard with --view); greedy evaluations for the learning
+   curve, and in the safety phase the screening of the shipped weights (learner/selection.py);
+4. checkpoint every `learner.checkpoint_every_s`;
+5. when the current phase is done (learner/schedule.py: success bounds, greedy gate, its minimum of
+   env steps), announce the next phase to the actors on `control/phase`, or stop after the last;
+   also stop on `learner.max_env_steps`, `learner.max_minutes`, SIGINT/SIGTERM.
+
+The success window counts only the current phase's episodes (each result carries its phase index);
+env steps are the actors' own counters, which a phase change does not reset, so none is counted twice.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+
+import torch
+import zenoh
+
+from common import wire
+from common.arena.observation import layout_for
+from common.keys import Keys
+from common.network import build_q_network, save_model
+from common.policy import linear_epsilon
+from learner.broadcast import WeightsBroadcaster
+from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, git_commit
+from learner.dqn import DQNLearner, default_torch_threads
+from learner.greedy_eval import GreedyMonitor
+from learner.latest import LatestPublisher
+from learner.progress import Progress
+from learner.sampler import BatchPrefetcher
+from learner.schedule import CURRICULUM, Schedule
+from learner.selection import GreedyGate, SafetySelection
+from learner.setup import RunSetup, init_from_model, resume
+
+log = logging.getLogger("learner")
+
+REPLAY_PATIENCE_S = 30.0  # seconds without an answer from replay before saying what to do
+
+
+class Training:
+    """The state of one run; `run()` is the loop, `finish()` writes the model. Built by `train()`."""
+
+    def __init__(self, setup: RunSetup, session, stop_event: threading.Event) -> None:
+        self.setup = setup
+        self.config = config = setup.config
+        self.session = session
+        self.stop_event = stop_event
+        self.run_id = setup.run_id
+        self.keys = keys = Keys(config.zenoh.namespace, setup.run_id)
+        self.git_commit = git_commit() or ""  # the code the run starts from (the tree may move on meanwhile)
+        self.layout = layout_for(setup.phases[0].stage, config.arena.num_beams, config.arena.semantic_observation)
+        lc = config.learner
+        torch.manual_seed(lc.seed)
+        default_torch_threads(lc.device)
+        self.dqn = DQNLearner(
+            build_q_network(self.layout, config.network), build_q_network(self.layout, config.network),
+            lr=lc.learning_rate, double_dqn=lc.double_dqn, loss=lc.loss, grad_clip=lc.grad_clip,
+            target_sync_steps=lc.target_sync_steps, average_tau=lc.average_tau, device=lc.device,
+        )
+        self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window)
+        self.checkpointer = PeriodicCheckpointer(setup.run_dir, lc.checkpoint_every_s)
+        self.schedule = Schedule(setup.phases)
+        self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
+        self.gate = GreedyGate(config, self.greedy)
+        self.selection = SafetySelection(config)
+        self.weights_version = 0
+        self.stop_reason = ""
+        self.solved = False
+        if setup.resume_from is not None:
+            self.weights_version = resume(setup.resume_from, self.dqn, self.progress, self.schedule,
+                                          self.selection.safest, self.layout)
+        elif lc.init_model:
+            init_from_model(self.dqn, lc.init_model, self.layout, config.network.hidden)
+        self.broadcaster = WeightsBroadcaster(session, keys, self.run_id, self.layout.name, config.network.hidden)
+        self.phase_publisher = LatestPublisher(session, keys.phase)
+        self._announce_phase()  # before any actor starts: each asks for it at start-up
+        self.prefetcher = BatchPrefetcher(
+            session, keys, self.run_id, lc.batch_size, lc.batches_per_request, lc.prefetch_batches,
+            obs_size=self.layout.size, device=lc.device,
+        )
+        self.episodes_sub = session.declare_subscriber(keys.episodes_all, zenoh.handlers.FifoChannel(4096))
+        self.actor_stats_sub = session.declare_subscriber(keys.actor_stats_all, zenoh.handlers.RingChannel(256))
+        self.replay_stats_sub = session.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(16))
+        self.rejected = 0
+        self.dashboard = None  # a common.view.TrainingDashboard with --view
+
+    @property
+    def stage(self) -> str:
+        return self.schedule.current.stage
+
+    @property
+    def epsilon(self) -> float:
+        ac = self.config.actor
+        return linear_epsilon(self.progress.env_steps, ac.epsilon_start, ac.epsilon_end, ac.epsilon_decay_steps)
+
+    def attach_view(self, view) -> None:
+        """Show the training dashboards in `view` (a shared `ViewSession`; actor 0 logs its env 0 there)."""
+        from common.view import TrainingDashboard
+
+        self.dashboard = TrainingDashboard(view.recording, self.config.view)
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self) -> None:
+        lc = self.config.learner
+        self.prefetcher.start()
+        self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
+        last_patience_note = time.monotonic()
+        while not self.stop_event.is_set():
+            self._drain_reports()
+            batch = self.prefetcher.get(timeout=0.05)
+            if batch is not None:
+                self.progress.add_update(self.dqn.update(batch))
+                if self.dqn.updates % lc.weights_every == 0:
+                    self.weights_version += 1
+                    self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
+            elif self.prefetcher.seconds_without_reply > REPLAY_PATIENCE_S:
+                if time.monotonic() - last_patience_note > REPLAY_PATIENCE_S:
+                    last_patience_note = time.monotonic()
+                    print(self._replay_advice(), file=sys.stderr, flush=True)
+            self._report()
+            if self.greedy.periodic_due():
+                self._greedy_evaluation("periodic")
+            if self.schedule.current.safety and self.selection.due(self.progress.elapsed_s):
+                self.selection.select(self._greedy_evaluation, self.dqn.policy_net, elapsed_s=self.progress.elapsed_s,
+                                      env_steps=self.progress.env_steps, updates=self.dqn.updates,
+                                      weights_version=self.weights_version)
+            if self.checkpointer.due():
+                self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
+            if self._should_stop():
+                break
+        if self.stop_event.is_set() and not self.stop_reason:
+            self.stop_reason = "interrupted"
+
+    def _should_stop(self) -> bool:
+        """Whether the run is over; moves on to the next phase when the current one is done."""
+        lc = self.config.learner
+        p = self.progress
+        bounds_met = (p.window_full() and p.success_rate >= lc.success_bound
+                      and self.schedule.min_steps_done(p.env_steps))
+        if bounds_met and self.gate.passed(self.stage, self._greedy_evaluation):
+            if not self.schedule.is_last:
+                self._next_phase()
+                return False
+            after = " after the safety phase" if self.schedule.safety_from_env_steps is not None else ""
+            self.stop_reason = f"success bound {lc.success_bound} reached ({p.success_rate:.2f} over {p.window}){after}"
+            self.solved = True
+            return True
+        if lc.max_env_steps and p.env_steps >= lc.max_env_steps:
+            self.stop_reason = f"--max-env-steps {lc.max_env_steps} reached"
+            return True
+        if lc.max_minutes and p.elapsed_s >= lc.max_minutes * 60.0:
+            self.stop_reason = f"--max-minutes {lc.max_minutes} reached"
+            return True
+        return False
+
+    def _next_phase(self) -> None:
+        """Move on: the actors switch on the announcement; replay, network and counters carry on."""
+        phase = self.schedule.advance(self.progress.env_steps)
+        print(phase.note, flush=True)
+        self.progress.reset_window()
+        self.gate.reset()
+        self._announce_phase()
+
+    def _announce_phase(self) -> None:
+        self.phase_publisher.publish(wire.encode(self.schedule.message(self.config.learner.seed), self.run_id))
+
+    def _greedy_evaluation(self, reason: str, episodes: int | None = None, seed: int | None = None):
+        return self.greedy.evaluate(
+            self.dqn.policy_net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
+            env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason, episodes=episodes,
+            seed=seed,
+        )
+
+    # ---- reports ----------------------------------------------------------------------------
+    def _drain_reports(self) -> None:
+        for sub, kind, handle in (
+            (self.episodes_sub, wire.Episodes, self._on_episodes),
+            (self.actor_stats_sub, wire.ActorStats, self.progress.add_actor_stats),
+            (self.replay_stats_sub, wire.ReplayStats, self.progress.add_replay_stats),
+        ):
+            for _ in range(1000):  # bounded per loop turn, so updates keep going under a flood
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                try:
+                    handle(wire.decode(sample.payload.to_bytes(), kind, self.run_id))
+                except wire.WireError as e:
+                    self.rejected += 1
+                    log.warning("rejected a message on %s: %s", sample.key_expr, e)
+
+    def _on_episodes(self, message: wire.Episodes) -> None:
+        for result in message.results:  # an actor that has not switched yet still sends the old phase's
+            self.progress.add_episode(result, stage=self.stage, in_window=result.phase == self.schedule.index)
+
+    def _report(self, force: bool = False) -> None:
+        record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
+                                            stage=self.schedule.current.label, force=force)
+        if record is not None and self.dashboard is not None:
+            self.dashboard.maybe_log(
+                record["env_steps"], success_rate=record["success_rate"], mean_return=record["mean_return"],
+                loss=record["loss"], mean_q=record["mean_q"], epsilon=record["epsilon"],
+                env_steps_per_s=record["env_steps_per_s"], updates_per_s=record["updates_per_s"],
+                replay_size=record["replay"].get("size"), weight_version_lag=record["version_lag"],
+            )
+
+    def _replay_advice(self) -> str:
+        ep = self.setup.listen[0] if self.setup.listen else "<endpoint>"
+        waited = f"no answer from the replay service for {self.prefetcher.seconds_without_reply:.0f} s"
+        if self.setup.spawn:
+            return f"{waited} ({self.prefetcher.state}); see {self.setup.run_dir / 'logs' / 'replay.log'}"
+        config = self.setup.run_dir / "config.toml"
+        return (f"{waited}: start `python -m replay --run-id {self.run_id} --run-dir {self.setup.run_dir} --connect "
+                f"{ep} --config {config}` (and the actors with the same --run-id, --connect and --config), or drop "
+                f"--no-spawn")
+
+    # ---- checkpoints and the end ------------------------------------------------------------
+    def checkpoint_state(self) -> dict:
+        ac = self.config.actor
+        return {
+            "learner": self.dqn.state_dict(),
+            "counters": {
+                "updates": self.dqn.updates,
+                "env_steps": self.progress.env_steps,
+                "episodes": self.progress.episodes,
+                "weights_version": self.weights_version,
+                **self.schedule.state_dict(),
+                "elapsed_s": self.progress.elapsed_s,
+            },
+            "safest": self.selection.safest.state_dict(),
+            "epsilon": {"start": ac.epsilon_start, "end": ac.epsilon_end, "decay_steps": ac.epsilon_decay_steps,
+                        "env_steps": self.progress.env_steps, "value": self.epsilon},
+            "progress": self.progress.state_dict(),
+            "stages": self.schedule.stages,
+            "layout": self.layout.name,
+        }
+
+    def finish(self, started: float) -> Path:
+        """Write the final checkpoint and the model (the children are stopped); returns the model path."""
+        self.prefetcher.stop()
+        self._drain_reports()
+        self._report(force=True)
+        self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
+        model_path = self.setup.run_dir / MODEL_FILE
+        safest = self.selection.safest
+        shipped = self.dqn.policy_net.to("cpu")
+        if safest.weights is not None:
+            shipped = build_q_network(self.layout, self.config.network)
+            shipped.load_state_dict(safest.weights)
+            print(f"shipping the safest weights of the safety phase (v{safest.record['weights_version']}, "
+                  f"{safest.record['env_steps']} env steps), not the last (v{self.weights_version})", flush=True)
+        stages = self.schedule.stages
+        save_model(model_path, shipped, {
+            "layout": self.layout,
+            "stage": CURRICULUM if len(stages) > 1 else self.stage,
+            "stages_done": stages[: self.schedule.current.stage_index + (1 if self.solved else 0)],
+            "config": self.config.to_dict(),
+            "training_time_s": self.progress.elapsed_s,
+            "this_session_s": time.monotonic() - started,
+            "env_steps": self.progress.env_steps,
+            "updates": self.dqn.updates,
+            "episodes": self.progress.episodes,
+            "success_rate": self.progress.success_rate,
+            "weights_version": self.weights_version,
+            "stop_reason": self.stop_reason,
+            "safety_from_env_steps": self.schedule.safety_from_env_steps,  # None: no safety phase ran
+            "selected": safest.record,  # None: the last weights are shipped
+            "git_commit": self.git_commit,
+            "run_id": self.run_id,
+        })
+        return model_path
+
+    def close(self) -> None:
+        self.prefetcher.stop()
+        for sub in (self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub):
+            try:
+                sub.undeclare()
+            except Exception as e:
+                log.debug("undeclare failed: %s", e)
+        self.phase_publisher.close()
+        self.broadcaster.close()
+        self.progress.close()

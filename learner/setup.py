@@ -1,0 +1,251 @@
+"""Setting a run up: its config and folder, its children, and where its network starts from.
+
+- `resolve(args)`: the command line (defaults < --config < --set < the learner's flags) and, with
+  --resume, the run folder's own config; the run folder, run id, listen endpoint and the schedule.
+- `Children`: the replay service and N actors as supervised child processes connected to the
+  learner's endpoint; first it stops children a killed earlier learner of the run left behind.
+- `init_from_model` (--init-model: fine-tune a trained model) and `resume` (--resume: a checkpoint's
+  networks, optimizer, counters, phase and kept candidate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from common import wire
+from common.arena.observation import ObservationLayout
+from common.cli import config_from_args
+from common.config import STAGES, Config, ConfigError
+from common.keys import Keys, new_run_id
+from common.network import load_model, widen_inputs
+from common.transport import free_loopback_endpoint
+from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.dqn import DQNLearner
+from learner.progress import Progress
+from learner.schedule import CURRICULUM, Phase, Schedule, build_schedule
+from learner.selection import SafestWeights
+from learner.supervisor import Supervisor
+
+ENDPOINT_FILE = "endpoint.txt"  # the learner's listen endpoint, reused by --resume
+
+
+@dataclass
+class RunSetup:
+    """Everything resolved before training starts."""
+
+    config: Config
+    stage: str  # one of STAGES, or "curriculum"
+    phases: list[Phase]
+    run_dir: Path
+    run_id: str
+    listen: list[str]
+    connect: list[str]
+    spawn: bool
+    num_actors: int
+    resume_from: Path | None
+    reused_endpoint: bool = False  # --resume after an unclean end: the old endpoint, orphans may reconnect
+
+    @property
+    def stages(self) -> list[str]:
+        return Schedule(self.phases).stages
+
+
+def resolve(args: argparse.Namespace) -> RunSetup:
+    """Turn the command line into a RunSetup; raises ConfigError with a helpful message."""
+    resume_from = _resume_checkpoint(args) if args.resume else None
+    config = config_from_args(args, exit_on_error=False)  # --config, --set, the flags, --connect/--listen/...
+    learner = config.learner
+    stage = args.stage or (_stage_of(config) if resume_from else config.arena.stage)
+    if stage not in (*STAGES, CURRICULUM):
+        raise ConfigError(f"unknown stage {stage!r}; allowed: {', '.join(STAGES)}, {CURRICULUM}")
+    if stage == CURRICULUM:
+        config.arena.semantic_observation = True  # one network, one layout for every stage
+        learner.curriculum = True
+    phases = build_schedule(stage, config)
+    config.arena.stage = phases[0].stage
+    if learner.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("--device cuda asked for, but torch sees no CUDA device here; use --device cpu")
+
+    if resume_from is None:
+        run_dir = Path(learner.run_dir or f"runs/{stage}-{time.strftime('%Y%m%d-%H%M%S')}")
+        if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+            raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or pick another --run-dir")
+    else:
+        run_dir = Path(args.resume)
+    learner.run_dir = str(run_dir)
+    run_id = config.zenoh.run_id or new_run_id()
+    config.zenoh.run_id = run_id
+
+    listen = list(args.listen) if args.listen else _default_listen(config, run_dir if resume_from else None)
+    connect = list(config.zenoh.connect)
+    # the written config is the children's: they listen on a free loopback port and get --connect
+    config.zenoh.listen = ["tcp/127.0.0.1:0"]
+    num_actors = learner.num_actors or max(1, learner.actors_per_core * (os.cpu_count() or 1))
+    saved = run_dir / ENDPOINT_FILE
+    reused = bool(resume_from and saved.is_file() and listen == [saved.read_text().strip()])
+    return RunSetup(config.validate(), stage, phases, run_dir, run_id, listen, connect, not args.no_spawn,
+                    num_actors, resume_from, reused)
+
+
+def _resume_checkpoint(args: argparse.Namespace) -> Path:
+    """--resume RUN_DIR: read the run folder's config (args.config) and return its newest checkpoint."""
+    run_dir = Path(args.resume)
+    config_file = run_dir / "config.toml"
+    if not config_file.is_file():
+        raise ConfigError(f"--resume {run_dir}: no config.toml there; is it a run folder of `python -m learner`?")
+    if args.config:
+        raise ConfigError("--resume takes the config of the run folder; drop --config (--set still applies)")
+    args.config = str(config_file)
+    checkpoint = latest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / 'checkpoints'} (nothing to resume)")
+    return checkpoint
+
+
+def _stage_of(config: Config) -> str:
+    return CURRICULUM if config.learner.curriculum else config.arena.stage
+
+
+def _default_listen(config: Config, previous_run_dir: Path | None) -> list[str]:
+    """A concrete loopback endpoint (children need a port to connect to); reuse the old one on --resume.
+
+    Reusing it lets children orphaned by a killed learner reconnect, so the new learner can stop them.
+    """
+    if previous_run_dir is not None:
+        saved = previous_run_dir / ENDPOINT_FILE
+        if saved.is_file():
+            endpoint = saved.read_text().strip()
+            if endpoint and _port_free(endpoint):
+                return [endpoint]
+    configured = [ep for ep in config.zenoh.listen if not ep.endswith(":0")]
+    return configured or [free_loopback_endpoint()]
+
+
+def _port_free(endpoint: str) -> bool:
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            # as a listener binds: connections of the killed learner left in TIME_WAIT do not make it busy
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host.strip("[]"), int(port)))
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+# ---- the children -------------------------------------------------------------------------------
+class Children:
+    """The run's replay service and actors as supervised child processes (learner/supervisor.py).
+
+    The actors are started once: they ask the learner for the run's phase at start-up and switch
+    phase when it announces one, so they keep running across the whole schedule.
+    """
+
+    def __init__(self, setup: RunSetup, session, keys: Keys) -> None:
+        self.setup = setup
+        self.session = session
+        self.keys = keys
+        self.supervisor: Supervisor | None = None
+
+    def start(self, stage: str, view=None) -> None:
+        """Stop orphans, then start replay and the actors (`stage`: the current phase's, until asked)."""
+        setup, lc = self.setup, self.setup.config.learner
+        endpoint = setup.listen[0]
+        self._stop_orphans()
+        (setup.run_dir / ENDPOINT_FILE).write_text(endpoint + "\n")
+        self.supervisor = Supervisor(self.session, self.keys, setup.run_id, setup.run_dir,
+                                     setup.run_dir / "config.toml", endpoint, namespace=setup.config.zenoh.namespace)
+        self.supervisor.add_replay()
+        view_args = []
+        if view is not None and view.url:
+            view_args = ["--view-connect", view.url, "--view-recording-id", view.recording_id]
+        self.supervisor.add_actors(setup.num_actors, stage, lc.seed, niceness=lc.actor_niceness,
+                                   first_actor_extra=view_args)
+        self.supervisor.start()
+        print(f"started replay + {setup.num_actors} actors (logs in {setup.run_dir / 'logs'})", flush=True)
+
+    def stop(self, clean: bool = True) -> None:
+        """Stop every child (idempotent); after a clean end there are no orphans to look for."""
+        if self.supervisor is None:
+            return
+        self.supervisor.stop()
+        self.supervisor = None
+        if clean:
+            (self.setup.run_dir / ENDPOINT_FILE).unlink(missing_ok=True)
+
+    def _stop_orphans(self) -> None:
+        """Children of a killed earlier learner of this run may still be up: stop them before spawning.
+
+        Only after an unclean end: a learner that finished removes its endpoint file.
+        """
+        if self.setup.resume_from is None or not self.setup.reused_endpoint:
+            return
+        # give orphans time to reconnect to the reused endpoint: zenoh retries a lost connect endpoint with a
+        # backoff of up to 4 s (connect/retry defaults), so 3 s was too short to see them
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline:
+            if _alive_tokens(self.session, self.keys):
+                break
+            time.sleep(0.2)
+        tokens = _alive_tokens(self.session, self.keys)
+        if not tokens:
+            return
+        print(f"stopping {len(tokens)} process(es) left over from the earlier run: {', '.join(tokens)}", flush=True)
+        self.session.put(self.keys.control, wire.encode(wire.Control(command="stop"), self.setup.run_id))
+        deadline = time.monotonic() + 15.0
+        while _alive_tokens(self.session, self.keys) and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+def _alive_tokens(session, keys: Keys) -> list[str]:
+    try:
+        replies = session.liveliness().get(keys.alive_all, timeout=1.0)
+        return sorted(str(r.ok.key_expr).split("/alive/", 1)[-1] for r in replies if r.ok is not None)
+    except Exception:
+        return []
+
+
+# ---- where the network starts -------------------------------------------------------------------
+def init_from_model(dqn: DQNLearner, path: str, layout: ObservationLayout, hidden: list[int]) -> None:
+    """Start from a trained model's weights (fine-tuning); optimizer and counters start fresh."""
+    try:
+        net, meta = load_model(path)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--init-model {path}: {e}") from None
+    model_layout = ObservationLayout.from_dict(meta["layout"])
+    if model_layout != layout:
+        # the semantic layout only appends inputs: a static/dynamic agent can start a semantic one
+        if model_layout.num_beams == layout.num_beams and not model_layout.semantic and layout.semantic:
+            net = widen_inputs(net, layout.size)
+        else:
+            raise ConfigError(f"--init-model {path} has layout {model_layout.name}, this run trains {layout.name}")
+    if list(net.hidden) != list(hidden):
+        raise ConfigError(f"--init-model {path} has hidden widths {list(net.hidden)}, this run's network is "
+                          f"{hidden}; pass --set network.hidden={list(net.hidden)}")
+    dqn.net.load_state_dict(net.state_dict())
+    dqn.sync_target()
+    print(f"network initialised from {path} (trained on {meta.get('stage')})", flush=True)
+
+
+def resume(path: Path, dqn: DQNLearner, progress: Progress, schedule: Schedule, safest: SafestWeights,
+           layout: ObservationLayout) -> int:
+    """Restore a checkpoint into the run's parts; returns the weights version it had reached."""
+    state = load_checkpoint(path, map_location=dqn.device)
+    if state.get("layout") != layout.name:
+        raise CheckpointError(f"{path} was trained with layout {state.get('layout')}, this run uses {layout.name}")
+    dqn.load_state_dict(state["learner"])
+    progress.load_state_dict(state["progress"])
+    counters = state["counters"]
+    weights_version = int(counters["weights_version"])
+    schedule.load_state_dict(counters, progress.env_steps)
+    safest.load_state_dict(state.get("safest"))
+    print(f"resumed from {path}: {dqn.updates} updates, {progress.env_steps} env steps, {progress.episodes} "
+          f"episodes, weights v{weights_version}, stage {schedule.current.stage}", flush=True)
+    return weights_version
