@@ -1,0 +1,43 @@
+"""Run set-up: the command line into a run (no processes started here)."""
+
+from __future__ import annotations
+
+import pytest
+
+from common import wire
+from common.config import ConfigError
+from learner.__main__ import build_parser
+from learner.progress import Progress
+from learner.setup import resolve
+
+
+def _resolve(tmp_path, *argv: str):
+    return resolve(build_parser().parse_args(["--run-dir", str(tmp_path / "run"), *argv]))
+
+
+def test_no_spawn_keeps_the_curriculum_and_the_safety_phase(tmp_path):
+    """Actors switch phase over the wire, so actors started by hand go through the schedule too."""
+    setup = _resolve(tmp_path, "--no-spawn", "--stage", "curriculum", "--max-minutes", "30")
+    assert not setup.spawn and setup.stages == ["static", "dynamic", "semantic"]
+    assert [p.label for p in setup.phases] == ["static", "dynamic", "semantic", "semantic+safety"]
+    assert setup.config.arena.semantic_observation and setup.config.arena.stage == "static"
+    assert setup.config.learner.max_minutes == 30.0 and setup.config.learner.run_dir == str(tmp_path / "run")
+    assert setup.config.schedule.safety_env_steps > 0
+
+
+def test_bad_stages_and_resumes_are_refused_with_a_reason(tmp_path):
+    with pytest.raises(ConfigError, match="no config.toml"):
+        resolve(build_parser().parse_args(["--resume", str(tmp_path)]))
+    with pytest.raises(ConfigError, match="unknown stage"):
+        _resolve(tmp_path, "--set", "arena.stage=lava")
+
+
+def test_the_success_window_counts_only_the_current_phase():
+    progress = Progress(window=3)
+
+    def result(phase: int, success: bool) -> wire.EpisodeResult:
+        return wire.EpisodeResult("actor-0", 0, 1.0, 10, success, 0, False, 0, 0, -1, "semantic", phase)
+
+    progress.add_episode(result(1, True), in_window=True)
+    progress.add_episode(result(0, False), in_window=False)  # an actor still in the previous phase
+    assert progress.episodes == 2 and progress.success_rate == 1.0 and not progress.window_full()
