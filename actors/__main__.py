@@ -4,6 +4,9 @@
         [--config run.toml] [--set actor.num_envs=16] [--stage static] [--seed 0]
         [--view | --save FILE.rrd | --web | --view-connect URL --view-recording-id ID]
 
+The actor plays the run's current phase (stage, reward overrides, seed) as the learner announces it on
+`control/phase`, asked at start-up; `--stage` and the config's rewards apply until a phase is heard.
+
 `--view-connect`/`--view-recording-id` are what the learner gives actor 0 under `python -m learner --view`:
 env 0 is logged into the learner's viewer, in the same recording as the training dashboards.
 """
@@ -33,7 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--actor-index", type=int, default=0, help="this actor's index, 0..num-actors-1")
     parser.add_argument("--num-actors", type=int, default=1, help="actors in the run (for the Ape-X epsilon)")
-    parser.add_argument("--stage", choices=STAGES, default=None, help="arena stage (default: arena.stage)")
+    parser.add_argument("--stage", choices=STAGES, default=None,
+                        help="arena stage (default: arena.stage) while the learner announces no phase of its run")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the env batch and exploration (default: fresh entropy)")
     parser.add_argument("--actor-id", default=None, help="id for keys and liveliness (default actor-<index>)")

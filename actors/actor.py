@@ -79,11 +79,13 @@ def phase_config(config: Config, phase: wire.Phase) -> Config:
 
 
 def phase_seed(seed: int, phase: wire.Phase, config: Config) -> int:
-    """The seed of an actor started with `seed` (its seed in the run's first phase) in `phase`.
+    """The seed in `phase` of an actor started with `seed`: moved by as much as the phase's seed lies
+    from the run's (`learner.seed`).
 
-    The phase's seed lies as far from the run's seed (`learner.seed`) as this actor's seed moves: every
-    actor of a phase gets `phase.seed + 1000 x index + 100000 x restarts`, the seeds the learner's
-    supervisor gives actor processes (learner/supervisor.py).
+    The learner's supervisor starts actor i with `learner.seed + 1000 i + 100000 restarts`
+    (learner/supervisor.py), so in a phase seeded `learner.seed + 17 k` (learner/schedule.py) the actor
+    plays with `learner.seed + 17 k + 1000 i + 100000 restarts`, as an actor process started for that
+    phase would.
     """
     return max(0, int(seed) + phase.seed - config.learner.seed)
 
