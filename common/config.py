@@ -8,7 +8,7 @@ A `Config` loads from TOML (`Config.from_toml(path)`), is overridden from the co
 `--set section.field=value` (see `apply_overrides`), and is written into every run folder
 (`Config.to_toml()`), so a run is reproducible from its folder alone.
 
-Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `zenoh`,
+Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `learner`, `schedule`, `zenoh`,
 `bridge`, `dwa`, `nav`, `evaluation`, `view`.
 
 >>> Config().validate().arena.stage
@@ -63,11 +63,8 @@ class RewardConfig:
     # step inside (the paper's table read per step).
     violation_penalty: str = setting("enter", choices=("enter", "step"))
     violation_stay_share: float = setting(0.0, ge=0, le=1)  # with "enter": share of the penalty per further step inside
-    # human_violation during a semantic run's safety phase (learner.safety_env_steps)
-    safety_human_violation: float = setting(-40.0, le=0)
     # Penalty per step inside a human's zone while the goal lies outside every human's zone; 0 = none
     human_linger: float = setting(0.0, le=0)
-    safety_human_linger: float = setting(-2.0, le=0)  # human_linger during a semantic run's safety phase
 
 
 @dataclass
@@ -186,24 +183,8 @@ class LearnerConfig:
     prefetch_batches: int = setting(16, ge=1)  # batches kept ready ahead of the learner
     batches_per_request: int = setting(4, ge=1)  # batches fetched per replay query
     # Stopping: training success over the last success_window episodes >= success_bound, and greedy
-    # (epsilon 0) success >= the stage's greedy bound in greedy_passes consecutive checks
     success_bound: float = setting(0.95, ge=0, le=1)  # mean training success that stops the run
-    greedy_bound_static: float = setting(0.96, ge=0, le=1)  # greedy success the gate needs on `static`; 0 = no gate
-    greedy_bound_dynamic: float = setting(0.92, ge=0, le=1)  # the same on `dynamic`
-    greedy_bound_semantic: float = setting(0.92, ge=0, le=1)  # the same on `semantic`
-    greedy_episodes: int = setting(200, ge=1)  # seeded episodes per greedy check
-    greedy_every_s: float = setting(60.0, ge=0)  # [s] between greedy checks for the learning curve; 0 = off
-    greedy_passes: int = setting(2, ge=1)  # consecutive gate checks (each on newer weights) that must pass
-    greedy_recheck_s: float = setting(20.0, ge=0)  # [s] at least this long between gate checks
-    greedy_seed: int = setting(1_000_003, ge=0)  # seed of the greedy episodes (apart from the actors')
     success_window: int = setting(100, ge=1)  # training episodes in the success mean
-    # Env steps of a semantic run's safety phase, after it first meets its bounds; 0 = no phase
-    safety_env_steps: int = setting(8_000_000, ge=0)
-    # Weight selection in the safety phase (learner/safest.py): screens of safety_select_episodes greedy
-    # episodes this often, confirmed on safety_confirm_episodes more; 0 s = ship the last weights
-    safety_select_every_s: float = setting(30.0, ge=0)  # [s] learner time between screens
-    safety_select_episodes: int = setting(500, ge=1)  # greedy semantic episodes per screen
-    safety_confirm_episodes: int = setting(1500, ge=0)  # more episodes to confirm a better screen
     max_env_steps: int = setting(0, ge=0)  # stop after this many env steps; 0 = no limit
     max_minutes: float = setting(0.0, ge=0)  # [min] stop after this long; 0 = no limit
     checkpoint_every_s: float = setting(60.0, gt=0)  # [s] between checkpoints
@@ -215,6 +196,35 @@ class LearnerConfig:
     init_model: str = ""  # model file to start the network from (same layout); empty = random weights
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
     curriculum: bool = False  # static -> dynamic -> semantic, semantic layout throughout (--stage curriculum)
+
+
+@dataclass
+class ScheduleConfig:
+    """The run's schedule beyond the paper's stopping rule (learner/schedule.py, learner/selection.py):
+    the greedy gate every phase must pass, the semantic safety phase, and the choice of the shipped
+    weights in it. Experiment knobs, not in the paper; docs/experiments.md has how they were set."""
+
+    # The greedy gate: greedy (epsilon 0) success on greedy_episodes seeded episodes >= the stage's bound
+    # in greedy_passes consecutive checks, besides the training bound (learner.success_bound)
+    greedy_bound_static: float = setting(0.96, ge=0, le=1)  # greedy success the gate needs on `static`; 0 = no gate
+    greedy_bound_dynamic: float = setting(0.92, ge=0, le=1)  # the same on `dynamic`
+    greedy_bound_semantic: float = setting(0.92, ge=0, le=1)  # the same on `semantic`
+    greedy_episodes: int = setting(200, ge=1)  # seeded episodes per greedy check
+    greedy_every_s: float = setting(60.0, ge=0)  # [s] between greedy checks for the learning curve; 0 = off
+    greedy_passes: int = setting(2, ge=1)  # consecutive gate checks (each on newer weights) that must pass
+    greedy_recheck_s: float = setting(20.0, ge=0)  # [s] at least this long between gate checks
+    greedy_seed: int = setting(1_000_003, ge=0)  # seed of the greedy episodes (apart from the actors')
+    # The safety phase: a run whose last stage is `semantic` trains this many more env steps after it
+    # first meets its bounds, with the two penalties below, then stops at the next time they are met
+    safety_env_steps: int = setting(8_000_000, ge=0)  # env steps of the safety phase; 0 = no phase
+    safety_human_violation: float = setting(-40.0, le=0)  # rewards.human_violation during the safety phase
+    safety_human_linger: float = setting(-2.0, le=0)  # rewards.human_linger during the safety phase
+    # Weight selection in the safety phase: a screen of safety_select_episodes greedy episodes this often,
+    # confirmed on safety_confirm_episodes more; the version with the fewest human-zone steps that
+    # reaches greedy_bound_semantic is shipped
+    safety_select_every_s: float = setting(30.0, ge=0)  # [s] learner time between screens; 0 = ship the last weights
+    safety_select_episodes: int = setting(500, ge=1)  # greedy semantic episodes per screen
+    safety_confirm_episodes: int = setting(1500, ge=0)  # more episodes to confirm a better screen
 
     def greedy_bound(self, stage: str) -> float:
         """The greedy gate's success bound on `stage`."""
@@ -336,6 +346,7 @@ class Config:
     actor: ActorConfig = field(default_factory=ActorConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     bridge: BridgeConfig = field(default_factory=BridgeConfig)
     dwa: DwaConfig = field(default_factory=DwaConfig)
@@ -346,14 +357,14 @@ class Config:
     # ---- loading and saving -------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
-        return _from_dict(cls, data, "")
+        return _from_dict(cls, _moved_to_new_places(data), "")
 
     @classmethod
     def from_stored(cls, data: dict[str, Any]) -> tuple[Config, list[str]]:
         """The config stored with a model by an earlier version: keys this version no longer has are
         dropped (their names returned, for a warning) rather than refused; values are still checked."""
         dropped: list[str] = []
-        return _from_dict(cls, data, "", dropped), dropped
+        return _from_dict(cls, _moved_to_new_places(data), "", dropped), dropped
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Config:
@@ -429,6 +440,35 @@ def _check_relations(config: Config) -> None:
 def _get(config: Config, name: str) -> Any:
     section, key = name.split(".")
     return getattr(getattr(config, section), key)
+
+
+# Keys an earlier version kept in another section: old dotted name -> its place now. Configs written
+# then (run folders' config.toml, models' stored configs) and `--set` with the old name still work.
+MOVED = {
+    **{f"learner.{name}": f"schedule.{name}" for name in (
+        "greedy_bound_static", "greedy_bound_dynamic", "greedy_bound_semantic", "greedy_episodes", "greedy_every_s",
+        "greedy_passes", "greedy_recheck_s", "greedy_seed", "safety_env_steps", "safety_select_every_s",
+        "safety_select_episodes", "safety_confirm_episodes")},
+    "rewards.safety_human_violation": "schedule.safety_human_violation",
+    "rewards.safety_human_linger": "schedule.safety_human_linger",
+}
+
+
+def _moved_to_new_places(data: Any) -> Any:
+    """A copy of `data` (a nested config dict) with every key of `MOVED` at its new place; a value
+    already at the new place wins."""
+    if not isinstance(data, dict):
+        return data  # _from_dict says what is wrong with it
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in MOVED.items():
+        (old_section, old_name), (new_section, new_name) = old.split("."), new.split(".")
+        section = data.get(old_section)
+        if isinstance(section, dict) and old_name in section:
+            value = section.pop(old_name)
+            target = data.setdefault(new_section, {})
+            if isinstance(target, dict):
+                target.setdefault(new_name, value)
+    return data
 
 
 def _from_dict(cls: type, data: dict[str, Any], prefix: str, dropped: list[str] | None = None):
@@ -517,7 +557,7 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
     data = config.to_dict()
     for item in overrides:
         key, sep, raw = item.partition("=")
-        parts = key.strip().split(".")
+        parts = MOVED.get(key.strip(), key.strip()).split(".")
         if not sep or len(parts) != 2:
             raise ConfigError(f"--set takes section.field=value, got {item!r}")
         section, name = parts

@@ -14,6 +14,7 @@ network never see each other's messages:
 | `actors/<actor_id>/stats` | actors publish, 1 Hz                                   | `actor_stats`         |
 | `alive/<role>/<id>`       | every process holds a liveliness token                 | -                     |
 | `control/stop`            | the learner publishes                                  | `control`             |
+| `control/phase`           | the learner publishes (BLOCK) and answers queries      | `phase`               |
 
 The messages themselves are declared in `common/wire.py`.
 
@@ -88,6 +89,10 @@ class Keys:
     @property
     def control(self) -> str:
         return f"{self.prefix}/control/stop"
+
+    @property
+    def phase(self) -> str:
+        return f"{self.prefix}/control/phase"
 
     # ---- per actor ----
     def episodes(self, actor_id: str) -> str:
