@@ -35,7 +35,7 @@ import numpy as np
 import torch
 import zenoh
 
-from actors.nstep import ChunkPayload, NStepBuilder
+from actors.nstep import NStepBuilder
 from actors.sender import ChunkSender
 from actors.weights import WeightsFollower
 from common import wire
@@ -104,8 +104,8 @@ class EpisodeTracker:
 class ActorLoop:
     """The simulation side of an actor: no network here.
 
-    `step()` acts on the current observations, steps every env once and returns the chunks and
-    episode results that step completed. `epsilon` may be changed between steps. With `view` (an
+    `step()` acts on the current observations, steps every env once and returns the (env, chunk)
+    pairs and episode results that step completed. `epsilon` may be changed between steps. With `view` (an
     `ArenaView`, `--view`) env 0 is logged after each step (rate-limited inside the view); without it
     a step costs one `is None` check more.
     """
@@ -123,7 +123,7 @@ class ActorLoop:
         self.view = None  # an ArenaView of env 0, set by run_actor with --view
         self.view_episode = 0
 
-    def step(self) -> tuple[list[ChunkPayload], list[wire.EpisodeResult]]:
+    def step(self) -> tuple[list[tuple[int, wire.Chunk]], list[wire.EpisodeResult]]:
         obs = self.obs
         actions = self.policy.act(obs, self.epsilon, self.rng)
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
@@ -278,7 +278,7 @@ def _run(loop: ActorLoop, sender: ChunkSender, follower: WeightsFollower, sessio
                 log.warning("weights version %d not applied: %s", w.version, e)
 
         chunks, results = loop.step()
-        for c in chunks:
+        for _env, c in chunks:
             if sender.submit(c, loop.policy.version, abort=stop) is None:
                 break  # stopping while blocked on backpressure
         if results:
@@ -313,7 +313,7 @@ def _run(loop: ActorLoop, sender: ChunkSender, follower: WeightsFollower, sessio
         episodes_pub.put(wire.encode(wire.Episodes(actor_id, pending_results), run))
     # Completed transitions not yet in a full chunk go out as shorter chunks, as far as the
     # backpressure allows without waiting (the pending ones, < n per env, are lost with the process).
-    for c in loop.builder.flush():
+    for _env, c in loop.builder.flush():
         if sender.counters().unacked >= sender.max_unacked or sender.submit(c, loop.policy.version) is None:
             break
     log.info("%s stops after %d env steps in %.1f s, %d episodes", actor_id, loop.env_steps,

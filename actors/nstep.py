@@ -12,10 +12,10 @@ A truncated episode (timeout) is not terminal: it bootstraps from its final obse
 discount gamma^k. Auto-reset convention of `VectorArena.step`: at a done step `next_obs` is the new
 episode's first observation and the finished one's last observation is `final_obs`.
 
-A chunk holds `chunk_size` completed transitions of one env. Its `obs` (M, D) has every observation
-those transitions reference, once (M is about K + n, plus one row per episode end inside the chunk,
-because a finished episode's final observation and the next episode's first one are both stored);
-`obs_index`/`next_obs_index` point into it. Chunks never span envs; they may span episodes.
+A chunk (`common.wire.Chunk`, whose format is documented in common/wire.py) holds `chunk_size`
+completed transitions of one env, each observation they reference stored once. Chunks never span
+envs; they may span episodes. The builder leaves the chunk's actor, seq and weights version for
+`actors.sender.ChunkSender` to stamp.
 
 The per-step work is vectorised over envs (numpy fancy indexing into preallocated per-env arrays);
 only episode ends and chunk emission loop over the envs concerned.
@@ -23,26 +23,9 @@ only episode ends and chunk emission loop over the envs concerned.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-
-@dataclass(frozen=True)
-class ChunkPayload:
-    """One env's chunk: the fields of `common.wire.Chunk` minus actor, seq and weights_version."""
-
-    env: int
-    obs: np.ndarray  # (M, D) float32
-    obs_index: np.ndarray  # (K,) int32
-    next_obs_index: np.ndarray  # (K,) int32
-    action: np.ndarray  # (K,) int64
-    reward: np.ndarray  # (K,) float32
-    discount: np.ndarray  # (K,) float32
-
-    @property
-    def num_transitions(self) -> int:
-        return int(self.action.shape[0])
+from common.wire import Chunk
 
 
 class NStepBuilder:
@@ -55,7 +38,8 @@ class NStepBuilder:
         chunk_size: completed transitions per emitted chunk (K).
         obs_size: observation length (D).
 
-    Call `add` once per vector step; it returns the chunks that became complete (usually none).
+    Call `add` once per vector step; it returns (env, chunk) for each chunk that became complete
+    (usually none).
     """
 
     def __init__(self, num_envs: int, n: int, discount: float, chunk_size: int, obs_size: int):
@@ -102,8 +86,8 @@ class NStepBuilder:
         truncated: np.ndarray,
         next_obs: np.ndarray,
         final_obs: np.ndarray | None = None,
-    ) -> list[ChunkPayload]:
-        """Record one vector step and return the chunks completed by it.
+    ) -> list[tuple[int, Chunk]]:
+        """Record one vector step and return (env, chunk) for each chunk completed by it.
 
         `obs` is the (N, D) observation the actions were taken from; it is read on the first call
         only (afterwards it must be the previous call's `next_obs`, which the builder already holds).
@@ -164,19 +148,19 @@ class NStepBuilder:
             for e in np.flatnonzero(done):
                 self._end_episode(int(e), bool(terminated[e]), final_obs[e], next_obs[e])
 
-        out: list[ChunkPayload] = []
+        out: list[tuple[int, Chunk]] = []
         if (self._complete >= self.chunk_size).any():
             for e in np.flatnonzero(self._complete >= self.chunk_size):
                 while self._complete[e] >= self.chunk_size:
-                    out.append(self._emit(int(e), self.chunk_size))
+                    out.append((int(e), self._emit(int(e), self.chunk_size)))
         return out
 
-    def flush(self) -> list[ChunkPayload]:
-        """Emit every completed transition now (chunks shorter than chunk_size); pending ones stay."""
+    def flush(self) -> list[tuple[int, Chunk]]:
+        """Emit every completed transition now as (env, chunk), chunks shorter than chunk_size; pending ones stay."""
         out = []
         for e in range(self.num_envs):
             while self._complete[e] > 0:
-                out.append(self._emit(e, min(int(self._complete[e]), self.chunk_size)))
+                out.append((e, self._emit(e, min(int(self._complete[e]), self.chunk_size))))
         return out
 
     # ---- internals ----------------------------------------------------------------------
@@ -197,12 +181,14 @@ class NStepBuilder:
         self._complete[e] += waiting
         self._ep_len[e] = 0
 
-    def _emit(self, e: int, k: int) -> ChunkPayload:
+    def _emit(self, e: int, k: int) -> Chunk:
         """Cut the first k completed transitions of env e into a chunk and compact what remains."""
         first_row = int(self._tr_obs[e, 0])
         last_row = int(self._tr_next[e, k - 1])  # next indices never decrease along the segment
-        payload = ChunkPayload(
-            env=e,
+        chunk = Chunk(
+            actor="",
+            seq=0,
+            weights_version=-1,
             obs=self._obs[e, first_row : last_row + 1].copy(),
             obs_index=(self._tr_obs[e, :k] - first_row).astype(np.int32),
             next_obs_index=(self._tr_next[e, :k] - first_row).astype(np.int32),
@@ -226,4 +212,4 @@ class NStepBuilder:
         nxt[nxt >= 0] -= base
         self._tr_count[e] = rest
         self._complete[e] -= k
-        return payload
+        return chunk

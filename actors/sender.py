@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import zenoh
 
-from actors.nstep import ChunkPayload
 from common import wire
 
 log = logging.getLogger(__name__)
@@ -102,10 +101,12 @@ class ChunkSender:
         return self._max_unacked
 
     # ---- producer side ------------------------------------------------------------------
-    def submit(self, payload: ChunkPayload, weights_version: int, abort: threading.Event | None = None) -> int | None:
-        """Queue one chunk; returns its seq. Blocks while `max_unacked` chunks wait for acks.
+    def submit(self, chunk: wire.Chunk, weights_version: int, abort: threading.Event | None = None) -> int | None:
+        """Stamp `chunk` with this actor's id, the next seq and `weights_version`, and queue it.
 
-        Returns None (the chunk is not taken) when `abort` is set or the sender closes while waiting.
+        Returns its seq. Blocks while `max_unacked` chunks wait for acks; returns None (the chunk is
+        not taken) when `abort` is set or the sender closes while waiting. The sender owns the chunk
+        from here on: the caller must not change it.
         """
         with self._space:
             while self._unacked >= self._max_unacked:
@@ -117,8 +118,7 @@ class ChunkSender:
             seq = self._next_seq
             self._next_seq += 1
             self._unacked += 1
-        chunk = wire.Chunk(self._actor, seq, int(weights_version), payload.obs, payload.obs_index,
-                           payload.next_obs_index, payload.action, payload.reward, payload.discount)
+        chunk.actor, chunk.seq, chunk.weights_version = self._actor, seq, int(weights_version)
         self._events.put(("new", _Entry(seq, chunk)))
         return seq
 

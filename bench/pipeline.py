@@ -116,7 +116,7 @@ def _probe(endpoint: str, namespace: str, run: str, layout_name: str, hidden: li
         out.put(seen)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--actors", type=int, default=2)
     parser.add_argument("--num-envs", type=int, default=16)
@@ -127,8 +127,104 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hidden", default="64,64")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
 
+
+class _ReplayStatsFeed:
+    """The replay service's latest `ReplayStats`, from its stats key."""
+
+    def __init__(self, session, keys: Keys, run: str):
+        self._run = run
+        self._latest: wire.ReplayStats | None = None
+        self._sub = session.declare_subscriber(keys.replay_stats)
+
+    def latest(self) -> wire.ReplayStats | None:
+        while (sample := self._sub.try_recv()) is not None:
+            try:
+                self._latest = wire.decode(sample.payload.to_bytes(), wire.ReplayStats, self._run)
+            except wire.WireError:
+                pass
+        return self._latest
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def bench_actors_to_replay(args, feed: _ReplayStatsFeed, results: dict) -> None:
+    """1. transitions/s into the replay service, over a window once every actor runs."""
+    _wait_for(lambda: (s := feed.latest()) is not None and s.inserted > 0, 180, "first transitions in replay")
+    time.sleep(2.0)  # let every actor get going (numba compile, first chunks)
+    first = feed.latest()
+    t0 = time.monotonic()
+    time.sleep(args.actor_seconds)
+    last = feed.latest()
+    elapsed = time.monotonic() - t0
+    results["transitions_per_s"] = round((last.inserted - first.inserted) / elapsed, 1)
+    results["replay_size"] = last.size
+    print(f"actors -> replay: {results['transitions_per_s']:.0f} transitions/s "
+          f"({args.actors} actors x {args.num_envs} envs, replay size {last.size})", flush=True)
+
+
+def bench_learner(args, config, session, keys: Keys, run: str, learner: DQNLearner, obs_size: int,
+                  run_dir: Path, results: dict) -> None:
+    """2. learner updates/s fed over zenoh (the prefetcher) against an in-process buffer."""
+    prefetcher = BatchPrefetcher(session, keys, run, args.batch_size, config.learner.batches_per_request,
+                                 config.learner.prefetch_batches, obs_size=obs_size, device=args.device).start()
+    try:
+        zenoh_rate = measure_updates(learner, lambda: prefetcher.get(timeout=0.5), args.learner_seconds)
+    finally:
+        prefetcher.stop()
+    rng = np.random.default_rng(0)
+    buffer = _fill_in_process_buffer(run_dir / "inproc", args.capacity, obs_size, min(args.capacity, 20_000), rng)
+    device = torch.device(args.device)
+    pin = device.type == "cuda"
+    local_rate = measure_updates(
+        learner,
+        lambda: TensorBatch.from_arrays(buffer.sample(args.batch_size, rng), pin=pin).to(device, non_blocking=pin),
+        args.learner_seconds,
+    )
+    buffer.close()
+    results["updates_per_s_zenoh"] = round(zenoh_rate, 1)
+    results["updates_per_s_in_process"] = round(local_rate, 1)
+    results["zenoh_to_in_process_ratio"] = round(zenoh_rate / local_rate, 3) if local_rate else None
+    print(f"learner: {zenoh_rate:.0f} updates/s over zenoh, {local_rate:.0f} updates/s in-process "
+          f"(ratio {results['zenoh_to_in_process_ratio']})", flush=True)
+
+
+def bench_weights_latency(args, config, endpoint: str, run: str, layout_name: str, learner: DQNLearner,
+                          broadcaster: WeightsBroadcaster, results: dict) -> None:
+    """3. publish -> newest version seen by a `WeightsFollower` in another process, at 20 Hz."""
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    seconds = args.weights_messages / 20.0 + 10.0
+    probe = ctx.Process(target=_probe, args=(endpoint, config.zenoh.namespace, run, layout_name,
+                                             config.network.hidden, seconds, out))
+    probe.start()
+    if out.get(timeout=60) != "ready":
+        raise RuntimeError("the weights probe did not start")
+    time.sleep(1.0)  # subscription propagation
+    published: dict[int, float] = {}
+    sizes = []
+    for version in range(1, args.weights_messages + 1):
+        published[version] = time.time()
+        sizes.append(broadcaster.publish(learner.net, version, 0.5, 0))
+        time.sleep(0.05)
+    seen = out.get(timeout=seconds + 30)
+    probe.join(30)
+    latencies_ms = sorted((seen[v] - published[v]) * 1000.0 for v in published if v in seen)
+    if latencies_ms:
+        p99 = latencies_ms[min(len(latencies_ms) - 1, int(round(0.99 * (len(latencies_ms) - 1))))]
+        results["weights_latency_ms_median"] = round(statistics.median(latencies_ms), 3)
+        results["weights_latency_ms_p99"] = round(p99, 3)
+    results["weights_received"] = f"{len(latencies_ms)}/{len(published)}"
+    results["weights_bytes"] = sizes[-1]
+    print(f"weights broadcast: {results.get('weights_latency_ms_median')} ms median, "
+          f"{results.get('weights_latency_ms_p99')} ms p99 publish -> actor-side poll "
+          f"({results['weights_received']} versions seen, {sizes[-1]} bytes each)", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
     config = load_config(None, _overrides(args))
     default_torch_threads(args.device)
     layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
@@ -143,101 +239,26 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = Path(tmp)
         (run_dir / "config.toml").write_text(config.to_toml())
         session = open_session(config.zenoh, listen=[endpoint])
-        supervisor = None
-        broadcaster = None
-        prefetcher = None
+        supervisor = broadcaster = feed = None
         try:
             torch.manual_seed(0)
             learner = DQNLearner(build_q_network(layout, config.network), build_q_network(layout, config.network),
                                  device=args.device)
             broadcaster = WeightsBroadcaster(session, keys, run, layout.name, config.network.hidden)
             broadcaster.publish(learner.net, 0, 1.0, 0)
-            stats: list[wire.ReplayStats] = []
-            stats_sub = session.declare_subscriber(keys.replay_stats)
-
-            def latest_stats() -> wire.ReplayStats | None:
-                while (sample := stats_sub.try_recv()) is not None:
-                    try:
-                        stats.append(wire.decode(sample.payload.to_bytes(), wire.ReplayStats, run))
-                    except wire.WireError:
-                        pass
-                return stats[-1] if stats else None
-
+            feed = _ReplayStatsFeed(session, keys, run)
             supervisor = Supervisor(session, keys, run, run_dir, run_dir / "config.toml", endpoint,
                                     namespace=config.zenoh.namespace)
             supervisor.add_replay()
             supervisor.add_actors(args.actors, config.arena.stage, seed=0)
             supervisor.start()
-
-            # 1. actors -> replay
-            _wait_for(lambda: (s := latest_stats()) is not None and s.inserted > 0, 180, "first transitions in replay")
-            time.sleep(2.0)  # let every actor get going (numba compile, first chunks)
-            first = latest_stats()
-            t0 = time.monotonic()
-            time.sleep(args.actor_seconds)
-            last = latest_stats()
-            elapsed = time.monotonic() - t0
-            results["transitions_per_s"] = round((last.inserted - first.inserted) / elapsed, 1)
-            results["replay_size"] = last.size
-            print(f"actors -> replay: {results['transitions_per_s']:.0f} transitions/s "
-                  f"({args.actors} actors x {args.num_envs} envs, replay size {last.size})", flush=True)
-            supervisor.stop_children("actor")
-
-            # 2. learner fed over zenoh vs in-process
-            prefetcher = BatchPrefetcher(session, keys, run, args.batch_size, config.learner.batches_per_request,
-                                         config.learner.prefetch_batches, obs_size=layout.size,
-                                         device=args.device).start()
-            zenoh_rate = measure_updates(learner, lambda: prefetcher.get(timeout=0.5), args.learner_seconds)
-            prefetcher.stop()
-            rng = np.random.default_rng(0)
-            buffer = _fill_in_process_buffer(run_dir / "inproc", args.capacity, layout.size,
-                                             min(args.capacity, 20_000), rng)
-            device = torch.device(args.device)
-            local_rate = measure_updates(
-                learner,
-                lambda: TensorBatch.from_arrays(buffer.sample(args.batch_size, rng), device,
-                                                pin=device.type == "cuda"),
-                args.learner_seconds,
-            )
-            buffer.close()
-            results["updates_per_s_zenoh"] = round(zenoh_rate, 1)
-            results["updates_per_s_in_process"] = round(local_rate, 1)
-            results["zenoh_to_in_process_ratio"] = round(zenoh_rate / local_rate, 3) if local_rate else None
-            print(f"learner: {zenoh_rate:.0f} updates/s over zenoh, {local_rate:.0f} updates/s in-process "
-                  f"(ratio {results['zenoh_to_in_process_ratio']})", flush=True)
-
-            # 3. weights broadcast latency
-            ctx = multiprocessing.get_context("spawn")
-            out = ctx.Queue()
-            seconds = args.weights_messages / 20.0 + 10.0
-            probe = ctx.Process(target=_probe, args=(endpoint, config.zenoh.namespace, run, layout.name,
-                                                     config.network.hidden, seconds, out))
-            probe.start()
-            if out.get(timeout=60) != "ready":
-                raise RuntimeError("the weights probe did not start")
-            time.sleep(1.0)  # subscription propagation
-            published: dict[int, float] = {}
-            sizes = []
-            for version in range(1, args.weights_messages + 1):
-                published[version] = time.time()
-                sizes.append(broadcaster.publish(learner.net, version, 0.5, 0))
-                time.sleep(0.05)
-            seen = out.get(timeout=seconds + 30)
-            probe.join(30)
-            latencies_ms = sorted((seen[v] - published[v]) * 1000.0 for v in published if v in seen)
-            if latencies_ms:
-                p99 = latencies_ms[min(len(latencies_ms) - 1, int(round(0.99 * (len(latencies_ms) - 1))))]
-                results["weights_latency_ms_median"] = round(statistics.median(latencies_ms), 3)
-                results["weights_latency_ms_p99"] = round(p99, 3)
-            results["weights_received"] = f"{len(latencies_ms)}/{len(published)}"
-            results["weights_bytes"] = sizes[-1]
-            print(f"weights broadcast: {results.get('weights_latency_ms_median')} ms median, "
-                  f"{results.get('weights_latency_ms_p99')} ms p99 publish -> actor-side poll "
-                  f"({results['weights_received']} versions seen, {sizes[-1]} bytes each)", flush=True)
-            stats_sub.undeclare()
+            bench_actors_to_replay(args, feed, results)
+            supervisor.stop_children("actor")  # the learner runs get the CPU the actors had
+            bench_learner(args, config, session, keys, run, learner, layout.size, run_dir, results)
+            bench_weights_latency(args, config, endpoint, run, layout.name, learner, broadcaster, results)
         finally:
-            if prefetcher is not None:
-                prefetcher.stop()
+            if feed is not None:
+                feed.close()
             if supervisor is not None:
                 supervisor.stop()
             if broadcaster is not None:

@@ -166,9 +166,6 @@ class ReplayConfig:
     min_size: int = 64  # no sampling before this many transitions (the paper's training start)
     samples_per_insert: float = 8.0  # limit on sampled transitions / inserted transitions
     samples_per_insert_tolerance: float = 10_000.0  # transitions of slack around that ratio
-    prioritized: bool = False
-    priority_alpha: float = 0.6
-    priority_beta: float = 0.4
     obs_dtype: str = "float32"  # float32 or float16 storage of observations
     storage_dir: str = ""  # memory-mapped storage; empty = <run_dir>/replay
     stats_period_s: float = 1.0

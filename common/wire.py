@@ -1,13 +1,34 @@
-"""The training wire format: versioned msgpack messages with strictly validated numpy arrays.
+"""The training wire format: every message declared once; encoding, decoding and validation follow.
 
-Every message is one msgpack map ``{"v": SCHEMA_VERSION, "kind": <kind>, "run": <run id>, ...fields}``.
-Arrays travel as ``{"dtype": "float32", "shape": [M, D], "data": <raw little-endian bytes>}`` and are
-decoded with ``np.frombuffer`` (no per-element Python, no pickle anywhere).
+A message is a dataclass whose fields are annotated with what they may hold, e.g.
+``seq: Annotated[int, Int()]`` or ``obs: Annotated[np.ndarray, Array("float32", (M, D))]``; the
+`message` decorator reads those annotations and registers the kind. Adding a field to a message is
+one line. On the wire every message is one msgpack map
+``{"v": SCHEMA_VERSION, "kind": <kind>, "run": <run id>, ...fields}``; arrays travel as
+``{"dtype": "float32", "shape": [M, D], "data": <raw little-endian bytes>}`` and are decoded with
+``np.frombuffer`` (no per-element Python, no pickle anywhere).
+
+The chunk (what an actor sends to `replay/insert`) is one env's contiguous segment of K n-step
+transitions over M observations, each observation stored once (M is about K + n, plus one row per
+episode end inside the chunk: the finished episode's final observation and the next one's first):
+
+| field            | dtype   | shape  | meaning                                                     |
+|------------------|---------|--------|-------------------------------------------------------------|
+| `actor`          | str     |        | the sending actor's id (with `seq`, the replay's dedup key)  |
+| `seq`            | int     |        | the actor's chunk counter, from 0                            |
+| `weights_version`| int     |        | the weights the actor acted with (-1: initial random ones)   |
+| `obs`            | float32 | (M, D) | every observation the transitions reference                  |
+| `obs_index`      | int32   | (K,)   | row of each transition's observation s_t in `obs`            |
+| `next_obs_index` | int32   | (K,)   | row of s_{t+k} (at an episode end: its final observation)    |
+| `action`         | int64   | (K,)   | the action taken in s_t, in [0, NUM_ACTIONS)                 |
+| `reward`         | float32 | (K,)   | sum_{j<k} gamma^j r_{t+j}, k = min(n, steps to the end)      |
+| `discount`       | float32 | (K,)   | gamma^k, or 0 where the episode terminated within k steps    |
 
 ``decode`` trusts nothing: it checks the payload size before unpacking, then the schema version, the
 kind, the run id, the exact key set, every field's type and range, every array's dtype, shape, byte
-length and finiteness, and the consistency between arrays (e.g. chunk indices inside the chunk's
-observations). Any violation raises `WireError` whose ``reason`` is one short machine-readable word:
+length and finiteness, and the consistency between arrays (a dimension named in several shapes has
+one length; indices lie inside the array they index). Any violation raises `WireError` whose
+``reason`` is one short machine-readable word:
 
 | reason        | meaning                                                                  |
 |---------------|--------------------------------------------------------------------------|
@@ -17,14 +38,15 @@ observations). Any violation raises `WireError` whose ``reason`` is one short ma
 | `kind`        | unknown kind, or not one of the kinds the receiver expects               |
 | `field`       | missing/extra key, wrong type (bool is not int), value out of its range  |
 | `dtype`       | array dtype not the allowed one                                          |
-| `shape`       | array shape wrong or inconsistent with the other arrays                  |
+| `shape`       | array shape wrong, inconsistent with the other arrays, or below its minimum |
 | `nonfinite`   | NaN or infinity in a float field or array                                |
-| `size`        | payload, string, list or array larger than its limit                     |
+| `size`        | payload, string, list, map or array dimension larger than its limit      |
 
 Decoded arrays are read-only views into the received payload (zero copy); copy them
 (``np.array(x)``) where a writable array is needed, e.g. before ``torch.from_numpy``.
 
 Receivers catch `WireError`, count it by reason, log it and drop the message; they never crash.
+msgspec serves as the msgpack codec (faster than msgpack-python on these payloads, same bytes).
 """
 
 from __future__ import annotations
@@ -32,15 +54,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import typing
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
-import msgpack
+import msgspec
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
+from common.config import STAGES, RewardConfig
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: batches lost indices/is_weight (no prioritized replay); the phase message
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
 
 MAX_ID_CHARS = 128  # actor ids, run ids, layout names, stages
@@ -56,14 +80,19 @@ MAX_WEIGHT_ARRAYS = 1024
 MAX_WEIGHT_NAME_CHARS = 256
 MAX_HIDDEN_LAYERS = 64
 MAX_HIDDEN_WIDTH = 65536
+MAX_REWARD_OVERRIDES = 32
 MAX_ARRAY_NDIM = 8
 MAX_INT = 2**63 - 1
 
 # Array dtypes that may appear on the wire at all (allow-list); each field narrows it further.
 ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "uint8", "bool")
-# numpy dtype (little-endian) -> wire name, for the encode fast path; and wire name -> decode dtype
-_WIRE_DTYPES = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}
-_DTYPE_NAMES = {dt: name for name, dt in _WIRE_DTYPES.items()}
+_WIRE_DTYPES = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}  # name -> decode dtype
+_DTYPE_NAMES = {dt: name for name, dt in _WIRE_DTYPES.items()}  # little-endian numpy dtype -> name
+
+CONTROL_COMMANDS = ("stop",)
+ACK_STATUSES = ("stored", "duplicate", "rejected")
+BATCHES_STATUSES = ("ok", "wait")
+REWARD_FIELDS = tuple(f.name for f in dataclasses.fields(RewardConfig) if f.type in ("float", float))
 
 
 class WireError(ValueError):
@@ -74,164 +103,221 @@ class WireError(ValueError):
         self.reason = reason
 
 
-# ---- messages ---------------------------------------------------------------------------------
+# ---- what a field may hold --------------------------------------------------------------------
 
 
-@dataclass
-class Chunk:
-    """One env's contiguous segment of n-step transitions; each observation is stored once.
+class Dim:
+    """A named array dimension: every array shape naming it has one length, within [lo, hi].
 
-    Fields: ``obs`` (M, D) float32; per transition (K of them) ``obs_index``/``next_obs_index`` (K,)
-    int32 into ``obs``, ``action`` (K,) int64, ``reward`` (K,) float32 (discounted n-step sum),
-    ``discount`` (K,) float32 (gamma^n, 0 where the episode terminated within the n steps).
-    ``seq`` counts chunks per actor from 0 (dedup key with ``actor``); ``weights_version`` is the
-    version the actor acted with (-1 = initial random weights).
+    A length below ``lo`` is a ``shape`` error, above ``hi`` a ``size`` error.
     """
 
-    actor: str
-    seq: int
-    weights_version: int
-    obs: np.ndarray
-    obs_index: np.ndarray
-    next_obs_index: np.ndarray
-    action: np.ndarray
-    reward: np.ndarray
-    discount: np.ndarray
+    def __init__(self, name: str, lo: int, hi: int):
+        self.name, self.lo, self.hi = name, lo, hi
+
+    def bind(self, n: int, dims: dict, array: str) -> None:
+        """The first length seen for this dimension in a message: check its range and record it."""
+        if n < self.lo:
+            raise WireError("shape", f"{array} has {self.name}={n}, at least {self.lo} needed")
+        if n > self.hi:
+            raise WireError("size", f"{array} has {self.name}={n}, at most {self.hi} allowed")
+        dims[self] = n
 
 
-@dataclass
-class Ack:
-    """Reply to a chunk: ``status`` is "stored", "duplicate" or "rejected" (with a ``reason``)."""
-
-    actor: str
-    seq: int
-    status: str
-    reason: str = ""
+K = Dim("K", 1, MAX_CHUNK_TRANSITIONS)  # transitions of a chunk
+M = Dim("M", 1, MAX_CHUNK_TRANSITIONS + MAX_CHUNK_EXTRA_OBS)  # observations of a chunk
+D = Dim("D", 1, MAX_OBS_SIZE)  # values per observation (``obs_size`` fixes it when given)
+B = Dim("B", 1, MAX_BATCH_SIZE)  # transitions of a batch
 
 
-@dataclass
-class SampleRequest:
-    """The learner asks for ``num_batches`` batches of ``batch_size`` transitions."""
+class Int:
+    """An int (bool is not one) in [lo, hi]."""
 
-    batch_size: int
-    num_batches: int
-    request_id: int
+    def __init__(self, lo: int = 0, hi: int = MAX_INT):
+        self.lo, self.hi = lo, hi
 
+    def decode(self, v: Any, name: str, dims: dict) -> int:
+        if type(v) is not int:
+            raise WireError("field", f"{name} must be an integer, got {type(v).__name__}")
+        if not self.lo <= v <= self.hi:
+            raise WireError("field", f"{name}={v} outside [{self.lo}, {self.hi}]")
+        return v
 
-@dataclass
-class Batch:
-    """B sampled transitions; ``indices`` are buffer slots, ``is_weight`` importance weights (ones if uniform)."""
-
-    obs: np.ndarray
-    action: np.ndarray
-    reward: np.ndarray
-    discount: np.ndarray
-    next_obs: np.ndarray
-    indices: np.ndarray
-    is_weight: np.ndarray
+    def encode(self, v: Any) -> int:
+        return int(v)
 
 
-@dataclass
-class Batches:
-    """Reply to a `SampleRequest`: status "ok" with batches, or "wait" (empty, with a reason)."""
+class Float:
+    """A finite float in [lo, hi]; an int is taken as a float."""
 
-    request_id: int
-    status: str
-    batches: list[Batch]
-    reason: str = ""
+    def __init__(self, lo: float = -math.inf, hi: float = math.inf):
+        self.lo, self.hi = lo, hi
 
+    def decode(self, v: Any, name: str, dims: dict) -> float:
+        if type(v) is int:
+            v = float(v)
+        if type(v) is not float:
+            raise WireError("field", f"{name} must be a number, got {type(v).__name__}")
+        if not math.isfinite(v):
+            raise WireError("nonfinite", f"{name} is {v}")
+        if not self.lo <= v <= self.hi:
+            raise WireError("field", f"{name}={v} outside [{self.lo}, {self.hi}]")
+        return v
 
-@dataclass
-class Weights:
-    """A versioned network: ``state`` maps torch state-dict names to float32 arrays."""
-
-    version: int
-    epsilon: float
-    env_steps: int
-    layout: str
-    hidden: list[int]
-    state: dict[str, np.ndarray]
-
-
-@dataclass
-class EpisodeResult:
-    """One finished episode of one env of one actor."""
-
-    actor: str
-    env: int
-    episode_return: float
-    length: int
-    success: bool
-    collisions: int
-    timeout: bool
-    human_violations: int
-    robot_violations: int
-    weights_version: int
-    stage: str
+    def encode(self, v: Any) -> float:
+        return float(v)
 
 
-@dataclass
-class Episodes:
-    """Episode results an actor publishes together."""
+class Bool:
+    """True or False (not 0 or 1)."""
 
-    actor: str
-    results: list[EpisodeResult]
+    def decode(self, v: Any, name: str, dims: dict) -> bool:
+        if type(v) is not bool:
+            raise WireError("field", f"{name} must be a boolean, got {type(v).__name__}")
+        return v
 
-
-@dataclass
-class ReplayStats:
-    """What the replay service publishes once a second; rates are per second."""
-
-    size: int
-    inserted: int
-    sampled: int
-    insert_rate: float
-    sample_rate: float
-    duplicates: int
-    rejected: int
-    capacity: int
+    def encode(self, v: Any) -> bool:
+        return bool(v)
 
 
-@dataclass
-class ActorStats:
-    """What an actor publishes once a second."""
+class Str:
+    """A string of at most ``max_chars``; optionally non-empty, or one of ``allowed``."""
 
-    actor: str
-    env_steps: int
-    steps_per_s: float
-    weights_version: int
-    chunks_sent: int
-    chunks_acked: int
-    chunks_resent: int
-    unacked: int
-    rejected: int
+    def __init__(self, max_chars: int = MAX_ID_CHARS, *, nonempty: bool = False,
+                 allowed: tuple[str, ...] | None = None):
+        self.max_chars, self.nonempty, self.allowed = max_chars, nonempty, allowed
 
+    def decode(self, v: Any, name: str, dims: dict) -> str:
+        if type(v) is not str:
+            raise WireError("field", f"{name} must be a string, got {type(v).__name__}")
+        if len(v) > self.max_chars:
+            raise WireError("size", f"{name} has {len(v)} characters, at most {self.max_chars} allowed")
+        if self.nonempty and not v:
+            raise WireError("field", f"{name} must not be empty")
+        if self.allowed is not None and v not in self.allowed:
+            raise WireError("field", f"{name}={v!r}; allowed: {', '.join(self.allowed)}")
+        return v
 
-@dataclass
-class Control:
-    """A command to every process of the run; only "stop" today."""
-
-    command: str
-
-
-CONTROL_COMMANDS = ("stop",)
-ACK_STATUSES = ("stored", "duplicate", "rejected")
-BATCHES_STATUSES = ("ok", "wait")
+    def encode(self, v: Any) -> str:
+        return v
 
 
-def _snake(name: str) -> str:
-    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
+def _sized(v: Any, kind: type, name: str, max_len: int) -> Any:
+    if type(v) is not kind:
+        raise WireError("field", f"{name} must be a {'list' if kind is list else 'map'}, got {type(v).__name__}")
+    if len(v) > max_len:
+        raise WireError("size", f"{name} has {len(v)} entries, at most {max_len} allowed")
+    return v
 
 
-MESSAGE_TYPES: tuple[type, ...] = (
-    Chunk, Ack, SampleRequest, Batch, Batches, Weights, EpisodeResult, Episodes, ReplayStats, ActorStats, Control,
-)
-KIND_OF: dict[type, str] = {t: _snake(t.__name__) for t in MESSAGE_TYPES}  # Chunk -> "chunk", ...
-TYPE_OF: dict[str, type] = {k: t for t, k in KIND_OF.items()}
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {t: tuple(f.name for f in dataclasses.fields(t)) for t in MESSAGE_TYPES}
-_HEADER = frozenset(("v", "kind", "run"))
-_TOP_KEYS: dict[type, frozenset] = {t: frozenset(names) | _HEADER for t, names in _FIELD_NAMES.items()}
-_NESTED_KEYS: dict[type, frozenset] = {t: frozenset(names) for t, names in _FIELD_NAMES.items()}
+class IntList:
+    """A list of at most ``max_len`` ints in [lo, hi]."""
+
+    def __init__(self, lo: int, hi: int, max_len: int):
+        self.lo, self.hi, self.max_len = lo, hi, max_len
+
+    def decode(self, v: Any, name: str, dims: dict) -> list[int]:
+        _sized(v, list, name, self.max_len)
+        if any(type(x) is not int or not self.lo <= x <= self.hi for x in v):
+            raise WireError("field", f"{name} must be integers in {self.lo}..{self.hi}, got {str(v)[:64]}")
+        return v
+
+    def encode(self, v: Any) -> list[int]:
+        return [int(x) for x in v]
+
+
+class FloatMap:
+    """A map of at most ``max_len`` names (each one of ``keys``) to finite floats."""
+
+    def __init__(self, keys: tuple[str, ...], max_len: int):
+        self.keys, self.max_len = keys, max_len
+        self._value = Float()
+
+    def decode(self, v: Any, name: str, dims: dict) -> dict[str, float]:
+        _sized(v, dict, name, self.max_len)
+        out = {}
+        for key, x in v.items():
+            if type(key) is not str or key not in self.keys:
+                raise WireError("field", f"{name} key {str(key)[:64]!r}; allowed: {', '.join(self.keys)}")
+            out[key] = self._value.decode(x, f"{name}[{key}]", dims)
+        return out
+
+    def encode(self, v: Any) -> dict[str, float]:
+        return {str(k): float(x) for k, x in v.items()}
+
+
+class Array:
+    """A numpy array of ``dtype`` and ``shape``; float arrays must be finite.
+
+    ``shape``: a tuple of `Dim`s, or None for any shape of up to MAX_ARRAY_NDIM dimensions.
+    Values must lie in [lo, hi]; ``below`` (a `Dim`) makes them indices into that dimension.
+    """
+
+    def __init__(self, dtype: str, shape: tuple[Dim, ...] | None, *, lo: float | None = None,
+                 hi: float | None = None, below: Dim | None = None):
+        self.dtype, self.shape, self.lo, self.hi, self.below = dtype, shape, lo, hi, below
+        self._float = dtype.startswith("float")
+
+    def decode(self, v: Any, name: str, dims: dict) -> np.ndarray:
+        a = unpack_array(v, self.dtype, name)
+        if self.shape is not None:
+            if a.ndim != len(self.shape):
+                want = "(" + ", ".join(d.name for d in self.shape) + ")"
+                raise WireError("shape", f"{name} has shape {a.shape}, expected {want}")
+            for dim, n in zip(self.shape, a.shape, strict=True):
+                bound = dims.get(dim)
+                if bound is None:
+                    dim.bind(n, dims, name)
+                elif bound != n:
+                    raise WireError("shape", f"{name} has {dim.name}={n}, the message's other arrays {bound}")
+        if self._float and a.size and not np.isfinite(a).all():
+            raise WireError("nonfinite", f"{name} contains NaN or infinity")
+        hi = dims[self.below] - 1 if self.below is not None else self.hi
+        if a.size and ((self.lo is not None and a.min() < self.lo) or (hi is not None and a.max() > hi)):
+            raise WireError("field", f"{name} has values outside [{self.lo}, {hi}]")
+        return a
+
+    def encode(self, v: Any) -> dict:
+        return pack_array(np.asarray(v, dtype=self.dtype))
+
+
+class ArrayMap:
+    """Names (1..MAX_WEIGHT_NAME_CHARS characters) to arrays of ``dtype``, any shape, bounded in total."""
+
+    def __init__(self, dtype: str, max_arrays: int, max_elements: int):
+        self.array = Array(dtype, None)
+        self.max_arrays, self.max_elements = max_arrays, max_elements
+
+    def decode(self, v: Any, name: str, dims: dict) -> dict[str, np.ndarray]:
+        _sized(v, dict, name, self.max_arrays)
+        out: dict[str, np.ndarray] = {}
+        total = 0
+        for key, packed in v.items():
+            if type(key) is not str or not key or len(key) > MAX_WEIGHT_NAME_CHARS:
+                raise WireError("field", f"{name} name {str(key)[:64]!r} must be 1..{MAX_WEIGHT_NAME_CHARS} characters")
+            a = self.array.decode(packed, f"{name}[{key}]", dims)
+            total += a.size
+            if total > self.max_elements:
+                raise WireError("size", f"{name} holds more than {self.max_elements} elements")
+            out[key] = a
+        return out
+
+    def encode(self, v: Any) -> dict[str, dict]:
+        return {str(k): self.array.encode(a) for k, a in v.items()}
+
+
+class ListOf:
+    """A list of at most ``max_len`` messages of one type (each validated on its own)."""
+
+    def __init__(self, kind: type, max_len: int):
+        self.kind, self.max_len = kind, max_len
+
+    def decode(self, v: Any, name: str, dims: dict) -> list:
+        _sized(v, list, name, self.max_len)
+        return [_decode_fields(self.kind, x, dims.get(D)) for x in v]
+
+    def encode(self, v: Any) -> list[dict]:
+        return [_encode_fields(x) for x in v]
 
 
 # ---- arrays -----------------------------------------------------------------------------------
@@ -251,306 +337,253 @@ def pack_array(a: np.ndarray) -> dict:
     return {"dtype": name, "shape": list(a.shape), "data": a.tobytes()}
 
 
-def unpack_array(d: Any, *, dtype: str | tuple[str, ...], shape: tuple | None, name: str) -> np.ndarray:
-    """Validate and decode one packed array (a read-only view into the payload).
-
-    ``dtype``: the allowed dtype name(s); ``shape``: expected shape, ``None`` in a dimension = any
-    length, ``shape=None`` = any shape up to MAX_ARRAY_NDIM dimensions. Float arrays must be finite.
-    """
+def unpack_array(d: Any, dtype: str, name: str) -> np.ndarray:
+    """One packed array of ``dtype`` as a read-only view into the payload (shape up to MAX_ARRAY_NDIM)."""
     if type(d) is not dict or d.keys() != {"dtype", "shape", "data"}:
         raise WireError("field", f"{name} must be an array map with keys dtype, shape, data")
     dt, shp, data = d["dtype"], d["shape"], d["data"]
-    allowed = (dtype,) if isinstance(dtype, str) else dtype
-    if type(dt) is not str or dt not in allowed or dt not in ALLOWED_DTYPES:
-        raise WireError("dtype", f"{name} has dtype {dt!r}; allowed: {', '.join(allowed)}")
+    if type(dt) is not str or dt != dtype:
+        raise WireError("dtype", f"{name} has dtype {str(dt)[:32]!r}; allowed: {dtype}")
     if type(shp) is not list or len(shp) > MAX_ARRAY_NDIM:
         raise WireError("shape", f"{name} has an invalid shape {str(shp)[:64]}")
-    count = 1
     for n in shp:
         if type(n) is not int or n < 0:
             raise WireError("shape", f"{name} has an invalid shape {str(shp)[:64]}")
-        count *= n
-    if shape is not None:
-        ok = len(shp) == len(shape)
-        if ok:
-            for e, n in zip(shape, shp, strict=True):
-                if e is not None and e != n:
-                    ok = False
-        if not ok:
-            want = "(" + ", ".join("*" if e is None else str(e) for e in shape) + ")"
-            raise WireError("shape", f"{name} has shape {tuple(shp)}, expected {want}")
     if type(data) is not bytes:
         raise WireError("field", f"{name}.data must be bytes")
     np_dtype = _WIRE_DTYPES[dt]
-    if count * np_dtype.itemsize != len(data):
-        need = count * np_dtype.itemsize
+    need = math.prod(shp) * np_dtype.itemsize
+    if need != len(data):
         raise WireError("shape", f"{name} has {len(data)} bytes, shape {tuple(shp)} x {dt} needs {need}")
     a = np.frombuffer(data, dtype=np_dtype).reshape(shp)
-    if dt in ("float32", "float64"):
-        if count and not np.isfinite(a).all():
-            raise WireError("nonfinite", f"{name} contains NaN or infinity")
-    elif dt == "bool" and count and a.view(np.uint8).max() > 1:
+    if dt == "bool" and a.size and a.view(np.uint8).max() > 1:
         raise WireError("field", f"{name} holds bytes other than 0 and 1")
     return a
 
 
-# ---- scalar field checks ----------------------------------------------------------------------
+# ---- the declaration --------------------------------------------------------------------------
+
+TYPE_OF: dict[str, type] = {}  # kind -> message type
+KIND_OF: dict[type, str] = {}  # message type -> kind
+_SPECS: dict[type, tuple[tuple[str, Any], ...]] = {}  # message type -> ((field name, spec), ...)
+_KEYS: dict[type, frozenset] = {}  # message type -> its exact key set when nested in another message
+_TOP_KEYS: dict[type, frozenset] = {}  # message type -> its exact key set as a whole message
+_HEADER = frozenset(("v", "kind", "run"))
 
 
-def _int(m: dict, key: str, lo: int = 0, hi: int = MAX_INT) -> int:
-    v = m[key]
-    if type(v) is not int:
-        raise WireError("field", f"{key} must be an integer, got {type(v).__name__}")
-    if not lo <= v <= hi:
-        raise WireError("field", f"{key}={v} outside [{lo}, {hi}]")
-    return v
+def message(cls: type) -> type:
+    """Register a dataclass as a wire message: kind = snake-case class name, specs from annotations.
+
+    A message may define ``check(self)`` for rules between fields; it runs after the fields decode.
+    """
+    cls = dataclass(cls)
+    hints = typing.get_type_hints(cls, include_extras=True)
+    specs = []
+    for f in dataclasses.fields(cls):
+        meta = getattr(hints[f.name], "__metadata__", ())
+        if len(meta) != 1:
+            raise TypeError(f"{cls.__name__}.{f.name} needs Annotated[type, <one field spec>]")
+        specs.append((f.name, meta[0]))
+    kind = re.sub(r"(?<!^)(?=[A-Z])", "_", cls.__name__).lower()
+    TYPE_OF[kind], KIND_OF[cls] = cls, kind
+    _SPECS[cls] = tuple(specs)
+    _KEYS[cls] = frozenset(name for name, _ in specs)
+    _TOP_KEYS[cls] = _KEYS[cls] | _HEADER
+    return cls
 
 
-def _float(m: dict, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-    v = m[key]
-    if type(v) is int:
-        v = float(v)
-    if type(v) is not float:
-        raise WireError("field", f"{key} must be a number, got {type(v).__name__}")
-    if not math.isfinite(v):
-        raise WireError("nonfinite", f"{key} is {v}")
-    if not lo <= v <= hi:
-        raise WireError("field", f"{key}={v} outside [{lo}, {hi}]")
-    return v
+@message
+class Chunk:
+    """One env's contiguous segment of n-step transitions (the chunk table in the module doc).
+
+    `actors.nstep.NStepBuilder` builds it with ``actor=""``, ``seq=0``, ``weights_version=-1``;
+    `actors.sender.ChunkSender.submit` stamps those three.
+    """
+
+    actor: Annotated[str, Str(nonempty=True)]
+    seq: Annotated[int, Int()]
+    weights_version: Annotated[int, Int(lo=-1)]
+    obs: Annotated[np.ndarray, Array("float32", (M, D))]
+    obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
+    next_obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
+    action: Annotated[np.ndarray, Array("int64", (K,), lo=0, hi=NUM_ACTIONS - 1)]
+    reward: Annotated[np.ndarray, Array("float32", (K,))]
+    discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0)]
+
+    def check(self) -> None:
+        m, k = self.obs.shape[0], self.obs_index.shape[0]
+        if m > k + MAX_CHUNK_EXTRA_OBS:
+            raise WireError("size", f"chunk has {m} observations for {k} transitions")
 
 
-def _bool(m: dict, key: str) -> bool:
-    v = m[key]
-    if type(v) is not bool:
-        raise WireError("field", f"{key} must be a boolean, got {type(v).__name__}")
-    return v
+@message
+class Ack:
+    """Reply to a chunk: ``status`` is "stored", "duplicate" or "rejected" (with a ``reason``)."""
+
+    actor: Annotated[str, Str(nonempty=True)]
+    seq: Annotated[int, Int()]
+    status: Annotated[str, Str(allowed=ACK_STATUSES)]
+    reason: Annotated[str, Str(MAX_REASON_CHARS)] = ""
 
 
-def _str(m: dict, key: str, max_chars: int = MAX_ID_CHARS, allowed: tuple[str, ...] | None = None,
-         nonempty: bool = False) -> str:
-    v = m[key]
-    if type(v) is not str:
-        raise WireError("field", f"{key} must be a string, got {type(v).__name__}")
-    if len(v) > max_chars:
-        raise WireError("size", f"{key} has {len(v)} characters, at most {max_chars} allowed")
-    if nonempty and not v:
-        raise WireError("field", f"{key} must not be empty")
-    if allowed is not None and v not in allowed:
-        raise WireError("field", f"{key}={v!r}; allowed: {', '.join(allowed)}")
-    return v
+@message
+class SampleRequest:
+    """The learner asks for ``num_batches`` batches of ``batch_size`` transitions."""
+
+    batch_size: Annotated[int, Int(1, MAX_BATCH_SIZE)]
+    num_batches: Annotated[int, Int(1, MAX_NUM_BATCHES)]
+    request_id: Annotated[int, Int()]
 
 
-def _keys(m: Any, expected: frozenset, what: str) -> dict:
+@message
+class Batch:
+    """B transitions drawn uniformly from the replay; fields as in a chunk, observations gathered."""
+
+    obs: Annotated[np.ndarray, Array("float32", (B, D))]
+    action: Annotated[np.ndarray, Array("int64", (B,), lo=0, hi=NUM_ACTIONS - 1)]
+    reward: Annotated[np.ndarray, Array("float32", (B,))]
+    discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0)]
+    next_obs: Annotated[np.ndarray, Array("float32", (B, D))]
+
+
+@message
+class Batches:
+    """Reply to a `SampleRequest`: status "ok" with batches, or "wait" (empty, with a reason)."""
+
+    request_id: Annotated[int, Int()]
+    status: Annotated[str, Str(allowed=BATCHES_STATUSES)]
+    batches: Annotated[list[Batch], ListOf(Batch, MAX_NUM_BATCHES)]
+    reason: Annotated[str, Str(MAX_REASON_CHARS)] = ""
+
+    def check(self) -> None:
+        if self.status == "wait" and self.batches:
+            raise WireError("field", "a 'wait' reply carries no batches")
+
+
+@message
+class Weights:
+    """A versioned network: ``state`` maps torch state-dict names to float32 arrays."""
+
+    version: Annotated[int, Int()]
+    epsilon: Annotated[float, Float(0.0, 1.0)]
+    env_steps: Annotated[int, Int()]
+    layout: Annotated[str, Str(nonempty=True)]
+    hidden: Annotated[list[int], IntList(1, MAX_HIDDEN_WIDTH, MAX_HIDDEN_LAYERS)]
+    state: Annotated[dict[str, np.ndarray], ArrayMap("float32", MAX_WEIGHT_ARRAYS, MAX_WEIGHT_ELEMENTS)]
+
+
+@message
+class EpisodeResult:
+    """One finished episode of one env of one actor."""
+
+    actor: Annotated[str, Str(nonempty=True)]
+    env: Annotated[int, Int()]
+    episode_return: Annotated[float, Float()]
+    length: Annotated[int, Int()]
+    success: Annotated[bool, Bool()]
+    collisions: Annotated[int, Int()]
+    timeout: Annotated[bool, Bool()]
+    human_violations: Annotated[int, Int()]
+    robot_violations: Annotated[int, Int()]
+    weights_version: Annotated[int, Int(lo=-1)]
+    stage: Annotated[str, Str()]
+
+
+@message
+class Episodes:
+    """Episode results an actor publishes together."""
+
+    actor: Annotated[str, Str(nonempty=True)]
+    results: Annotated[list[EpisodeResult], ListOf(EpisodeResult, MAX_EPISODES_PER_MESSAGE)]
+
+
+@message
+class ReplayStats:
+    """What the replay service publishes once a second; rates are per second."""
+
+    size: Annotated[int, Int()]
+    inserted: Annotated[int, Int()]
+    sampled: Annotated[int, Int()]
+    insert_rate: Annotated[float, Float(0.0)]
+    sample_rate: Annotated[float, Float(0.0)]
+    duplicates: Annotated[int, Int()]
+    rejected: Annotated[int, Int()]
+    capacity: Annotated[int, Int()]
+
+
+@message
+class ActorStats:
+    """What an actor publishes once a second."""
+
+    actor: Annotated[str, Str(nonempty=True)]
+    env_steps: Annotated[int, Int()]
+    steps_per_s: Annotated[float, Float(0.0)]
+    weights_version: Annotated[int, Int(lo=-1)]
+    chunks_sent: Annotated[int, Int()]
+    chunks_acked: Annotated[int, Int()]
+    chunks_resent: Annotated[int, Int()]
+    unacked: Annotated[int, Int()]
+    rejected: Annotated[int, Int()]
+
+
+@message
+class Control:
+    """A command to every process of the run; only "stop" today."""
+
+    command: Annotated[str, Str(allowed=CONTROL_COMMANDS)]
+
+
+@message
+class Phase:
+    """The run's current phase, for the actors: its stage, reward overrides and env seed.
+
+    ``rewards`` maps float fields of `common.config.RewardConfig` to the values this phase uses.
+    """
+
+    index: Annotated[int, Int()]
+    stage: Annotated[str, Str(allowed=STAGES)]
+    rewards: Annotated[dict[str, float], FloatMap(REWARD_FIELDS, MAX_REWARD_OVERRIDES)]
+    seed: Annotated[int, Int()]
+
+
+MESSAGE_TYPES: tuple[type, ...] = tuple(KIND_OF)
+
+
+# ---- encoding and decoding --------------------------------------------------------------------
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder()
+
+
+def _encode_fields(msg: Any) -> dict:
+    return {name: spec.encode(getattr(msg, name)) for name, spec in _SPECS[type(msg)]}
+
+
+def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, frozenset] = _KEYS) -> Any:
+    """A `t` from the map ``m`` (exactly the key set ``keys[t]``), every field validated."""
+    expected = keys[t]
     if type(m) is not dict:
-        raise WireError("field", f"{what} must be a map")
+        raise WireError("field", f"{KIND_OF[t]} must be a map")
     if m.keys() != expected:
         missing = sorted(expected - m.keys())
         extra = sorted(str(k) for k in m.keys() - expected)
-        raise WireError("field", f"{what}: missing keys {missing}, unexpected keys {extra}")
-    return m
-
-
-def _list(m: dict, key: str, max_len: int) -> list:
-    v = m[key]
-    if type(v) is not list:
-        raise WireError("field", f"{key} must be a list, got {type(v).__name__}")
-    if len(v) > max_len:
-        raise WireError("size", f"{key} has {len(v)} entries, at most {max_len} allowed")
-    return v
-
-
-def _check_range(a: np.ndarray, lo: float, hi: float, name: str) -> None:
-    if a.size and (a.min() < lo or a.max() > hi):
-        raise WireError("field", f"{name} has values outside [{lo}, {hi}]")
-
-
-# ---- per-kind decoders (m has exactly the right keys) -----------------------------------------
-
-
-def _dec_chunk(m: dict, obs_size: int | None) -> Chunk:
-    actor = _str(m, "actor", nonempty=True)
-    seq = _int(m, "seq")
-    wv = _int(m, "weights_version", lo=-1)
-    obs = unpack_array(m["obs"], dtype="float32", shape=(None, None), name="obs")
-    mm, d = obs.shape
-    if d == 0 or d > MAX_OBS_SIZE or (obs_size is not None and d != obs_size):
-        raise WireError("shape", f"obs has {d} values per observation, expected {obs_size or f'1..{MAX_OBS_SIZE}'}")
-    obs_index = unpack_array(m["obs_index"], dtype="int32", shape=(None,), name="obs_index")
-    k = obs_index.shape[0]
-    if k == 0:
-        raise WireError("shape", "chunk has no transitions")
-    if k > MAX_CHUNK_TRANSITIONS:
-        raise WireError("size", f"chunk has {k} transitions, at most {MAX_CHUNK_TRANSITIONS} allowed")
-    if mm > k + MAX_CHUNK_EXTRA_OBS:
-        raise WireError("size", f"chunk has {mm} observations for {k} transitions")
-    next_obs_index = unpack_array(m["next_obs_index"], dtype="int32", shape=(k,), name="next_obs_index")
-    action = unpack_array(m["action"], dtype="int64", shape=(k,), name="action")
-    reward = unpack_array(m["reward"], dtype="float32", shape=(k,), name="reward")
-    discount = unpack_array(m["discount"], dtype="float32", shape=(k,), name="discount")
-    _check_range(obs_index, 0, mm - 1, "obs_index")
-    _check_range(next_obs_index, 0, mm - 1, "next_obs_index")
-    _check_range(action, 0, NUM_ACTIONS - 1, "action")
-    _check_range(discount, 0.0, 1.0, "discount")
-    return Chunk(actor, seq, wv, obs, obs_index, next_obs_index, action, reward, discount)
-
-
-def _dec_ack(m: dict, obs_size: int | None) -> Ack:
-    return Ack(_str(m, "actor", nonempty=True), _int(m, "seq"), _str(m, "status", allowed=ACK_STATUSES),
-               _str(m, "reason", max_chars=MAX_REASON_CHARS))
-
-
-def _dec_sample_request(m: dict, obs_size: int | None) -> SampleRequest:
-    return SampleRequest(_int(m, "batch_size", 1, MAX_BATCH_SIZE), _int(m, "num_batches", 1, MAX_NUM_BATCHES),
-                         _int(m, "request_id"))
-
-
-def _dec_batch(m: dict, obs_size: int | None) -> Batch:
-    obs = unpack_array(m["obs"], dtype="float32", shape=(None, obs_size), name="obs")
-    b, d = obs.shape
-    if b == 0 or b > MAX_BATCH_SIZE or d == 0 or d > MAX_OBS_SIZE:
-        raise WireError("shape", f"batch obs has shape {obs.shape}")
-    action = unpack_array(m["action"], dtype="int64", shape=(b,), name="action")
-    reward = unpack_array(m["reward"], dtype="float32", shape=(b,), name="reward")
-    discount = unpack_array(m["discount"], dtype="float32", shape=(b,), name="discount")
-    next_obs = unpack_array(m["next_obs"], dtype="float32", shape=(b, d), name="next_obs")
-    indices = unpack_array(m["indices"], dtype="int64", shape=(b,), name="indices")
-    is_weight = unpack_array(m["is_weight"], dtype="float32", shape=(b,), name="is_weight")
-    _check_range(action, 0, NUM_ACTIONS - 1, "action")
-    _check_range(discount, 0.0, 1.0, "discount")
-    _check_range(indices, 0, MAX_INT, "indices")
-    _check_range(is_weight, 0.0, math.inf, "is_weight")
-    return Batch(obs, action, reward, discount, next_obs, indices, is_weight)
-
-
-def _dec_batches(m: dict, obs_size: int | None) -> Batches:
-    request_id = _int(m, "request_id")
-    status = _str(m, "status", allowed=BATCHES_STATUSES)
-    raw = _list(m, "batches", MAX_NUM_BATCHES)
-    if status == "wait" and raw:
-        raise WireError("field", "a 'wait' reply carries no batches")
-    batches = [_dec_batch(_keys(x, _NESTED_KEYS[Batch], "batch"), obs_size) for x in raw]
-    return Batches(request_id, status, batches, _str(m, "reason", max_chars=MAX_REASON_CHARS))
-
-
-def _dec_weights(m: dict, obs_size: int | None) -> Weights:
-    version = _int(m, "version")
-    epsilon = _float(m, "epsilon", 0.0, 1.0)
-    env_steps = _int(m, "env_steps")
-    layout = _str(m, "layout", nonempty=True)
-    hidden_raw = _list(m, "hidden", MAX_HIDDEN_LAYERS)
-    if any(type(h) is not int or not 1 <= h <= MAX_HIDDEN_WIDTH for h in hidden_raw):
-        raise WireError("field", f"hidden must be widths in 1..{MAX_HIDDEN_WIDTH}, got {hidden_raw!r}")
-    state_raw = m["state"]
-    if type(state_raw) is not dict:
-        raise WireError("field", "state must be a map of name -> array")
-    if len(state_raw) > MAX_WEIGHT_ARRAYS:
-        raise WireError("size", f"state has {len(state_raw)} arrays, at most {MAX_WEIGHT_ARRAYS} allowed")
-    state: dict[str, np.ndarray] = {}
-    total = 0
-    for name, packed in state_raw.items():
-        if type(name) is not str or not name or len(name) > MAX_WEIGHT_NAME_CHARS:
-            raise WireError("field", f"state name {str(name)[:64]!r} must be 1..{MAX_WEIGHT_NAME_CHARS} characters")
-        a = unpack_array(packed, dtype="float32", shape=None, name=f"state[{name}]")
-        total += a.size
-        if total > MAX_WEIGHT_ELEMENTS:
-            raise WireError("size", f"weights hold more than {MAX_WEIGHT_ELEMENTS} elements")
-        state[name] = a
-    return Weights(version, epsilon, env_steps, layout, list(hidden_raw), state)
-
-
-def _dec_episode_result(m: dict, obs_size: int | None) -> EpisodeResult:
-    return EpisodeResult(
-        actor=_str(m, "actor", nonempty=True), env=_int(m, "env"), episode_return=_float(m, "episode_return"),
-        length=_int(m, "length"), success=_bool(m, "success"), collisions=_int(m, "collisions"),
-        timeout=_bool(m, "timeout"), human_violations=_int(m, "human_violations"),
-        robot_violations=_int(m, "robot_violations"), weights_version=_int(m, "weights_version", lo=-1),
-        stage=_str(m, "stage"),
-    )
-
-
-def _dec_episodes(m: dict, obs_size: int | None) -> Episodes:
-    actor = _str(m, "actor", nonempty=True)
-    raw = _list(m, "results", MAX_EPISODES_PER_MESSAGE)
-    results = [_dec_episode_result(_keys(x, _NESTED_KEYS[EpisodeResult], "episode result"), None) for x in raw]
-    return Episodes(actor, results)
-
-
-def _dec_replay_stats(m: dict, obs_size: int | None) -> ReplayStats:
-    return ReplayStats(
-        size=_int(m, "size"), inserted=_int(m, "inserted"), sampled=_int(m, "sampled"),
-        insert_rate=_float(m, "insert_rate", 0.0), sample_rate=_float(m, "sample_rate", 0.0),
-        duplicates=_int(m, "duplicates"), rejected=_int(m, "rejected"), capacity=_int(m, "capacity"),
-    )
-
-
-def _dec_actor_stats(m: dict, obs_size: int | None) -> ActorStats:
-    return ActorStats(
-        actor=_str(m, "actor", nonempty=True), env_steps=_int(m, "env_steps"),
-        steps_per_s=_float(m, "steps_per_s", 0.0), weights_version=_int(m, "weights_version", lo=-1),
-        chunks_sent=_int(m, "chunks_sent"), chunks_acked=_int(m, "chunks_acked"),
-        chunks_resent=_int(m, "chunks_resent"), unacked=_int(m, "unacked"), rejected=_int(m, "rejected"),
-    )
-
-
-def _dec_control(m: dict, obs_size: int | None) -> Control:
-    return Control(_str(m, "command", allowed=CONTROL_COMMANDS))
-
-
-_DECODERS = {
-    Chunk: _dec_chunk, Ack: _dec_ack, SampleRequest: _dec_sample_request, Batch: _dec_batch,
-    Batches: _dec_batches, Weights: _dec_weights, EpisodeResult: _dec_episode_result, Episodes: _dec_episodes,
-    ReplayStats: _dec_replay_stats, ActorStats: _dec_actor_stats, Control: _dec_control,
-}
-
-# ---- encoding ---------------------------------------------------------------------------------
-
-# Array fields and the dtype they are converted to on encode (a no-op when already right).
-_ARRAY_DTYPES: dict[type, dict[str, str]] = {
-    Chunk: {"obs": "float32", "obs_index": "int32", "next_obs_index": "int32", "action": "int64",
-            "reward": "float32", "discount": "float32"},
-    Batch: {"obs": "float32", "action": "int64", "reward": "float32", "discount": "float32",
-            "next_obs": "float32", "indices": "int64", "is_weight": "float32"},
-}
-_FLOAT_FIELDS = {"epsilon", "episode_return", "insert_rate", "sample_rate", "steps_per_s"}
-
-
-def _fields_to_map(msg: Any) -> dict:
-    t = type(msg)
-    arrays = _ARRAY_DTYPES.get(t, {})
-    out: dict[str, Any] = {}
-    for name in _FIELD_NAMES[t]:
-        v = getattr(msg, name)
-        if name in arrays:
-            v = pack_array(np.asarray(v, dtype=arrays[name]))
-        elif name in _FLOAT_FIELDS:
-            v = float(v)
-        elif isinstance(v, np.integer):
-            v = int(v)
-        elif isinstance(v, np.bool_):
-            v = bool(v)
-        elif t is Weights and name == "state":
-            v = {str(k): pack_array(np.asarray(a, dtype=np.float32)) for k, a in v.items()}
-        elif t is Weights and name == "hidden":
-            v = [int(h) for h in v]
-        elif t is Batches and name == "batches":
-            v = [_fields_to_map(b) for b in v]
-        elif t is Episodes and name == "results":
-            v = [_fields_to_map(r) for r in v]
-        out[name] = v
-    return out
+        raise WireError("field", f"{KIND_OF[t]}: missing keys {missing}, unexpected keys {extra}")
+    dims = {} if obs_size is None else {D: obs_size}
+    msg = t(*[spec.decode(m[name], name, dims) for name, spec in _SPECS[t]])
+    check = getattr(msg, "check", None)
+    if check is not None:
+        check()
+    return msg
 
 
 def encode(msg: Any, run: str) -> bytes:
-    """Serialize one message of the run ``run`` (any dataclass of this module) to msgpack bytes."""
+    """Serialize one message of the run ``run`` (any message type of this module) to msgpack bytes."""
     kind = KIND_OF.get(type(msg))
     if kind is None:
         raise TypeError(f"{type(msg).__name__} is not a wire message; known: {', '.join(TYPE_OF)}")
     body = {"v": SCHEMA_VERSION, "kind": kind, "run": run}
-    body.update(_fields_to_map(msg))
-    return msgpack.packb(body, use_bin_type=True)
-
-
-# ---- decoding ---------------------------------------------------------------------------------
+    body.update(_encode_fields(msg))
+    return _encoder.encode(body)
 
 
 def decode(
@@ -579,12 +612,8 @@ def decode(
             raise WireError("bad_msgpack", f"payload is a {type(payload).__name__}, not bytes")
         payload = payload.to_bytes()
     try:
-        m = msgpack.unpackb(
-            payload, raw=False, use_list=True, strict_map_key=True,
-            max_str_len=1 << 20, max_bin_len=max(max_bytes, 1), max_array_len=1 << 16, max_map_len=1 << 12,
-            max_ext_len=0,
-        )
-    except Exception as e:  # msgpack raises many types (ExtraData, FormatError, ValueError, ...)
+        m = _decoder.decode(payload)
+    except Exception as e:  # DecodeError, and RecursionError for absurdly nested input
         raise WireError("bad_msgpack", f"{type(e).__name__}: {str(e)[:200]}") from None
     if type(m) is not dict:
         raise WireError("bad_msgpack", f"message is a {type(m).__name__}, not a map")
@@ -599,9 +628,8 @@ def decode(
     r = m.get("run")
     if type(r) is not str or r != run:
         raise WireError("run", f"message of run {str(r)[:130]!r}, this is run {run!r}")
-    _keys(m, _TOP_KEYS[t], kind)
     try:
-        return _DECODERS[t](m, obs_size)
+        return _decode_fields(t, m, obs_size, _TOP_KEYS)
     except WireError:
         raise
     except Exception as e:  # defensive: a validator bug must still not crash a receiver

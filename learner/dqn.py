@@ -9,13 +9,14 @@ the actors, so each transition already carries its discounted reward sum and its
     y        = reward + discount * max_a Q_target(s', a)                      (plain DQN)
 
 Truncated episodes (timeouts) keep their discount: the actors bootstrap from the final observation.
-The loss is MSE (the paper's) or Huber between Q_online(s, a) and y, weighted by the replay's
-importance-sampling weights (all ones for uniform sampling).
+The loss is MSE (the paper's) or Huber between Q_online(s, a) and y, over a batch drawn uniformly
+from the replay.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,11 +29,10 @@ LOSSES = ("mse", "huber")
 
 @dataclass
 class TensorBatch:
-    """A training batch as torch tensors on the learner's device (see `common.wire.Batch`).
+    """A training batch as torch tensors: the fields of `common.wire.Batch`.
 
-    Fields: obs (B, D) float32, action (B,) int64, reward (B,) float32 (n-step discounted sum),
-    discount (B,) float32 (gamma^k, 0 if terminal), next_obs (B, D) float32, is_weight (B,) float32,
-    indices (B,) int64 (replay slots, for priority updates).
+    obs (B, D) float32, action (B,) int64, reward (B,) float32 (n-step discounted sum),
+    discount (B,) float32 (gamma^k, 0 if terminal), next_obs (B, D) float32.
     """
 
     obs: torch.Tensor
@@ -40,36 +40,34 @@ class TensorBatch:
     reward: torch.Tensor
     discount: torch.Tensor
     next_obs: torch.Tensor
-    is_weight: torch.Tensor
-    indices: torch.Tensor
 
     @classmethod
-    def from_arrays(cls, batch, device: torch.device | str = "cpu", pin: bool = False) -> TensorBatch:
-        """Build from anything with the `common.wire.Batch` numpy fields."""
-        device = torch.device(device)
+    def from_arrays(cls, batch, pin: bool = False) -> TensorBatch:
+        """CPU tensors from anything with the `common.wire.Batch` numpy fields.
+
+        `pin`: page-locked host memory (when CUDA is available), so that `to(cuda, non_blocking=True)`
+        overlaps the copy to the GPU with compute.
+        """
+        pin = pin and torch.cuda.is_available()
 
         def convert(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
             # a copy: decoded wire arrays are read-only views into the received payload
             tensor = torch.from_numpy(np.array(array, copy=True)).to(dtype)
-            pinned = pin and torch.cuda.is_available()
-            if pinned:  # page-locked host memory: the copy to the GPU can overlap with compute
-                tensor = tensor.pin_memory()
-            if device.type == "cuda":
-                return tensor.to(device, non_blocking=pinned)
-            return tensor
+            return tensor.pin_memory() if pin else tensor
 
-        return cls(
-            obs=convert(batch.obs, torch.float32),
-            action=convert(batch.action, torch.int64),
-            reward=convert(batch.reward, torch.float32),
-            discount=convert(batch.discount, torch.float32),
-            next_obs=convert(batch.next_obs, torch.float32),
-            is_weight=convert(batch.is_weight, torch.float32),
-            indices=convert(batch.indices, torch.int64),
-        )
+        return cls(**{f.name: convert(getattr(batch, f.name), _DTYPES[f.name]) for f in dataclasses.fields(cls)})
 
-    def to(self, device: torch.device | str) -> TensorBatch:
-        return TensorBatch(**{name: getattr(self, name).to(device) for name in self.__dataclass_fields__})
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> TensorBatch:
+        """The batch on `device` (itself when already there)."""
+        device = torch.device(device)
+        if self.obs.device == device:
+            return self
+        return TensorBatch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
+                              for f in dataclasses.fields(self)})
+
+
+_DTYPES = {"obs": torch.float32, "action": torch.int64, "reward": torch.float32, "discount": torch.float32,
+           "next_obs": torch.float32}
 
 
 def compute_targets(
@@ -95,7 +93,7 @@ def compute_targets(
 class DQNLearner:
     """Online + target Q-networks, Adam, and the DQN update with a periodic hard target sync.
 
-    `discount` is recorded for documentation only: n-step discounts come with each transition.
+    No discount here: each n-step transition brings its own (gamma^k, 0 where terminal).
     """
 
     def __init__(
@@ -104,7 +102,6 @@ class DQNLearner:
         target_net: nn.Module,
         *,
         lr: float = 2.5e-4,
-        discount: float = 0.99,
         double_dqn: bool = True,
         loss: str = "mse",
         grad_clip: float = 10.0,
@@ -124,7 +121,6 @@ class DQNLearner:
         for p in self.target_net.parameters():
             p.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr)
-        self.discount = discount
         self.double_dqn = double_dqn
         self.loss = loss
         self.grad_clip = grad_clip
@@ -151,11 +147,7 @@ class DQNLearner:
             q_next_online = self.net(batch.next_obs) if self.double_dqn else q_next_target
             target = compute_targets(q_next_online, q_next_target, batch.reward, batch.discount, self.double_dqn)
         q_taken = self.net(batch.obs).gather(1, batch.action.unsqueeze(1)).squeeze(1)
-        if self.loss == "mse":
-            per_sample = F.mse_loss(q_taken, target, reduction="none")
-        else:
-            per_sample = F.smooth_l1_loss(q_taken, target, reduction="none")
-        loss = (per_sample * batch.is_weight).mean()
+        loss = F.mse_loss(q_taken, target) if self.loss == "mse" else F.smooth_l1_loss(q_taken, target)
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -83,11 +83,7 @@ class BatchPrefetcher:
             batch = self._queue.get(timeout=timeout) if timeout else self._queue.get_nowait()
         except queue.Empty:
             return None
-        if self.device.type == "cuda":
-            batch = TensorBatch(
-                **{name: getattr(batch, name).to(self.device, non_blocking=True) for name in batch.__dataclass_fields__}
-            )
-        return batch
+        return batch.to(self.device, non_blocking=True)
 
     def ready(self) -> int:
         return self._queue.qsize()
@@ -153,7 +149,7 @@ class BatchPrefetcher:
                 outcome = "wait"
                 continue
             for batch in message.batches:
-                if not self._enqueue(TensorBatch.from_arrays(batch, "cpu", pin=self.device.type == "cuda")):
+                if not self._enqueue(TensorBatch.from_arrays(batch, pin=self.device.type == "cuda")):
                     return "stopped"
                 self.batches += 1
             self.state = "ok"

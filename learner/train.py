@@ -216,7 +216,6 @@ class Training:
             build_q_network(self.layout, config.network),
             build_q_network(self.layout, config.network),
             lr=lc.learning_rate,
-            discount=lc.discount,
             double_dqn=lc.double_dqn,
             loss=lc.loss,
             grad_clip=lc.grad_clip,

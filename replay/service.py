@@ -34,7 +34,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
+import msgspec
 import numpy as np
 import zenoh
 
@@ -84,8 +84,7 @@ def open_buffer(config: Config, storage_dir: str | Path) -> ReplayBuffer:
     rc = config.replay
     geometry = Geometry.for_capacity(rc.capacity, obs_size_for(config), rc.obs_dtype, rc.obs_capacity_factor,
                                      rc.max_actors)
-    return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync, prioritized=rc.prioritized,
-                                       priority_alpha=rc.priority_alpha, priority_beta=rc.priority_beta)
+    return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync)
 
 
 class RejectLog:
@@ -307,7 +306,7 @@ class ReplayService:
 def _claimed_sender(payload: bytes) -> tuple[str, int]:
     """(actor, seq) as a rejected chunk claims them, so its sender can match the ack; ("?", 0) if unreadable."""
     try:
-        m = msgpack.unpackb(payload, raw=False, max_bin_len=len(payload), max_str_len=4096, max_ext_len=0)
+        m = msgspec.msgpack.decode(payload)
         actor, seq = m["actor"], m["seq"]
         if type(actor) is str and 0 < len(actor) <= MAX_ID_CHARS and type(seq) is int and 0 <= seq < 2**63:
             return actor, seq

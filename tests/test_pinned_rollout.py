@@ -40,8 +40,8 @@ def _rollout_digest(stage: str, semantic_observation: bool) -> tuple[str, int, i
     digest = hashlib.sha256()
     chunks = episodes = 0
 
-    def add_chunk(chunk) -> None:
-        digest.update(np.int64(chunk.env).tobytes())
+    def add_chunk(env, chunk) -> None:
+        digest.update(np.int64(env).tobytes())
         for name in ("obs", "obs_index", "next_obs_index", "action", "reward", "discount"):
             array = np.ascontiguousarray(getattr(chunk, name))
             digest.update(name.encode())
@@ -50,15 +50,15 @@ def _rollout_digest(stage: str, semantic_observation: bool) -> tuple[str, int, i
 
     for _ in range(STEPS):
         step_chunks, results = loop.step()
-        for chunk in step_chunks:
-            add_chunk(chunk)
+        for env, chunk in step_chunks:
+            add_chunk(env, chunk)
         chunks += len(step_chunks)
         for r in results:
             digest.update(repr((r.env, round(r.episode_return, 4), r.length, r.success, r.collisions, r.timeout,
                                 r.human_violations, r.robot_violations)).encode())
         episodes += len(results)
-    for chunk in loop.builder.flush():
-        add_chunk(chunk)
+    for env, chunk in loop.builder.flush():
+        add_chunk(env, chunk)
         chunks += 1
     return digest.hexdigest(), chunks, episodes
 

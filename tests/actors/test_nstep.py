@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actors.nstep import ChunkPayload, NStepBuilder
+from actors.nstep import NStepBuilder
+from common.wire import Chunk
 
 GAMMA = 0.9
 
@@ -18,7 +19,7 @@ def obs_of(env: int, label: float, d: int = 3) -> np.ndarray:
     return o
 
 
-def run_single_env(builder: NStepBuilder, steps: list[tuple[float, float, bool, bool]]) -> list[ChunkPayload]:
+def run_single_env(builder: NStepBuilder, steps: list[tuple[float, float, bool, bool]]) -> list[Chunk]:
     """Drive env 0 through `steps` = (label of next obs, reward, terminated, truncated).
 
     Observation labels: the first obs is 0; each step's next obs is given; at a done step the new
@@ -29,17 +30,17 @@ def run_single_env(builder: NStepBuilder, steps: list[tuple[float, float, bool, 
     for i, (label, reward, term, trunc) in enumerate(steps):
         next_obs = obs_of(0, label)[None]
         final = obs_of(0, label + 0.5)[None] if (term or trunc) else None
-        chunks += builder.add(obs, np.array([i % 7]), np.array([reward]), np.array([term]), np.array([trunc]),
-                              next_obs, final)
+        chunks += [c for _, c in builder.add(obs, np.array([i % 7]), np.array([reward]), np.array([term]),
+                                             np.array([trunc]), next_obs, final)]
         obs = next_obs
     return chunks
 
 
-def transitions(chunks: list[ChunkPayload]) -> list[tuple[float, float, float, float, int]]:
+def transitions(chunks: list[Chunk]) -> list[tuple[float, float, float, float, int]]:
     """(obs label, next obs label, reward, discount, action) of every transition, in order."""
     out = []
     for c in chunks:
-        for j in range(c.num_transitions):
+        for j in range(len(c.action)):
             out.append((float(c.obs[c.obs_index[j], 1]), float(c.obs[c.next_obs_index[j], 1]),
                         float(c.reward[j]), float(c.discount[j]), int(c.action[j])))
     return out
@@ -99,7 +100,7 @@ def test_pending_transitions_carry_into_next_chunk():
     assert [g[0] for g in got] == [0, 1, 2, 3, 4, 5]
     assert all(g[1] == g[0] + 3 for g in got)
     for c in chunks:
-        assert c.obs.shape[0] == c.num_transitions + 3  # M = K + n here: no row repeated
+        assert c.obs.shape[0] == len(c.action) + 3  # M = K + n here: no row repeated
         assert len(set(c.obs[:, 1].tolist())) == c.obs.shape[0]
 
 
@@ -147,8 +148,8 @@ def test_random_vector_steps_match_reference(n):
         obs = next_obs
     chunks += b.flush()
     for e in range(num_envs):
-        mine = [c for c in chunks if c.env == e]
-        assert all(c.num_transitions == chunk_size for c in mine[:-1])
+        mine = [c for env, c in chunks if env == e]
+        assert all(len(c.action) == chunk_size for c in mine[:-1])
         for c in mine:
             assert c.obs.dtype == np.float32 and c.obs_index.dtype == np.int32
             assert c.action.dtype == np.int64 and c.reward.dtype == np.float32
@@ -156,7 +157,7 @@ def test_random_vector_steps_match_reference(n):
             assert len(set(c.obs[:, 1].tolist())) == c.obs.shape[0]  # each observation once
             assert 0 <= c.obs_index.min() and c.next_obs_index.max() < c.obs.shape[0]
             assert np.all(c.next_obs_index > c.obs_index)
-            assert c.obs.shape[0] <= 2 * c.num_transitions + n
+            assert c.obs.shape[0] <= 2 * len(c.action) + n
         got = [(a, b_, r, dd) for a, b_, r, dd, _ in transitions(mine)]
         want = reference(episodes[e], n, GAMMA)
         # The unfinished episode's transitions: those complete ones are included too.

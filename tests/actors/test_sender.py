@@ -8,7 +8,6 @@ import time
 import numpy as np
 import pytest
 
-from actors.nstep import ChunkPayload
 from actors.sender import ChunkSender
 from common import wire
 from common.config import ZenohConfig
@@ -19,10 +18,11 @@ RUN = "sendertest"
 ACTOR = "actor-0"
 
 
-def payload(k: int = 4, d: int = 5, value: float = 0.0) -> ChunkPayload:
-    return ChunkPayload(env=0, obs=np.full((k + 1, d), value, np.float32), obs_index=np.arange(k, dtype=np.int32),
-                        next_obs_index=np.arange(1, k + 1, dtype=np.int32), action=np.zeros(k, np.int64),
-                        reward=np.ones(k, np.float32), discount=np.full(k, 0.99, np.float32))
+def payload(k: int = 4, d: int = 5, value: float = 0.0) -> wire.Chunk:
+    return wire.Chunk(actor="", seq=0, weights_version=-1, obs=np.full((k + 1, d), value, np.float32),
+                      obs_index=np.arange(k, dtype=np.int32), next_obs_index=np.arange(1, k + 1, dtype=np.int32),
+                      action=np.zeros(k, np.int64), reward=np.ones(k, np.float32),
+                      discount=np.full(k, 0.99, np.float32))
 
 
 def wait_for(cond, timeout: float = 10.0) -> bool:

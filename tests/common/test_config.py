@@ -115,3 +115,11 @@ def test_the_greedy_gate_bound_is_per_stage():
     assert learner.greedy_bound("static") == 0.96
     assert learner.greedy_bound("dynamic") == learner.greedy_bound("semantic") == 0.92
     assert apply_overrides(Config(), ["learner.greedy_bound_dynamic=0.9"]).learner.greedy_bound("dynamic") == 0.9
+
+
+def test_a_stored_config_with_the_retired_prioritized_replay_loads():
+    stored = Config().to_dict()
+    stored["replay"].update(prioritized=False, priority_alpha=0.6, priority_beta=0.4)  # models/*.pt carry these
+    config, dropped = Config.from_stored(stored)
+    assert sorted(dropped) == ["replay.prioritized", "replay.priority_alpha", "replay.priority_beta"]
+    assert config.replay == Config().replay

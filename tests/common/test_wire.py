@@ -18,6 +18,7 @@ from common.wire import (
     Control,
     EpisodeResult,
     Episodes,
+    Phase,
     ReplayStats,
     SampleRequest,
     Weights,
@@ -47,8 +48,7 @@ def make_batch(b: int = 8, d: int = D, seed: int = 0) -> Batch:
     return Batch(
         obs=rng.random((b, d), dtype=np.float32), action=rng.integers(0, 7, b).astype(np.int64),
         reward=rng.normal(size=b).astype(np.float32), discount=np.zeros(b, np.float32),
-        next_obs=rng.random((b, d), dtype=np.float32), indices=np.arange(b, dtype=np.int64),
-        is_weight=np.ones(b, np.float32),
+        next_obs=rng.random((b, d), dtype=np.float32),
     )
 
 
@@ -78,6 +78,8 @@ def all_messages(d: int = D) -> list:
         ActorStats(actor="actor-0", env_steps=500, steps_per_s=250.0, weights_version=-1, chunks_sent=8,
                    chunks_acked=7, chunks_resent=1, unacked=1, rejected=0),
         Control("stop"),
+        Phase(index=1, stage="semantic", rewards={"human_violation": -40.0, "human_linger": -2.0}, seed=7),
+        Phase(index=0, stage="static", rewards={}, seed=0),
     ]
 
 
@@ -87,7 +89,7 @@ def assert_equal_messages(a, b) -> None:
         x, y = getattr(a, f.name), getattr(b, f.name)
         if isinstance(x, np.ndarray):
             assert y.dtype == x.dtype and y.shape == x.shape and np.array_equal(x, y), f.name
-        elif isinstance(x, dict):
+        elif isinstance(x, dict) and any(isinstance(a, np.ndarray) for a in x.values()):
             assert x.keys() == y.keys()
             for k in x:
                 assert np.array_equal(x[k], y[k]) and y[k].dtype == np.float32
@@ -333,3 +335,18 @@ def test_zenoh_zbytes_payloads_decode():
     assert decode(zenoh.ZBytes(payload), Control, RUN) == Control("stop")
     assert reason_of(zenoh.ZBytes(payload), Control, max_bytes=len(payload) - 1) == "size"
     assert reason_of(12345, Control) == "bad_msgpack"
+
+
+def test_phase_is_validated():
+    good = _raw(Phase(index=2, stage="semantic", rewards={"human_violation": -40.0}, seed=3))
+    assert reason_of(_pack({**good, "stage": "moon"}), Phase) == "field"
+    assert reason_of(_pack({**good, "index": -1}), Phase) == "field"
+    assert reason_of(_pack({**good, "seed": -1}), Phase) == "field"
+    assert reason_of(_pack({**good, "rewards": {"violation_penalty": 1.0}}), Phase) == "field"  # not a float field
+    assert reason_of(_pack({**good, "rewards": {"nonsense": 1.0}}), Phase) == "field"
+    assert reason_of(_pack({**good, "rewards": {"goal": float("nan")}}), Phase) == "nonfinite"
+    assert reason_of(_pack({**good, "rewards": {"goal": "high"}}), Phase) == "field"
+    assert reason_of(_pack({**good, "rewards": [1.0]}), Phase) == "field"
+    many = {f"k{i}": 1.0 for i in range(wire.MAX_REWARD_OVERRIDES + 1)}
+    assert reason_of(_pack({**good, "rewards": many}), Phase) == "size"
+    assert decode(_pack({**good, "rewards": {"goal": 50}}), Phase, RUN).rewards == {"goal": 50.0}

@@ -25,7 +25,6 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from actors.nstep import ChunkPayload
 from common import wire
 from common.config import ZenohConfig
 from common.transport import close_session, free_loopback_endpoint, open_session
@@ -255,11 +254,12 @@ class LivelinessLog:
         self._sub.undeclare()
 
 
-def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> ChunkPayload:
-    """A valid chunk body of K transitions over K+2 observations (what an actor with n=2 sends)."""
+def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:
+    """A valid chunk of K transitions over K+2 observations (what an actor with n=2 sends), not yet stamped."""
     obs = rng.uniform(0.0, 3.5, size=(k + 2, obs_size)).astype(np.float32)
-    return ChunkPayload(
-        env=0, obs=obs, obs_index=np.arange(k, dtype=np.int32), next_obs_index=np.arange(2, k + 2, dtype=np.int32),
+    return wire.Chunk(
+        actor="", seq=0, weights_version=-1, obs=obs, obs_index=np.arange(k, dtype=np.int32),
+        next_obs_index=np.arange(2, k + 2, dtype=np.int32),
         action=rng.integers(0, 7, size=k).astype(np.int64), reward=rng.normal(size=k).astype(np.float32),
         discount=np.full(k, 0.99**2, dtype=np.float32),
     )

@@ -31,8 +31,6 @@ def _batch() -> TensorBatch:
         reward=torch.randn(16, generator=g),
         discount=torch.full((16,), 0.98),
         next_obs=torch.randn(16, 4, generator=g),
-        is_weight=torch.ones(16),
-        indices=torch.arange(16),
     )
 
 

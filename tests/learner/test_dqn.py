@@ -46,16 +46,13 @@ def _fixed_linear(weight: list[list[float]]) -> nn.Linear:
     return layer
 
 
-def _batch(obs, action, reward, discount, next_obs, is_weight=None) -> TensorBatch:
-    n = len(action)
+def _batch(obs, action, reward, discount, next_obs) -> TensorBatch:
     return TensorBatch(
         obs=torch.tensor(obs, dtype=torch.float32),
         action=torch.tensor(action, dtype=torch.int64),
         reward=torch.tensor(reward, dtype=torch.float32),
         discount=torch.tensor(discount, dtype=torch.float32),
         next_obs=torch.tensor(next_obs, dtype=torch.float32),
-        is_weight=torch.ones(n) if is_weight is None else torch.tensor(is_weight, dtype=torch.float32),
-        indices=torch.arange(n),
     )
 
 
@@ -77,14 +74,6 @@ def test_first_update_loss_matches_hand_computation():
     assert np.isclose(metrics["losses/td_loss"], expected_loss, rtol=1e-5)
     assert np.isclose(metrics["losses/mean_q"], 2.0)
     assert learner.updates == 1
-
-
-def test_importance_weights_scale_the_loss():
-    weight = [[1.0, 0.0], [0.0, 2.0]]
-    batch_args = dict(obs=[[1.0, 1.0]], action=[0], reward=[0.0], discount=[0.0], next_obs=[[0.0, 0.0]])
-    plain = DQNLearner(_fixed_linear(weight), _fixed_linear(weight)).update(_batch(**batch_args))
-    halved = DQNLearner(_fixed_linear(weight), _fixed_linear(weight)).update(_batch(**batch_args, is_weight=[0.5]))
-    assert np.isclose(halved["losses/td_loss"], 0.5 * plain["losses/td_loss"])
 
 
 def test_updates_fit_a_fixed_target():
@@ -132,8 +121,6 @@ def test_tensor_batch_from_numpy_arrays():
         reward = np.ones(4, np.float32)
         discount = np.full(4, GAMMA, np.float32)
         next_obs = np.ones((4, 3), np.float32)
-        indices = np.arange(4, dtype=np.int64)
-        is_weight = np.ones(4, np.float32)
 
     batch = TensorBatch.from_arrays(WireBatch())
     assert batch.obs.shape == (4, 3) and batch.action.dtype == torch.int64

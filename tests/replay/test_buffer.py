@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.wire import Chunk
+from common.wire import Chunk, WireError, decode, encode
 from replay.buffer import ChunkRejected, Geometry, ReplayBuffer, ReplayStorageError
 
 D = 8
@@ -69,7 +69,6 @@ def test_sampled_next_obs_is_n_steps_later(tmp_path, rng):
     batch = buf.sample(256, rng)
     check_batch(batch, set(range(20)))
     assert (batch.action == 2).all()
-    np.testing.assert_array_equal(batch.is_weight, 1.0)
     assert buf.stats().sampled == 256
 
 
@@ -110,13 +109,21 @@ def test_dedup_out_of_order_resends_and_window(tmp_path):
 def test_invalid_chunks_are_rejected_and_not_stored(tmp_path):
     buf = new_buffer(tmp_path / "r", capacity=100, max_actors=2)
     good = make_chunk("a0", 0, k=4)
-    bad = {
-        "obs size": Chunk(**{**good.__dict__, "obs": np.zeros((6, D + 1), np.float32)}),
+    # what the wire decoder refuses never reaches the buffer (replay/service.py decodes every chunk)
+    malformed = {
         "index": Chunk(**{**good.__dict__, "next_obs_index": np.array([1, 2, 3, 6], np.int32)}),
         "nan": Chunk(**{**good.__dict__, "reward": np.array([0, np.nan, 0, 0], np.float32)}),
-        "too big": make_chunk("a0", 1, k=101),
         "negative seq": make_chunk("a0", -1, k=4),
         "length": Chunk(**{**good.__dict__, "discount": np.ones(3, np.float32)}),
+    }
+    for chunk in malformed.values():
+        with pytest.raises(WireError):
+            decode(encode(chunk, "run"), Chunk, "run", obs_size=D)
+    # what does not fit this storage is refused by the buffer
+    bad = {
+        "obs size": Chunk(**{**good.__dict__, "obs": np.zeros((6, D + 1), np.float32)}),
+        "too big": make_chunk("a0", 1, k=101),
+        "actor id": make_chunk("a" * 65, 0, k=4),
     }
     for name, chunk in bad.items():
         with pytest.raises(ChunkRejected):
@@ -225,25 +232,6 @@ def test_float16_storage(tmp_path, rng):
     check_batch(buf.sample(64, rng), {1})
     with pytest.raises(ChunkRejected, match="float16"):
         buf.insert(make_chunk("a0", 100, k=20))  # ids near 100000 overflow float16
-
-
-def test_prioritized_sampling_follows_priorities(tmp_path, rng):
-    buf = new_buffer(tmp_path / "r", capacity=64, prioritized=True, priority_alpha=1.0, priority_beta=1.0)
-    for seq in range(4):
-        buf.insert(make_chunk("a0", seq, k=16))  # 64 transitions; the obs ring is 71 rows: 3 chunks fit
-    live = buf.live_chunks()
-    batch = buf.sample(512, rng)
-    check_batch(batch, {s for _, s in live})
-    assert buf.update_priorities(batch.indices[:1], np.array([1000.0])) == 1
-    hot = batch.indices[0]
-    batch = buf.sample(512, rng)
-    check_batch(batch, {s for _, s in live})
-    assert (batch.indices == hot).mean() > 0.5
-    assert batch.is_weight.max() == pytest.approx(1.0) and batch.is_weight.min() > 0
-    # stale indices (evicted since) are skipped
-    for seq in range(4, 8):
-        buf.insert(make_chunk("a0", seq, k=16))
-    assert buf.update_priorities(np.array([hot]), np.array([5.0])) == 0
 
 
 CHILD = textwrap.dedent("""
