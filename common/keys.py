@@ -16,8 +16,8 @@ network never see each other's messages:
 | `control/stop`                | control         |
 
 >>> k = Keys("arenaz", "run1")
->>> k.replay_insert, k.episodes("a0"), k.alive_role("actor")
-('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/*')
+>>> k.replay_insert, k.episodes("a0"), k.alive("actor", "a0")
+('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0')
 """
 
 from __future__ import annotations
@@ -109,14 +109,6 @@ class Keys:
     @property
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
-
-    def alive_role(self, role: str) -> str:
-        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/*"
-
-    @staticmethod
-    def last_chunk(key: str) -> str:
-        """The last '/'-separated part of a key, e.g. the actor id of an `episodes/<id>` sample."""
-        return str(key).rsplit("/", 1)[-1]
 
 
 def new_run_id() -> str:

@@ -8,6 +8,7 @@ import pytest
 import zenoh
 
 from common.keys import Keys, new_run_id
+from tests.faults.harness import alive_role
 
 
 def all_concrete_keys(k: Keys) -> list[str]:
@@ -16,7 +17,7 @@ def all_concrete_keys(k: Keys) -> list[str]:
 
 
 def all_patterns(k: Keys) -> list[str]:
-    return [k.episodes_all, k.actor_stats_all, k.alive_all, k.alive_role("actor")]
+    return [k.episodes_all, k.actor_stats_all, k.alive_all, alive_role(k, "actor")]
 
 
 def test_every_key_lives_under_namespace_and_run():
@@ -30,7 +31,7 @@ def test_every_key_lives_under_namespace_and_run():
     assert k.actor_stats("a7") == "lab/arenaz/run1/actors/a7/stats"
     assert k.episodes_all == "lab/arenaz/run1/episodes/*"
     assert k.alive_all == "lab/arenaz/run1/alive/**"
-    assert k.alive_role("replay") == "lab/arenaz/run1/alive/replay/*"
+    assert alive_role(k, "replay") == "lab/arenaz/run1/alive/replay/*"
 
 
 def test_patterns_match_their_keys():
@@ -38,9 +39,8 @@ def test_patterns_match_their_keys():
     assert zenoh.KeyExpr(k.episodes_all).intersects(zenoh.KeyExpr(k.episodes("a3")))
     assert zenoh.KeyExpr(k.actor_stats_all).intersects(zenoh.KeyExpr(k.actor_stats("a3")))
     assert zenoh.KeyExpr(k.alive_all).intersects(zenoh.KeyExpr(k.alive("learner", "0")))
-    assert zenoh.KeyExpr(k.alive_role("actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1")))
-    assert not zenoh.KeyExpr(k.alive_role("actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1")))
-    assert Keys.last_chunk(k.episodes("a3")) == "a3"
+    assert zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1")))
+    assert not zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1")))
 
 
 def test_two_runs_never_overlap():
@@ -69,7 +69,7 @@ def test_invalid_actor_role_ident_rejected():
         with pytest.raises(ValueError):
             k.alive("actor", bad)
         with pytest.raises(ValueError):
-            k.alive_role(bad)
+            alive_role(k, bad)
 
 
 def test_new_run_id_is_unique_and_key_safe():

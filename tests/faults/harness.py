@@ -27,6 +27,7 @@ import zenoh
 
 from common import wire
 from common.config import ZenohConfig
+from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
 
 PY = sys.executable
@@ -254,6 +255,11 @@ class LivelinessLog:
         self._sub.undeclare()
 
 
+def alive_role(keys: Keys, role: str) -> str:
+    """The liveliness pattern of every process of `role` (only tests watch a single role)."""
+    return keys.alive(role, "_").removesuffix("/_") + "/*"
+
+
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:
     """A valid chunk of K transitions over K+2 observations (what an actor with n=2 sends), not yet stamped."""
     obs = rng.uniform(0.0, 3.5, size=(k + 2, obs_size)).astype(np.float32)
@@ -289,6 +295,6 @@ def make_certs(directory: Path, name: str = "ca") -> dict[str, Path]:
     return {"ca": ca_crt, "cert": crt, "key": key}
 
 
-__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "child_pids", "connected_session", "find_child",
-           "free_loopback_endpoint", "last_updates", "make_certs", "module", "pid_alive", "read_jsonl",
+__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "child_pids", "connected_session",
+           "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module", "pid_alive", "read_jsonl",
            "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]

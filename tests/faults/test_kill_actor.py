@@ -22,6 +22,7 @@ from tests.faults.harness import (
     Latest,
     LivelinessLog,
     Proc,
+    alive_role,
     connected_session,
     find_child,
     free_loopback_endpoint,
@@ -46,7 +47,7 @@ def test_sigkill_actor_is_restarted_and_training_goes_on(tmp_path):
     procs = [learner]
     try:
         with connected_session(endpoint) as session:
-            tokens = LivelinessLog(session, keys.alive_role("actor"))
+            tokens = LivelinessLog(session, alive_role(keys, "actor"))
             stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
             wait_for(lambda: tokens.seen("actor-0", "put") and tokens.seen("actor-1", "put"), 60,
                      "both actor tokens", procs)
