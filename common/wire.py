@@ -64,7 +64,7 @@ import numpy as np
 from common.arena.actions import NUM_ACTIONS
 from common.config import STAGES, RewardConfig
 
-SCHEMA_VERSION = 2  # 2: batches lost indices/is_weight (no prioritized replay); the phase message
+SCHEMA_VERSION = 2  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
 
 MAX_ID_CHARS = 128  # actor ids, run ids, layout names, stages
@@ -269,7 +269,7 @@ class Array:
                 if bound is None:
                     dim.bind(n, dims, name)
                 elif bound != n:
-                    raise WireError("shape", f"{name} has {dim.name}={n}, the message's other arrays {bound}")
+                    raise WireError("shape", f"{name} has {dim.name}={n}, expected {bound}")
         if self._float and a.size and not np.isfinite(a).all():
             raise WireError("nonfinite", f"{name} contains NaN or infinity")
         hi = dims[self.below] - 1 if self.below is not None else self.hi

@@ -29,11 +29,7 @@ LOSSES = ("mse", "huber")
 
 @dataclass
 class TensorBatch:
-    """A training batch as torch tensors: the fields of `common.wire.Batch`.
-
-    obs (B, D) float32, action (B,) int64, reward (B,) float32 (n-step discounted sum),
-    discount (B,) float32 (gamma^k, 0 if terminal), next_obs (B, D) float32.
-    """
+    """A training batch as torch tensors: the fields, dtypes and shapes `common.wire.Batch` declares."""
 
     obs: torch.Tensor
     action: torch.Tensor
@@ -43,19 +39,19 @@ class TensorBatch:
 
     @classmethod
     def from_arrays(cls, batch, pin: bool = False) -> TensorBatch:
-        """CPU tensors from anything with the `common.wire.Batch` numpy fields.
+        """CPU tensors from anything with the `common.wire.Batch` numpy fields (their dtypes kept).
 
         `pin`: page-locked host memory (when CUDA is available), so that `to(cuda, non_blocking=True)`
         overlaps the copy to the GPU with compute.
         """
         pin = pin and torch.cuda.is_available()
 
-        def convert(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        def convert(array: np.ndarray) -> torch.Tensor:
             # a copy: decoded wire arrays are read-only views into the received payload
-            tensor = torch.from_numpy(np.array(array, copy=True)).to(dtype)
+            tensor = torch.from_numpy(np.array(array, copy=True))
             return tensor.pin_memory() if pin else tensor
 
-        return cls(**{f.name: convert(getattr(batch, f.name), _DTYPES[f.name]) for f in dataclasses.fields(cls)})
+        return cls(**{f.name: convert(getattr(batch, f.name)) for f in dataclasses.fields(cls)})
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> TensorBatch:
         """The batch on `device` (itself when already there)."""
@@ -64,10 +60,6 @@ class TensorBatch:
             return self
         return TensorBatch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
                               for f in dataclasses.fields(self)})
-
-
-_DTYPES = {"obs": torch.float32, "action": torch.int64, "reward": torch.float32, "discount": torch.float32,
-           "next_obs": torch.float32}
 
 
 def compute_targets(
