@@ -92,7 +92,8 @@ _DTYPE_NAMES = {dt: name for name, dt in _WIRE_DTYPES.items()}  # little-endian 
 CONTROL_COMMANDS = ("stop",)
 ACK_STATUSES = ("stored", "duplicate", "rejected")
 BATCHES_STATUSES = ("ok", "wait")
-REWARD_FIELDS = tuple(f.name for f in dataclasses.fields(RewardConfig) if f.type in ("float", float))
+# The reward values a phase may override: RewardConfig's float fields (not violation_penalty, a mode).
+PHASE_REWARD_FIELDS = tuple(f.name for f in dataclasses.fields(RewardConfig) if f.type in ("float", float))
 
 
 class WireError(ValueError):
@@ -542,7 +543,7 @@ class Phase:
 
     index: Annotated[int, Int()]
     stage: Annotated[str, Str(allowed=STAGES)]
-    rewards: Annotated[dict[str, float], FloatMap(REWARD_FIELDS, MAX_REWARD_OVERRIDES)]
+    rewards: Annotated[dict[str, float], FloatMap(PHASE_REWARD_FIELDS, MAX_REWARD_OVERRIDES)]
     seed: Annotated[int, Int()]
 
 
