@@ -43,7 +43,7 @@ import numpy as np
 import torch
 import zenoh
 
-from actors.nstep import ChunkPayload, NStepBuilder
+from actors.nstep import NStepBuilder
 from actors.phase import PhaseFollower
 from actors.sender import ChunkSender
 from actors.weights import WeightsFollower
@@ -134,8 +134,8 @@ class EpisodeTracker:
 class ActorLoop:
     """The simulation side of an actor: no network here.
 
-    `step()` acts on the current observations, steps every env once and returns the chunks and
-    episode results that step completed. `epsilon` may be changed between steps. With `view` (an
+    `step()` acts on the current observations, steps every env once and returns the (env, chunk)
+    pairs and episode results that step completed. `epsilon` may be changed between steps. With `view` (an
     `ArenaView`, `--view`) env 0 is logged after each step (rate-limited inside the view); without it
     a step costs one `is None` check more.
     """
@@ -159,7 +159,7 @@ class ActorLoop:
         self.phase = phase  # the run's phase index being played; -1 = the config's own, none announced
         self.obs, _ = env.reset()
 
-    def step(self) -> tuple[list[ChunkPayload], list[wire.EpisodeResult]]:
+    def step(self) -> tuple[list[tuple[int, wire.Chunk]], list[wire.EpisodeResult]]:
         obs = self.obs
         actions = self.policy.act(obs, self.epsilon, self.rng)
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
@@ -351,7 +351,7 @@ class ActorShell:
             self._take_weights()
             self._take_phase()
             chunks, results = loop.step()
-            for c in chunks:
+            for _env, c in chunks:
                 if self.sender.submit(c, loop.policy.version, abort=self.stop) is None:
                     break  # stopping while blocked on backpressure
             if results:
@@ -374,7 +374,7 @@ class ActorShell:
         self._publish_episodes(time.monotonic())
         # Completed transitions not yet in a full chunk go out as shorter chunks, as far as the
         # backpressure allows without waiting (the pending ones, < n per env, are lost with the process).
-        for c in loop.builder.flush():
+        for _env, c in loop.builder.flush():
             if self.sender.counters().unacked >= self.sender.max_unacked or self.sender.submit(
                     c, loop.policy.version) is None:
                 break
@@ -399,7 +399,7 @@ class ActorShell:
         if phase is None or phase.index == self.loop.phase:
             return
         self._publish_episodes(time.monotonic())
-        for c in self.loop.builder.flush():  # the finished transitions of the old phase; the rest end here
+        for _env, c in self.loop.builder.flush():  # the finished transitions of the old phase; the rest end here
             if self.sender.submit(c, self.loop.policy.version, abort=self.stop) is None:
                 return  # stopping while blocked on backpressure
         try:

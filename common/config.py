@@ -153,9 +153,6 @@ class ReplayConfig:
     min_size: int = setting(64, ge=1)  # transitions stored before sampling starts
     samples_per_insert: float = setting(8.0, gt=0)  # target ratio of sampled to inserted transitions
     samples_per_insert_tolerance: float = setting(10_000.0, ge=0)  # transitions of slack around that ratio
-    prioritized: bool = False  # prioritized sampling
-    priority_alpha: float = setting(0.6, ge=0)  # priority exponent
-    priority_beta: float = setting(0.4, ge=0, le=1)  # importance-sampling exponent
     obs_dtype: str = setting("float32", choices=("float32", "float16"))  # storage type of observations
     storage_dir: str = ""  # folder of the memory-mapped storage; empty = <run_dir>/replay
     stats_period_s: float = setting(1.0, gt=0)  # [s] between published stats

@@ -187,3 +187,11 @@ def test_every_number_is_checked_and_the_defaults_pass():
                 setattr(getattr(bad, section.name), f.name, math.inf)
                 with pytest.raises(ConfigError, match=f"{section.name}.{f.name}"):
                     bad.validate()
+
+
+def test_a_stored_config_with_the_retired_prioritized_replay_loads():
+    stored = Config().to_dict()
+    stored["replay"].update(prioritized=False, priority_alpha=0.6, priority_beta=0.4)  # models/*.pt carry these
+    config, dropped = Config.from_stored(stored)
+    assert sorted(dropped) == ["replay.prioritized", "replay.priority_alpha", "replay.priority_beta"]
+    assert config.replay == Config().replay
