@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
+
 STAGES = ("static", "dynamic", "semantic")
 NOISE_LEVELS = ("none", "low", "medium", "high")
 
@@ -277,8 +279,8 @@ class BridgeConfig:
     cmd_vel_type: str = "Twist"  # Twist or TwistStamped
     scan_rate_hz: float = 5.0
     odom_rate_hz: float = 20.0
-    max_linear_velocity: float = 0.22  # [m/s]
-    max_angular_velocity: float = 2.84  # [rad/s]
+    max_linear_velocity: float = MAX_LINEAR_VELOCITY  # [m/s]
+    max_angular_velocity: float = MAX_ANGULAR_VELOCITY  # [rad/s]
     max_linear_acceleration: float = 2.5  # [m/s^2]
     max_angular_acceleration: float = 3.2  # [rad/s^2]
     watchdog_s: float = 0.5

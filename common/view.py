@@ -46,6 +46,7 @@ import rerun as rr
 
 from common.arena.actions import ACTIONS
 from common.config import RewardConfig, ViewConfig
+from common.geometry import to_world_frame
 
 log = logging.getLogger(__name__)
 
@@ -509,9 +510,10 @@ class ArenaView:
     def _log_laser(self, ranges: np.ndarray, x: float, y: float, theta: float) -> None:
         rec, e = self.rec, self.entity
         n = ranges.shape[0]
-        angles = theta + np.arange(n) * (2.0 * math.pi / n)
+        beams = np.arange(n) * (2.0 * math.pi / n)
         finite = np.nan_to_num(ranges, nan=self.range_max, posinf=self.range_max, neginf=self.range_max)
-        ends = np.stack([x + finite * np.cos(angles), y + finite * np.sin(angles)], axis=1)
+        hits_robot_frame = np.stack([finite * np.cos(beams), finite * np.sin(beams)], axis=-1)
+        ends = to_world_frame(np.array([[x, y, theta]]), hits_robot_frame[None])[0]
         hit = finite < self.range_max - 1e-6
         rec.log(f"{e}/laser/hits", rr.Points2D(_xy(ends[hit]), radii=0.015, colors=COLORS["laser_hit"],
                                                draw_order=50.0))

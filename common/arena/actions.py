@@ -11,7 +11,7 @@
 | 6     | Strong Right |  0.15   | -1.5      |
 
 Positive w turns counter-clockwise (left), as in ROS. A continuous (v, w) command is clamped to the
-Turtlebot3 Burger's limits, `MAX_LINEAR_VELOCITY` and `MAX_ANGULAR_VELOCITY`.
+Turtlebot3 Burger's limits, `MAX_LINEAR_VELOCITY` and `MAX_ANGULAR_VELOCITY` (`common/robot.py`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-MAX_LINEAR_VELOCITY = 0.22  # [m/s] Turtlebot3 Burger
-MAX_ANGULAR_VELOCITY = 2.84  # [rad/s] Turtlebot3 Burger
+from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
 
 
 class Action(NamedTuple):

@@ -13,21 +13,11 @@ Rewards and metrics never use detections: they use the true clearances.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from numba import njit
 
-from common.arena.observation import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
-
-
-def to_robot_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """World points (N, C, 2) seen from robot poses (N, 3) (x, y, theta): (N, C, 2), x ahead, y left."""
-    dx = points[..., 0] - poses[:, 0:1]
-    dy = points[..., 1] - poses[:, 1:2]
-    c = np.cos(poses[:, 2:3])
-    s = np.sin(poses[:, 2:3])
-    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=-1)
+# deploy/bridge/sim.py and tests/deploy import these from here, until they import common.geometry
+from common.geometry import nearest_clearance as nearest_detection  # noqa: F401
+from common.geometry import to_robot_frame  # noqa: F401
 
 
 def in_view(relative: np.ndarray, fov_deg: float, range_m: float) -> np.ndarray:
@@ -43,37 +33,11 @@ def detect(relative: np.ndarray, candidates: np.ndarray, fov_deg: float, range_m
            noise: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """The camera's detections: (seen (N, C) bool, reported positions (N, C, 2)).
 
-    `relative`: true centres in the robot frame; `candidates`: which slots hold a human or robot;
-    `noise`: (N, C, 2) Gaussian draws already scaled by `arena.detection_noise`, or None.
-    Visibility is decided on the true centre, the report carries the noise.
+    `relative`: true centres in the robot frame (`common.geometry.to_robot_frame`); `candidates`:
+    which slots hold a human or robot; `noise`: (N, C, 2) Gaussian draws already scaled by
+    `arena.detection_noise`, or None. Visibility is decided on the true centre, the report carries
+    the noise. The nearest report is `common.geometry.nearest_clearance(reported, seen, radii, r)`,
+    as the deployed agent computes it from a PoseArray.
     """
     seen = candidates & in_view(relative, fov_deg, range_m)
     return seen, relative if noise is None else relative + noise
-
-
-def nearest_detection(reported: np.ndarray, seen: np.ndarray, radii: np.ndarray | float,
-                      robot_radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(clearance, angle) per env of the nearest seen detection, as the deployed agent computes it
-    from a PoseArray: reported centre distance minus both radii, and the bearing. Nothing seen:
-    NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE."""
-    reported = np.ascontiguousarray(reported, dtype=np.float64)
-    radii = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=np.float64), seen.shape))
-    return _nearest(reported, np.ascontiguousarray(seen), radii, float(robot_radius))
-
-
-@njit(cache=True)
-def _nearest(reported, seen, radii, robot_radius):
-    # compiled: on the actors' hot path this replaced ~15 us of numpy per call by well under 1 us
-    n, c = seen.shape
-    clearance = np.full(n, NO_DETECTION_DISTANCE)
-    angle = np.full(n, NO_DETECTION_ANGLE)
-    for i in range(n):
-        best = np.inf
-        for k in range(c):
-            if seen[i, k]:
-                d = math.hypot(reported[i, k, 0], reported[i, k, 1])
-                if d < best:
-                    best = d
-                    clearance[i] = d - radii[i, k] - robot_radius
-                    angle[i] = math.atan2(reported[i, k, 1], reported[i, k, 0])
-    return clearance, angle

@@ -24,8 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NO_DETECTION_DISTANCE = 10.0  # [m] the paper's "nothing nearby" value for the semantic inputs
-NO_DETECTION_ANGLE = 0.0
+from common.geometry import (
+    NO_DETECTION_ANGLE,
+    NO_DETECTION_DISTANCE,
+    wrap_angle,  # noqa: F401  deploy/packer.py's import, until it imports common.geometry
+)
 
 
 @dataclass(frozen=True)
@@ -109,9 +112,3 @@ def layout_for(stage: str, num_beams: int = 360, semantic_observation: bool | No
     """The layout a stage trains with: semantic inputs on `semantic`, unless forced either way."""
     semantic = (stage == "semantic") if semantic_observation is None else bool(semantic_observation)
     return ObservationLayout(num_beams=num_beams, semantic=semantic)
-
-
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to (-pi, pi]."""
-    wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=np.float64), 2 * np.pi)
-    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped

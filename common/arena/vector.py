@@ -23,14 +23,15 @@ from __future__ import annotations
 import numpy as np
 
 from common.arena.actions import action_velocities
-from common.arena.detection import detect, nearest_detection, to_robot_frame
+from common.arena.detection import detect
 from common.arena.laser import cast_scans
 from common.arena.noise import apply_noise, noise_parameters
-from common.arena.observation import NO_DETECTION_DISTANCE, layout_for, wrap_angle
+from common.arena.observation import layout_for
 from common.arena.rewards import EVENT_NAMES, compute_rewards
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import NOISE_LEVELS, STAGES, Config
+from common.geometry import NO_DETECTION_DISTANCE, nearest_clearance, range_and_bearing, to_robot_frame
 
 
 def check_arena_config(config: Config) -> None:
@@ -241,19 +242,16 @@ class VectorArena:
 
     # ---- observations ------------------------------------------------------------------
     def _goal_geometry(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        poses = self._poses if idx is None else self._poses[idx]
-        goals = self._goals if idx is None else self._goals[idx]
-        dx = goals[:, 0] - poses[:, 0]
-        dy = goals[:, 1] - poses[:, 1]
-        return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[:, 2])
+        if idx is None:
+            return range_and_bearing(self._poses, self._goals)
+        return range_and_bearing(self._poses[idx], self._goals[idx])
 
     def _goal_human_clearance(self) -> np.ndarray:
         """(N,) the clearance a robot standing on its goal would have to the nearest human [m]."""
         if not self._human_mask.any():  # stages without humans skip the arithmetic on every step
             return np.full(self.num_envs, NO_DETECTION_DISTANCE)
         offsets = self._circles[:, :, :2] - self._goals[:, None, :]
-        clearance = np.hypot(offsets[..., 0], offsets[..., 1]) - self._circles[:, :, 2] - self.config.arena.robot_radius
-        return _nearest_clearance(clearance, self._human_mask)
+        return nearest_clearance(offsets, self._human_mask, self._circles[:, :, 2], self.config.arena.robot_radius)[0]
 
     def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
         """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,
@@ -264,16 +262,18 @@ class VectorArena:
         humans = self._human_mask if idx is None else self._human_mask[idx]
         robots = self._robot_mask if idx is None else self._robot_mask[idx]
         relative = to_robot_frame(poses, circles[:, :, :2])
-        clearance = np.hypot(relative[..., 0], relative[..., 1]) - circles[:, :, 2] - arena.robot_radius
+        radii = circles[:, :, 2]
         noise = None
         if arena.detection_noise > 0:
             envs = range(self.num_envs) if idx is None else idx.tolist()
             noise = np.stack([self.rngs[i].normal(0.0, arena.detection_noise, size=relative.shape[1:])
                               for i in envs])
         visible, reported = detect(relative, humans | robots, arena.detection_fov_deg, arena.detection_range, noise)
-        seen_human = nearest_detection(reported, visible & humans, circles[:, :, 2], arena.robot_radius)
-        seen_robot = nearest_detection(reported, visible & robots, circles[:, :, 2], arena.robot_radius)
-        return seen_human, seen_robot, _nearest_clearance(clearance, humans), _nearest_clearance(clearance, robots)
+        seen_human = nearest_clearance(reported, visible & humans, radii, arena.robot_radius)
+        seen_robot = nearest_clearance(reported, visible & robots, radii, arena.robot_radius)
+        human = nearest_clearance(relative, humans, radii, arena.robot_radius)[0]
+        robot = nearest_clearance(relative, robots, radii, arena.robot_radius)[0]
+        return seen_human, seen_robot, human, robot
 
     def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
@@ -305,12 +305,6 @@ class VectorArena:
     def snapshot(self, i: int) -> dict:
         """`ArenaWorld.snapshot()` of env i (for viewers)."""
         return self.worlds[i].snapshot()
-
-
-def _nearest_clearance(clearance: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(N,) the smallest of the (N, C) clearances where `mask` holds; NO_DETECTION_DISTANCE where none."""
-    nearest = np.where(mask, clearance, np.inf).min(axis=1)
-    return np.where(np.isfinite(nearest), nearest, NO_DETECTION_DISTANCE)
 
 
 __all__ = ["VectorArena", "EVENT_NAMES", "check_arena_config"]

@@ -25,19 +25,20 @@ import math
 import numpy as np
 import pymunk
 
+from common.arena.actions import clamp_command
 from common.arena.movers import MoverModel, make_mover
-from common.arena.observation import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
 from common.arena.scenario import Scenario, generate_scenario
 from common.config import Config
+from common.geometry import (
+    NO_DETECTION_ANGLE,
+    NO_DETECTION_DISTANCE,
+    nearest_clearance,
+    range_and_bearing,
+    wrap_angle,
+)
 
 MOVER_CLASSES = ("obstacle", "human", "robot")
 MOVER_CODE = {kind: code for code, kind in enumerate(MOVER_CLASSES)}  # codes in `ArenaWorld.mover_codes`
-
-
-def wrap_scalar(angle: float) -> float:
-    """Wrap a float angle to (-pi, pi]."""
-    wrapped = math.pi - ((math.pi - angle) % (2 * math.pi))  # Python's % is non-negative for a positive modulus
-    return wrapped
 
 
 class ArenaWorld:
@@ -118,7 +119,7 @@ class ArenaWorld:
         self._mover_xy = [(m.position[0], m.position[1]) for m in scenario.movers]
         self._space = space
         self.x, self.y, self.theta = (float(v) for v in scenario.robot_pose)
-        self.theta = wrap_scalar(self.theta)
+        self.theta = wrap_angle(self.theta)
         self.goal_x, self.goal_y = (float(v) for v in scenario.goal)
         self.time = 0.0
         self._robot_body.position = (self.x, self.y)
@@ -132,26 +133,16 @@ class ArenaWorld:
         buffer[:] = self.mover_circles
         self.mover_circles = buffer
 
-    def set_goal(self, x: float, y: float) -> None:
-        """Move the goal (the evaluation's next goal in the same world)."""
-        self.goal_x, self.goal_y = float(x), float(y)
-        if self.scenario is not None:
-            self.scenario.goal = (self.goal_x, self.goal_y)
-
     # ---- stepping ------------------------------------------------------------------------
     def advance(self, v: float, w: float, dt: float) -> bool:
         """Drive the robot with (v [m/s], w [rad/s]) for dt [s], move the movers, step the physics.
 
-        The command should already be clamped (`actions.clamp_command`); it is clamped again to the
-        Burger limits here for safety. Raises ValueError on a NaN or infinite command.
-        Returns `robot_in_collision()`.
+        The command is clamped to the Burger's limits (`actions.clamp_command`). Raises ValueError on a
+        NaN or infinite command. Returns `robot_in_collision()`.
         """
-        if not (math.isfinite(v) and math.isfinite(w)):
-            raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
+        v, w = clamp_command(v, w)
         if self.scenario is None:
             raise RuntimeError("load() a scenario (or reset_stage()) before advance()")
-        v = min(max(v, -0.22), 0.22)
-        w = min(max(w, -2.84), 2.84)
         if self.movers:
             # Plain Python floats in the loop (numpy scalar access costs more than the maths here).
             bodies = self._mover_bodies
@@ -182,7 +173,7 @@ class ArenaWorld:
             self._robot_body.position = (x, y)  # it stops at its last free pose
         else:
             self.x, self.y = nx, ny
-            self.theta = wrap_scalar(new_theta)
+            self.theta = wrap_angle(new_theta)
         self._collided = collided
         self.time += dt
         return self._collided
@@ -202,8 +193,8 @@ class ArenaWorld:
 
     def goal_distance_angle(self) -> tuple[float, float]:
         """Distance [m] from the robot's centre to the goal and its angle [rad, (-pi, pi]] from the heading."""
-        dx, dy = self.goal_x - self.x, self.goal_y - self.y
-        return math.hypot(dx, dy), wrap_scalar(math.atan2(dy, dx) - self.theta)
+        distance, angle = range_and_bearing(np.array([self.robot_pose]), np.array([self.goal]))
+        return float(distance[0]), float(angle[0])
 
     def goal_reached(self) -> bool:
         dx, dy = self.goal_x - self.x, self.goal_y - self.y
@@ -223,15 +214,12 @@ class ArenaWorld:
         clearance = centre distance minus both radii. (NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE) if none."""
         if kind not in ("human", "robot"):
             raise ValueError(f"unknown kind {kind!r}; allowed: human, robot")
-        code = MOVER_CODE[kind]
-        best = (NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE)
-        for k in np.flatnonzero(self.mover_codes == code):
-            cx, cy, r = self.mover_circles[k]
-            dx, dy = cx - self.x, cy - self.y
-            clearance = math.hypot(dx, dy) - r - self.robot_radius
-            if clearance < best[0]:
-                best = (float(clearance), wrap_scalar(math.atan2(dy, dx) - self.theta))
-        return best
+        mask = self.mover_codes == MOVER_CODE[kind]
+        if not mask.any():
+            return NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE
+        offsets = self.mover_circles[None, :, :2] - np.array([self.x, self.y])
+        clearance, bearing = nearest_clearance(offsets, mask[None], self.mover_circles[None, :, 2], self.robot_radius)
+        return float(clearance[0]), wrap_angle(float(bearing[0]) - self.theta)
 
     def snapshot(self) -> dict:
         """Everything in the world now, JSON-able (for the live viewer and evaluation recordings)."""

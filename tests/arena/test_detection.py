@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from common.arena.detection import detect, nearest_detection, to_robot_frame
+from common.arena.detection import detect
 from common.arena.scenario import MoverSpec, Scenario
 from common.arena.vector import VectorArena
 from common.config import Config
+from common.geometry import nearest_clearance, to_robot_frame
 
 STOP = 2
 CLEARANCE_AT_0_9 = 0.9 - 0.2 - 0.11  # a human (r 0.2) 0.9 m from the robot's centre (r 0.11)
@@ -89,10 +90,10 @@ def test_detect_and_nearest_detection_on_batches():
     candidates = np.array([[True, True, False], [True, True, True]])
     seen, reported = detect(relative, candidates, 90.0, 3.5, None)
     assert seen.tolist() == [[True, False, False], [True, False, True]]
-    clearance, angle = nearest_detection(reported, seen, 0.2, 0.11)
+    clearance, angle = nearest_clearance(reported, seen, 0.2, 0.11)
     np.testing.assert_allclose(clearance, [1.0 - 0.31, math.hypot(0.4, 0.2) - 0.31])
     np.testing.assert_allclose(angle, [0.0, math.atan2(-0.2, 0.4)], atol=1e-12)
-    clearance, angle = nearest_detection(reported, np.zeros_like(seen), 0.2, 0.11)
+    clearance, angle = nearest_clearance(reported, np.zeros_like(seen), 0.2, 0.11)
     assert clearance.tolist() == [10.0, 10.0] and angle.tolist() == [0.0, 0.0]
 
 
