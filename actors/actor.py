@@ -1,7 +1,7 @@
 """One actor process: a batch of arenas stepped with the shared policy, feeding the replay service.
 
 The core (`ActorLoop`) knows nothing about zenoh: it steps the `VectorArena` epsilon-greedily with the
-`Policy`, builds n-step chunks (`NStepBuilder`) and episode results (`EpisodeTracker`). The process
+`Policy`, builds n-step chunks (`NStepBuilder`) and episode results (`episode_results`). The process
 shell (`run_actor`) wires it to the run: chunks go to `ChunkSender` (acked, resent, backpressure),
 weights come from `WeightsFollower` (decoded off the simulation's path, applied between steps), and
 it publishes
@@ -62,43 +62,22 @@ def env_seed(seed: int, actor_index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(actor_index)]).generate_state(1, np.uint32)[0])
 
 
-class EpisodeTracker:
-    """Per-env running totals; turns finished episodes into `wire.EpisodeResult`s."""
-
-    def __init__(self, num_envs: int, actor: str, stage: str):
-        self.actor = actor
-        self.stage = stage
-        self.returns = np.zeros(num_envs, dtype=np.float64)
-        self.lengths = np.zeros(num_envs, dtype=np.int64)
-        self.human = np.zeros(num_envs, dtype=np.int64)
-        self.robot = np.zeros(num_envs, dtype=np.int64)
-        self.collisions = np.zeros(num_envs, dtype=np.int64)
-
-    def update(self, rewards: np.ndarray, done: np.ndarray, events: dict, weights_version: int
-               ) -> list[wire.EpisodeResult]:
-        self.returns += rewards
-        self.lengths += 1
-        if "human_violation" in events:
-            self.human += events["human_violation"]
-        if "robot_violation" in events:
-            self.robot += events["robot_violation"]
-        if "collision" in events:
-            self.collisions += events["collision"]
-        if not done.any():
-            return []
-        results = []
-        goal = events.get("goal")
-        timeout = events.get("timeout")
-        for e in np.flatnonzero(done):
-            results.append(wire.EpisodeResult(
-                actor=self.actor, env=int(e), episode_return=float(self.returns[e]), length=int(self.lengths[e]),
-                success=bool(goal[e]) if goal is not None else False, collisions=int(self.collisions[e]),
-                timeout=bool(timeout[e]) if timeout is not None else False, human_violations=int(self.human[e]),
-                robot_violations=int(self.robot[e]), weights_version=int(weights_version), stage=self.stage,
-            ))
-            self.returns[e] = 0.0
-            self.lengths[e] = self.human[e] = self.robot[e] = self.collisions[e] = 0
-        return results
+def episode_results(infos: dict, done: np.ndarray, actor: str, stage: str, weights_version: int
+                    ) -> list[wire.EpisodeResult]:
+    """The `wire.EpisodeResult` of every env whose episode ended this step, from `VectorArena`'s infos
+    (its per-episode totals and the events of the last step)."""
+    events = infos["events"]
+    return [
+        wire.EpisodeResult(
+            actor=actor, env=e, episode_return=float(infos["episode_return"][e]),
+            length=int(infos["episode_length"][e]), success=bool(events["goal"][e]),
+            collisions=int(infos["episode_collisions"][e]), timeout=bool(events["timeout"][e]),
+            human_violations=int(infos["episode_human_violations"][e]),
+            robot_violations=int(infos["episode_robot_violations"][e]), weights_version=int(weights_version),
+            stage=stage,
+        )
+        for e in np.flatnonzero(done).tolist()
+    ]
 
 
 class ActorLoop:
@@ -110,12 +89,13 @@ class ActorLoop:
     a step costs one `is None` check more.
     """
 
-    def __init__(self, env, policy: Policy, builder: NStepBuilder, tracker: EpisodeTracker,
-                 rng: np.random.Generator, epsilon: float):
+    def __init__(self, env, policy: Policy, builder: NStepBuilder, rng: np.random.Generator, epsilon: float,
+                 actor: str, stage: str):
         self.env = env
         self.policy = policy
         self.builder = builder
-        self.tracker = tracker
+        self.actor = actor
+        self.stage = stage  # named in every episode result
         self.rng = rng
         self.epsilon = float(epsilon)
         self.env_steps = 0
@@ -129,7 +109,7 @@ class ActorLoop:
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
         chunks = self.builder.add(obs, actions, rewards, terminated, truncated, next_obs, infos.get("final_obs"))
         done = np.logical_or(terminated, truncated)
-        results = self.tracker.update(rewards, done, infos.get("events", {}), self.policy.version)
+        results = episode_results(infos, done, self.actor, self.stage, self.policy.version) if done.any() else []
         if self.view is not None:
             self._log_view(next_obs, actions, rewards, done, infos.get("events", {}))
         self.obs = next_obs
@@ -154,16 +134,15 @@ class ActorLoop:
 
 
 def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0) -> ActorLoop:
-    """The env batch, policy, n-step builder and episode tracker of one actor."""
+    """The env batch, policy and n-step builder of one actor."""
     from common.arena.vector import VectorArena  # the simulator is heavy to import; only actors need it
 
     a = config.actor
     env = VectorArena(config, a.num_envs, seed=env_seed(seed, actor_index))
     policy = Policy(env.layout, config.network)
     builder = NStepBuilder(a.num_envs, a.n_step, config.learner.discount, a.chunk_size, env.layout.size)
-    tracker = EpisodeTracker(a.num_envs, actor_id, config.arena.stage)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(actor_index), 1]))
-    return ActorLoop(env, policy, builder, tracker, rng, a.epsilon_start)
+    return ActorLoop(env, policy, builder, rng, a.epsilon_start, actor_id, config.arena.stage)
 
 
 @dataclass

@@ -62,12 +62,7 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
         raise ValueError(f"the model expects layout {policy.layout.name}, stage {config.arena.stage} "
                          f"gives {env.layout.name}; set arena.semantic_observation to match")
     obs, _ = env.reset()
-    safety_distance = config.rewards.human_safety_distance
     done_count = np.zeros(num_envs, dtype=np.int64)
-    human_steps = np.zeros(num_envs, dtype=np.int64)
-    avoidable_steps = np.zeros(num_envs, dtype=np.int64)
-    robot_steps = np.zeros(num_envs, dtype=np.int64)
-    had_human = np.zeros(num_envs, dtype=bool)
     results: list[dict] = []
     steps = 0
     started = time.perf_counter()
@@ -76,22 +71,18 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
         obs, _, terminated, truncated, infos = env.step(actions)
         steps += num_envs
         ev = infos["events"]
-        human_steps += ev["human_violation"]
-        avoidable_steps += ev["human_violation"] & (infos["goal_human_clearance"] >= safety_distance)
-        robot_steps += ev["robot_violation"]
-        had_human |= ev["human_violation"]
         for i in np.flatnonzero(terminated | truncated).tolist():
             if done_count[i] < quota[i]:
                 results.append({
                     "success": bool(ev["goal"][i]), "collision": bool(ev["collision"][i]),
                     "timeout": bool(ev["timeout"][i]), "return": float(infos["episode_return"][i]),
-                    "length": int(infos["episode_length"][i]), "human_steps": int(human_steps[i]),
-                    "avoidable_steps": int(avoidable_steps[i]), "robot_steps": int(robot_steps[i]),
-                    "had_human": bool(had_human[i]),
+                    "length": int(infos["episode_length"][i]),
+                    "human_steps": int(infos["episode_human_violations"][i]),
+                    "avoidable_steps": int(infos["episode_avoidable_human_violations"][i]),
+                    "robot_steps": int(infos["episode_robot_violations"][i]),
+                    "had_human": bool(infos["episode_human_violations"][i] > 0),
                 })
                 done_count[i] += 1
-            human_steps[i] = avoidable_steps[i] = robot_steps[i] = 0
-            had_human[i] = False
     n = len(results)
     successes = sum(r["success"] for r in results)
     low, high = wilson_interval(successes, n)

@@ -84,8 +84,8 @@ def compute_rewards(
     robot_share = _violation_share(rewards, robot_violation, previous_robot_clearance, rewards.robot_safety_distance)
     reward = reward + rewards.human_violation * human_share + rewards.robot_violation * robot_share
     if rewards.human_linger != 0.0 and goal_human_clearance is not None:
-        avoidable = human_violation & (np.asarray(goal_human_clearance) >= rewards.human_safety_distance)
-        reward = reward + rewards.human_linger * avoidable
+        reward = reward + rewards.human_linger * avoidable_human_violation(rewards, human_violation,
+                                                                           goal_human_clearance)
     events = {
         "goal": goal,
         "collision": collision,
@@ -94,6 +94,13 @@ def compute_rewards(
         "robot_violation": robot_violation,
     }
     return reward.astype(np.float32), events
+
+
+def avoidable_human_violation(rewards: RewardConfig, human_violation: np.ndarray,
+                              goal_human_clearance: np.ndarray) -> np.ndarray:
+    """(N,) bool: a human violation while the goal lies outside every human's zone (a robot standing on
+    the goal would keep `human_safety_distance`), i.e. time near a human the robot could have avoided."""
+    return human_violation & (np.asarray(goal_human_clearance) >= rewards.human_safety_distance)
 
 
 def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearance: np.ndarray | None,

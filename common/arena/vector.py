@@ -27,7 +27,7 @@ from common.arena.detection import detect
 from common.arena.laser import cast_scans
 from common.arena.noise import apply_noise, noise_parameters
 from common.arena.observation import layout_for
-from common.arena.rewards import EVENT_NAMES, compute_rewards
+from common.arena.rewards import EVENT_NAMES, avoidable_human_violation, compute_rewards
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import NOISE_LEVELS, STAGES, Config
@@ -53,6 +53,11 @@ def check_arena_config(config: Config) -> None:
         raise ValueError(f"arena.dt and arena.timeout_s must be > 0, got {arena.dt} and {arena.timeout_s}")
 
 
+EPISODE_COUNTS = ("episode_collisions", "episode_human_violations", "episode_avoidable_human_violations",
+                  "episode_robot_violations")
+EPISODE_TOTALS = ("episode_return", "episode_length", *EPISODE_COUNTS)  # infos keys, see VectorArena
+
+
 def fresh_seed() -> int:
     """A random root seed from OS entropy (used when no seed is given)."""
     return int(np.random.SeedSequence().generate_state(1, dtype=np.uint32)[0])
@@ -68,8 +73,11 @@ class VectorArena:
     none), "goal_human_clearance" ((N,): the clearance a robot standing on its goal would have to the
     nearest human, for `rewards.human_linger` and the avoidable share of the human-zone time),
     "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
-    "episode_return" and "episode_length" ((N,): the finished episode's totals where one ended, the
-    running ones elsewhere).
+    and the per-episode totals `EPISODE_TOTALS` ((N,): the finished episode's where one ended, the
+    running ones elsewhere): "episode_return" (float64, the sum of the float32 rewards),
+    "episode_length" (steps), and the steps with a collision, a human violation, an avoidable human
+    violation (`rewards.avoidable_human_violation`) and a robot violation (int64). An episode's outcome
+    is the events of its last step: "goal" (success), "collision", "timeout".
     """
 
     def __init__(self, config: Config, num_envs: int, seed: int | None = None):
@@ -106,6 +114,7 @@ class VectorArena:
         self._goals = np.zeros((n, 2), dtype=np.float64)
         self._steps = np.zeros(n, dtype=np.int64)
         self._returns = np.zeros(n, dtype=np.float64)
+        self._counts = {name: np.zeros(n, dtype=np.int64) for name in EPISODE_COUNTS}
         self._previous_distance = np.zeros(n, dtype=np.float64)
         self._ranges = np.zeros((n, arena.num_beams), dtype=np.float32)
         self._needs_reset = True
@@ -181,6 +190,8 @@ class VectorArena:
         self._goals[i] = world.goal
         self._steps[i] = 0
         self._returns[i] = 0.0
+        for count in self._counts.values():
+            count[i] = 0
         self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
 
     # ---- the step ----------------------------------------------------------------------
@@ -210,13 +221,11 @@ class VectorArena:
         )
         self._previous_distance = distance
         self._previous_human, self._previous_robot = human, robot
-        self._returns += rewards
+        totals = self._add_to_totals(rewards, events, goal_human)
         terminated = events["goal"] | events["collision"]
         truncated = events["timeout"]
         done = terminated | truncated
         final_obs = obs
-        episode_return = self._returns.copy()
-        episode_length = self._steps.copy()
         if done.any():
             final_obs = obs.copy()
             ended = np.flatnonzero(done)
@@ -235,10 +244,22 @@ class VectorArena:
             "robot_clearance": robot,
             "goal_human_clearance": goal_human,
             "final_obs": final_obs,
-            "episode_return": episode_return,
-            "episode_length": episode_length,
+            **totals,
         }
         return obs, rewards, terminated, truncated, infos
+
+    def _add_to_totals(self, rewards: np.ndarray, events: dict, goal_human: np.ndarray) -> dict[str, np.ndarray]:
+        """Count this step into the running episode totals; returns a copy of each (`EPISODE_TOTALS`)."""
+        self._returns += rewards
+        counts = self._counts
+        counts["episode_collisions"] += events["collision"]
+        counts["episode_human_violations"] += events["human_violation"]
+        counts["episode_avoidable_human_violations"] += avoidable_human_violation(
+            self.config.rewards, events["human_violation"], goal_human)
+        counts["episode_robot_violations"] += events["robot_violation"]
+        totals = {"episode_return": self._returns.copy(), "episode_length": self._steps.copy()}
+        totals.update((name, count.copy()) for name, count in counts.items())
+        return totals
 
     # ---- observations ------------------------------------------------------------------
     def _goal_geometry(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -307,4 +328,4 @@ class VectorArena:
         return self.worlds[i].snapshot()
 
 
-__all__ = ["VectorArena", "EVENT_NAMES", "check_arena_config"]
+__all__ = ["VectorArena", "EVENT_NAMES", "EPISODE_TOTALS", "check_arena_config"]

@@ -88,3 +88,32 @@ def test_bad_input():
         vector.step(np.array([0.5, 1.0]))
     with pytest.raises(ValueError, match="allowed: static, dynamic, semantic"):
         VectorArena(_config(stage="corridor"), 2)
+
+
+def test_infos_carry_the_episode_totals_an_episode_result_needs():
+    config = _config("semantic", "none", timeout_s=3.0)
+    n = 4
+    vector = VectorArena(config, n, seed=3)
+    vector.reset()
+    running = {name: np.zeros(n, dtype=np.int64) for name in ("collision", "human_violation", "robot_violation")}
+    returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
+    rng = np.random.default_rng(1)
+    ended = 0
+    for _ in range(200):
+        _, rewards, terminated, truncated, infos = vector.step(rng.integers(0, 7, size=n))
+        returns += rewards
+        lengths += 1
+        for name in running:
+            running[name] += infos["events"][name]
+        assert infos["episode_return"].tolist() == returns.tolist()
+        assert infos["episode_length"].tolist() == lengths.tolist()
+        assert infos["episode_collisions"].tolist() == running["collision"].tolist()
+        assert infos["episode_human_violations"].tolist() == running["human_violation"].tolist()
+        assert infos["episode_robot_violations"].tolist() == running["robot_violation"].tolist()
+        assert (infos["episode_avoidable_human_violations"] <= infos["episode_human_violations"]).all()
+        done = terminated | truncated
+        ended += int(done.sum())
+        returns[done] = lengths[done] = 0
+        for count in running.values():
+            count[done] = 0
+    assert ended > n
