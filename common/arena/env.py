@@ -72,26 +72,10 @@ import gymnasium as gym
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS, action_velocities
-from common.arena.observation import NO_DETECTION_DISTANCE, ObservationLayout, layout_for
+from common.arena.observation import layout_for, observation_bounds
 from common.arena.rewards import EVENT_NAMES
 from common.arena.vector import VectorArena, check_arena_config, fresh_seed
 from common.config import Config
-
-
-def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) float32 of every observation value (see the table in the module docstring)."""
-    arena = config.arena
-    low = np.empty(layout.size, dtype=np.float32)
-    high = np.empty(layout.size, dtype=np.float32)
-    low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
-    low[layout.goal] = (0.0, -np.pi)
-    high[layout.goal] = (1.5 * arena.size, np.pi)
-    if layout.semantic:
-        deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
-        for sl in (layout.human, layout.robot):
-            low[sl] = (-deepest, -np.pi)
-            high[sl] = (NO_DETECTION_DISTANCE, np.pi)
-    return low, high
 
 
 class ArenaEnv(gym.Env):

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import Config
 from common.geometry import (
     NO_DETECTION_ANGLE,
     NO_DETECTION_DISTANCE,
@@ -112,3 +113,20 @@ def layout_for(stage: str, num_beams: int = 360, semantic_observation: bool | No
     """The layout a stage trains with: semantic inputs on `semantic`, unless forced either way."""
     semantic = (stage == "semantic") if semantic_observation is None else bool(semantic_observation)
     return ObservationLayout(num_beams=num_beams, semantic=semantic)
+
+
+def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 of every observation value, for the Gymnasium spaces (see the tables in this
+    module's and in `env.py`'s docstrings)."""
+    arena = config.arena
+    low = np.empty(layout.size, dtype=np.float32)
+    high = np.empty(layout.size, dtype=np.float32)
+    low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
+    low[layout.goal] = (0.0, -np.pi)
+    high[layout.goal] = (1.5 * arena.size, np.pi)
+    if layout.semantic:
+        deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
+        for sl in (layout.human, layout.robot):
+            low[sl] = (-deepest, -np.pi)
+            high[sl] = (NO_DETECTION_DISTANCE, np.pi)
+    return low, high

@@ -3,9 +3,8 @@
 The actors' workhorse. Per step and env, Python does only the world's `advance` (robot arc, mover
 commands, pymunk step, one shape query) and the draws of sensor noise; the laser, goal geometry, the
 camera's detections (semantic inputs), rewards, noise-free
-observation packing and bookkeeping are numpy over the whole batch. Static geometry is written into
-padded per-env buffers once per episode, and each world's movers write their positions straight into
-the shared circle buffer (`ArenaWorld.bind_mover_buffer`).
+observation packing and bookkeeping are numpy over the whole batch, on the padded per-env geometry
+of `SceneBuffers` (`scene.py`), which the worlds' movers write into in place.
 
 Episode rules (issue 2, paper): terminated = goal reached or collision; truncated = timeout
 (`arena.timeout_s` of simulated time). On every end the stage is re-randomized (`generate_scenario`):
@@ -20,16 +19,18 @@ Seeding: env i draws everything (scenarios, mover seeds, start headings, laser a
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 
-from common.arena.actions import action_velocities
+from common.arena.actions import NUM_ACTIONS, action_velocities
 from common.arena.detection import detect
 from common.arena.laser import cast_scans
 from common.arena.noise import apply_noise, noise_parameters
-from common.arena.observation import layout_for
+from common.arena.observation import layout_for, observation_bounds
 from common.arena.rewards import EVENT_NAMES, avoidable_human_violation, compute_rewards
 from common.arena.scenario import Scenario
-from common.arena.world import MOVER_CODE, ArenaWorld
+from common.arena.scene import SceneBuffers
+from common.arena.world import ArenaWorld
 from common.config import NOISE_LEVELS, STAGES, Config
 from common.geometry import NO_DETECTION_DISTANCE, nearest_clearance, range_and_bearing, to_robot_frame
 
@@ -63,22 +64,27 @@ def fresh_seed() -> int:
     return int(np.random.SeedSequence().generate_state(1, dtype=np.uint32)[0])
 
 
-class VectorArena:
+class VectorArena(gym.vector.VectorEnv):
     """`num_envs` arenas of `config.arena.stage`; env i seeded with `seed + i` (random root if None).
 
-    `reset(seed=None) -> (obs (N, D) float32, infos)`;
+    A Gymnasium vector env with same-step autoreset (`AutoresetMode.SAME_STEP`), so Gymnasium's
+    vector wrappers apply (e.g. `gymnasium.wrappers.vector.RecordEpisodeStatistics`).
+    `reset(*, seed=None) -> (obs (N, D) float32, infos)`;
     `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
     infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
     ((N,) float64 [m], true clearances whether the camera sees them or not, NO_DETECTION_DISTANCE when
     none), "goal_human_clearance" ((N,): the clearance a robot standing on its goal would have to the
     nearest human, for `rewards.human_linger` and the avoidable share of the human-zone time),
-    "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
+    "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs) with
+    "_final_obs" ((N,) bool: where an episode ended, Gymnasium's mask),
     and the per-episode totals `EPISODE_TOTALS` ((N,): the finished episode's where one ended, the
     running ones elsewhere): "episode_return" (float64, the sum of the float32 rewards),
     "episode_length" (steps), and the steps with a collision, a human violation, an avoidable human
     violation (`rewards.avoidable_human_violation`) and a robot violation (int64). An episode's outcome
     is the events of its last step: "goal" (success), "collision", "timeout".
     """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
     def __init__(self, config: Config, num_envs: int, seed: int | None = None):
         check_arena_config(config)
@@ -88,6 +94,11 @@ class VectorArena:
         arena = config.arena
         self.num_envs = n = int(num_envs)
         self.layout = layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        low, high = observation_bounds(config, self.layout)
+        self.single_observation_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
+        self.single_action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n)
         self.seed = fresh_seed() if seed is None else int(seed)
         self.rngs = [np.random.default_rng(self.seed + i) for i in range(n)]
         self.worlds = [ArenaWorld(config, rng) for rng in self.rngs]
@@ -100,16 +111,8 @@ class VectorArena:
             movers = arena.num_dynamic_obstacles
         elif arena.stage == "semantic":
             movers = arena.num_humans + arena.num_robots
-        self._seg_capacity = 4 + 6 * arena.num_static_obstacles
-        self._circ_capacity = arena.num_static_obstacles + movers
-        self._segments = np.zeros((n, self._seg_capacity, 4), dtype=np.float64)
-        self._seg_counts = np.zeros(n, dtype=np.int64)
-        self._circ_capacity = max(1, self._circ_capacity)
-        self._circles = np.zeros((n, self._circ_capacity, 3), dtype=np.float64)
-        self._circ_counts = np.zeros(n, dtype=np.int64)
-        self._human_mask = np.zeros(self._circles.shape[:2], dtype=bool)
-        self._robot_mask = np.zeros(self._circles.shape[:2], dtype=bool)
-        self._has_semantic_movers = arena.stage == "semantic"  # else clearances are NO_DETECTION, no maths
+        self._scene = SceneBuffers(self.worlds, 4 + 6 * arena.num_static_obstacles,
+                                   arena.num_static_obstacles + movers, semantic=arena.stage == "semantic")
         self._poses = np.zeros((n, 3), dtype=np.float64)
         self._goals = np.zeros((n, 2), dtype=np.float64)
         self._steps = np.zeros(n, dtype=np.int64)
@@ -120,8 +123,11 @@ class VectorArena:
         self._needs_reset = True
 
     # ---- episode starts ----------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
-        """Start a new episode in every env (robot at the centre); reseed env i with seed + i if seed given."""
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Start a new episode in every env (robot at the centre); reseed env i with seed + i if seed given.
+        There are no reset options (a given world: `load_scenario`)."""
+        if options:
+            raise ValueError(f"VectorArena.reset takes no options, got {sorted(options)}")
         if seed is not None:
             self.seed = int(seed)
             for i, world in enumerate(self.worlds):
@@ -143,26 +149,6 @@ class VectorArena:
         self._previous_human[i], self._previous_robot[i] = human[0], robot[0]
         return obs[0]
 
-    def _ensure_capacity(self, n_segments: int, n_circles: int) -> None:
-        """Grow the padded laser buffers (only hand-made scenarios can need it); re-binds the movers."""
-        if n_segments <= self._seg_capacity and n_circles <= self._circ_capacity:
-            return
-        self._seg_capacity = max(self._seg_capacity, n_segments)
-        self._circ_capacity = max(self._circ_capacity, n_circles)
-        segments = np.zeros((self.num_envs, self._seg_capacity, 4), dtype=np.float64)
-        segments[:, : self._segments.shape[1]] = self._segments
-        circles = np.zeros((self.num_envs, self._circ_capacity, 3), dtype=np.float64)
-        circles[:, : self._circles.shape[1]] = self._circles
-        for name in ("_human_mask", "_robot_mask"):
-            mask = np.zeros(circles.shape[:2], dtype=bool)
-            mask[:, : self._circles.shape[1]] = getattr(self, name)
-            setattr(self, name, mask)
-        self._segments, self._circles = segments, circles
-        for i, world in enumerate(self.worlds):
-            if world.scenario is not None:
-                start = len(world.static_circles)
-                world.bind_mover_buffer(circles[i, start : start + len(world.mover_circles)])
-
     def _start_episode(
         self, i: int, robot_pose: tuple[float, float, float] | None, scenario: Scenario | None = None
     ) -> None:
@@ -171,21 +157,7 @@ class VectorArena:
             world.reset_stage(robot_pose)
         else:
             world.load(scenario)
-        segments, n_static_circles = world.static_segments, len(world.static_circles)
-        n_seg, n_movers = len(segments), len(world.mover_circles)
-        self._ensure_capacity(n_seg, n_static_circles + n_movers)
-        self._segments[i, :n_seg] = segments
-        self._seg_counts[i] = n_seg
-        self._circles[i, :n_static_circles] = world.static_circles
-        world.bind_mover_buffer(self._circles[i, n_static_circles : n_static_circles + n_movers])
-        self._circ_counts[i] = n_static_circles + n_movers
-        self._human_mask[i] = False
-        self._robot_mask[i] = False
-        movers = slice(n_static_circles, n_static_circles + n_movers)
-        self._human_mask[i, movers] = world.mover_codes == MOVER_CODE["human"]
-        self._robot_mask[i, movers] = world.mover_codes == MOVER_CODE["robot"]
-        if n_movers and (self._human_mask[i].any() or self._robot_mask[i].any()):
-            self._has_semantic_movers = True
+        self._scene.write(i)
         self._poses[i] = world.robot_pose
         self._goals[i] = world.goal
         self._steps[i] = 0
@@ -244,6 +216,7 @@ class VectorArena:
             "robot_clearance": robot,
             "goal_human_clearance": goal_human,
             "final_obs": final_obs,
+            "_final_obs": done,
             **totals,
         }
         return obs, rewards, terminated, truncated, infos
@@ -269,19 +242,21 @@ class VectorArena:
 
     def _goal_human_clearance(self) -> np.ndarray:
         """(N,) the clearance a robot standing on its goal would have to the nearest human [m]."""
-        if not self._human_mask.any():  # stages without humans skip the arithmetic on every step
+        scene = self._scene
+        if not scene.human_mask.any():  # stages without humans skip the arithmetic on every step
             return np.full(self.num_envs, NO_DETECTION_DISTANCE)
-        offsets = self._circles[:, :, :2] - self._goals[:, None, :]
-        return nearest_clearance(offsets, self._human_mask, self._circles[:, :, 2], self.config.arena.robot_radius)[0]
+        offsets = scene.circles[:, :, :2] - self._goals[:, None, :]
+        return nearest_clearance(offsets, scene.human_mask, scene.circles[:, :, 2], self.config.arena.robot_radius)[0]
 
     def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
         """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,
         angle) pairs for the observation, and the true clearances to both (rewards, metrics)."""
         arena = self.config.arena
         poses = self._poses if idx is None else self._poses[idx]
-        circles = self._circles if idx is None else self._circles[idx]
-        humans = self._human_mask if idx is None else self._human_mask[idx]
-        robots = self._robot_mask if idx is None else self._robot_mask[idx]
+        scene = self._scene
+        circles = scene.circles if idx is None else scene.circles[idx]
+        humans = scene.human_mask if idx is None else scene.human_mask[idx]
+        robots = scene.robot_mask if idx is None else scene.robot_mask[idx]
         relative = to_robot_frame(poses, circles[:, :, :2])
         radii = circles[:, :, 2]
         noise = None
@@ -299,23 +274,24 @@ class VectorArena:
     def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
         arena = self.config.arena
+        scene = self._scene
         if idx is None:
             ranges = cast_scans(
-                self._poses, self._segments, self._seg_counts, self._circles, self._circ_counts,
+                self._poses, scene.segments, scene.seg_counts, scene.circles, scene.circ_counts,
                 arena.num_beams, arena.range_min, arena.range_max, out=self._ranges,
             )
             envs = range(self.num_envs)
         else:
             ranges = cast_scans(
-                self._poses[idx], self._segments[idx], self._seg_counts[idx], self._circles[idx],
-                self._circ_counts[idx], arena.num_beams, arena.range_min, arena.range_max,
+                self._poses[idx], scene.segments[idx], scene.seg_counts[idx], scene.circles[idx],
+                scene.circ_counts[idx], arena.num_beams, arena.range_min, arena.range_max,
             )
             envs = idx.tolist()
         if self._noisy:
             for row, i in enumerate(envs):
                 apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
         distance, angle = self._goal_geometry(idx)
-        if self._has_semantic_movers:
+        if scene.has_semantic_movers:
             seen_human, seen_robot, human, robot = self._semantic(idx)
         else:
             human = robot = np.full(len(distance), NO_DETECTION_DISTANCE)

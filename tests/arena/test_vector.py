@@ -117,3 +117,28 @@ def test_infos_carry_the_episode_totals_an_episode_result_needs():
         for count in running.values():
             count[done] = 0
     assert ended > n
+
+
+def test_gymnasium_vector_wrappers_work_on_it():
+    import gymnasium as gym
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    vector = VectorArena(_config("static", "none", timeout_s=2.0), 3, seed=5)
+    assert isinstance(vector, gym.vector.VectorEnv)
+    assert vector.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    assert vector.single_observation_space.shape == (362,) and vector.action_space.shape == (3,)
+    env = RecordEpisodeStatistics(vector)
+    obs, _ = env.reset(seed=5)
+    assert env.observation_space.contains(obs)
+    recorded = 0
+    for _ in range(60):
+        obs, _, terminated, truncated, infos = env.step(env.action_space.sample())
+        done = terminated | truncated
+        if done.any():
+            assert infos["_episode"].tolist() == done.tolist() == infos["_final_obs"].tolist()
+            np.testing.assert_allclose(infos["episode"]["r"][done], infos["episode_return"][done], rtol=1e-12)
+            assert infos["episode"]["l"][done].tolist() == infos["episode_length"][done].tolist()
+            recorded += int(done.sum())
+    assert recorded >= 3 and env.episode_count == recorded
+    with pytest.raises(ValueError, match="no options"):
+        vector.reset(options={"reset_mask": np.ones(3, dtype=bool)})
