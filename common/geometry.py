@@ -73,10 +73,11 @@ def nearest_clearance(offsets: np.ndarray, mask: np.ndarray, radii: np.ndarray |
     radii, (N, C) or one float. Clearance = centre distance minus the mover's and the robot's radius.
     A row with nothing in `mask` gets NO_DETECTION_DISTANCE, NO_DETECTION_ANGLE.
     """
-    offsets = np.ascontiguousarray(offsets, dtype=np.float64)
-    mask = np.ascontiguousarray(mask, dtype=np.bool_)
-    radii = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=np.float64), mask.shape))
-    return _nearest_clearance(offsets, mask, radii, float(robot_radius))
+    mask = np.asarray(mask, dtype=np.bool_)
+    radii = np.asarray(radii, dtype=np.float64)
+    if radii.shape != mask.shape:
+        radii = np.broadcast_to(radii, mask.shape)
+    return _nearest_clearance(np.asarray(offsets, dtype=np.float64), mask, radii, float(robot_radius))
 
 
 @njit(cache=True)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from common.arena.actions import NUM_ACTIONS, action_velocities
 from common.arena.detection import detect
@@ -117,7 +118,7 @@ class VectorArena(gym.vector.VectorEnv):
         self._goals = np.zeros((n, 2), dtype=np.float64)
         self._steps = np.zeros(n, dtype=np.int64)
         self._returns = np.zeros(n, dtype=np.float64)
-        self._counts = {name: np.zeros(n, dtype=np.int64) for name in EPISODE_COUNTS}
+        self._counts = np.zeros((len(EPISODE_COUNTS), n), dtype=np.int64)  # rows in EPISODE_COUNTS order
         self._previous_distance = np.zeros(n, dtype=np.float64)
         self._ranges = np.zeros((n, arena.num_beams), dtype=np.float32)
         self._needs_reset = True
@@ -162,8 +163,7 @@ class VectorArena(gym.vector.VectorEnv):
         self._goals[i] = world.goal
         self._steps[i] = 0
         self._returns[i] = 0.0
-        for count in self._counts.values():
-            count[i] = 0
+        self._counts[:, i] = 0
         self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
 
     # ---- the step ----------------------------------------------------------------------
@@ -223,15 +223,13 @@ class VectorArena(gym.vector.VectorEnv):
 
     def _add_to_totals(self, rewards: np.ndarray, events: dict, goal_human: np.ndarray) -> dict[str, np.ndarray]:
         """Count this step into the running episode totals; returns a copy of each (`EPISODE_TOTALS`)."""
-        self._returns += rewards
-        counts = self._counts
-        counts["episode_collisions"] += events["collision"]
-        counts["episode_human_violations"] += events["human_violation"]
-        counts["episode_avoidable_human_violations"] += avoidable_human_violation(
-            self.config.rewards, events["human_violation"], goal_human)
-        counts["episode_robot_violations"] += events["robot_violation"]
+        human = events["human_violation"]
+        avoidable = avoidable_human_violation(self.config.rewards, human, goal_human)
+        _add_step(self._returns, self._counts, rewards, events["collision"], human, avoidable,
+                  events["robot_violation"])
+        counts = self._counts.copy()
         totals = {"episode_return": self._returns.copy(), "episode_length": self._steps.copy()}
-        totals.update((name, count.copy()) for name, count in counts.items())
+        totals.update(zip(EPISODE_COUNTS, counts, strict=True))
         return totals
 
     # ---- observations ------------------------------------------------------------------
@@ -302,6 +300,17 @@ class VectorArena(gym.vector.VectorEnv):
     def snapshot(self, i: int) -> dict:
         """`ArenaWorld.snapshot()` of env i (for viewers)."""
         return self.worlds[i].snapshot()
+
+
+@njit(cache=True)
+def _add_step(returns, counts, rewards, collision, human, avoidable, robot):
+    # compiled: four bool-into-int64 numpy additions cost ~10 us a step, this well under 2 us
+    for i in range(returns.shape[0]):
+        returns[i] += rewards[i]
+        counts[0, i] += collision[i]
+        counts[1, i] += human[i]
+        counts[2, i] += avoidable[i]
+        counts[3, i] += robot[i]
 
 
 __all__ = ["VectorArena", "EVENT_NAMES", "EPISODE_TOTALS", "check_arena_config"]

@@ -25,7 +25,6 @@ import math
 import numpy as np
 import pymunk
 
-from common.arena.actions import clamp_command
 from common.arena.movers import MoverModel, make_mover
 from common.arena.scenario import Scenario, generate_scenario
 from common.config import Config
@@ -36,6 +35,7 @@ from common.geometry import (
     range_and_bearing,
     wrap_angle,
 )
+from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
 
 MOVER_CLASSES = ("obstacle", "human", "robot")
 MOVER_CODE = {kind: code for code, kind in enumerate(MOVER_CLASSES)}  # codes in `ArenaWorld.mover_codes`
@@ -137,12 +137,15 @@ class ArenaWorld:
     def advance(self, v: float, w: float, dt: float) -> bool:
         """Drive the robot with (v [m/s], w [rad/s]) for dt [s], move the movers, step the physics.
 
-        The command is clamped to the Burger's limits (`actions.clamp_command`). Raises ValueError on a
-        NaN or infinite command. Returns `robot_in_collision()`.
+        The command is clamped to the Burger's limits (`common/robot.py`). Raises ValueError on a NaN or
+        infinite command. Returns `robot_in_collision()`.
         """
-        v, w = clamp_command(v, w)
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
         if self.scenario is None:
             raise RuntimeError("load() a scenario (or reset_stage()) before advance()")
+        v = min(max(v, -MAX_LINEAR_VELOCITY), MAX_LINEAR_VELOCITY)  # inline: once per env and step
+        w = min(max(w, -MAX_ANGULAR_VELOCITY), MAX_ANGULAR_VELOCITY)
         if self.movers:
             # Plain Python floats in the loop (numpy scalar access costs more than the maths here).
             bodies = self._mover_bodies
