@@ -181,8 +181,8 @@ class VectorArena(gym.vector.VectorEnv):
         self._poses[:] = [(world.x, world.y, world.theta) for world in self.worlds]
         collided = np.array(collided, dtype=bool)
 
-        obs, human, robot = self._observe(None)
         distance, angle = self._goal_geometry(None)
+        obs, human, robot = self._observe(None, (distance, angle))
         reached = distance <= self.config.arena.goal_reached_distance
         goal_human = self._goal_human_clearance()
         self._steps += 1
@@ -269,8 +269,10 @@ class VectorArena(gym.vector.VectorEnv):
         robot = nearest_clearance(relative, robots, radii, arena.robot_radius)[0]
         return seen_human, seen_robot, human, robot
 
-    def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
+    def _observe(self, idx: np.ndarray | None, goal: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`;
+        `goal`: their `_goal_geometry`, where the caller has it already."""
         arena = self.config.arena
         scene = self._scene
         if idx is None:
@@ -288,7 +290,7 @@ class VectorArena(gym.vector.VectorEnv):
         if self._noisy:
             for row, i in enumerate(envs):
                 apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
-        distance, angle = self._goal_geometry(idx)
+        distance, angle = self._goal_geometry(idx) if goal is None else goal
         if scene.has_semantic_movers:
             seen_human, seen_robot, human, robot = self._semantic(idx)
         else:
