@@ -2,7 +2,7 @@
 
 Public API (imported lazily, so `import common.arena` stays cheap — no numba or pymunk until used):
 
-- `VectorArena(config, num_envs, seed=None)`: the actors' batched env (`vector.py`).
+- `VectorArena(config, num_envs, seed=None)`: the actors' batched env, a Gymnasium vector env (`vector.py`).
 - `ArenaEnv(config=None, stage=None, render_mode=None)`: one env, Gymnasium (`env.py`); registered as
   `arenaz/Arena-Static-v0`, `arenaz/Arena-Dynamic-v0`, `arenaz/Arena-Semantic-v0`.
 - `ArenaWorld(config, rng)`: one pymunk world (`world.py`); `Scenario`, `generate_scenario` (`scenario.py`).

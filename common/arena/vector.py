@@ -72,17 +72,20 @@ class VectorArena(gym.vector.VectorEnv):
     vector wrappers apply (e.g. `gymnasium.wrappers.vector.RecordEpisodeStatistics`).
     `reset(*, seed=None) -> (obs (N, D) float32, infos)`;
     `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
-    infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
-    ((N,) float64 [m], true clearances whether the camera sees them or not, NO_DETECTION_DISTANCE when
-    none), "goal_human_clearance" ((N,): the clearance a robot standing on its goal would have to the
-    nearest human, for `rewards.human_linger` and the avoidable share of the human-zone time),
-    "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs) with
-    "_final_obs" ((N,) bool: where an episode ended, Gymnasium's mask),
-    and the per-episode totals `EPISODE_TOTALS` ((N,): the finished episode's where one ended, the
-    running ones elsewhere): "episode_return" (float64, the sum of the float32 rewards),
-    "episode_length" (steps), and the steps with a collision, a human violation, an avoidable human
-    violation (`rewards.avoidable_human_violation`) and a robot violation (int64). An episode's outcome
-    is the events of its last step: "goal" (success), "collision", "timeout".
+    infos)`, where infos holds (N,) arrays but for "events" and "final_obs":
+
+    - "events": dict of EVENT_NAMES -> (N,) bool. An episode's outcome is the events of its last step:
+      "goal" (success), "collision", "timeout".
+    - "human_clearance", "robot_clearance": float64 [m], the true clearances whether the camera sees
+      them or not, NO_DETECTION_DISTANCE when none.
+    - "goal_human_clearance": the clearance a robot standing on its goal would have to the nearest
+      human, for `rewards.human_linger` and the avoidable share of the human-zone time.
+    - "final_obs" (N, D): where an episode ended, its last observation, elsewhere the same as obs;
+      "_final_obs": where an episode ended (Gymnasium's mask).
+    - the per-episode totals `EPISODE_TOTALS`, the finished episode's where one ended, the running ones
+      elsewhere: "episode_return" (float64, the sum of the float32 rewards), "episode_length" (steps),
+      and the steps with a collision, a human violation, an avoidable human violation
+      (`rewards.avoidable_human_violation`) and a robot violation (int64).
     """
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
