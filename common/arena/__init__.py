@@ -6,7 +6,7 @@ Public API (imported lazily, so `import common.arena` stays cheap — no numba o
 - `ArenaEnv(config=None, stage=None, render_mode=None)`: one env, Gymnasium (`env.py`); registered as
   `arenaz/Arena-Static-v0`, `arenaz/Arena-Dynamic-v0`, `arenaz/Arena-Semantic-v0`.
 - `ArenaWorld(config, rng)`: one pymunk world (`world.py`); `Scenario`, `generate_scenario` (`scenario.py`).
-- `layout_for`, `ObservationLayout` (`observation.py`); `ACTIONS`, `clamp_command` (`actions.py`).
+- `layout_for`, `ObservationLayout` (`observation.py`); `ACTIONS` (`actions.py`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ _LAZY = {
     "ObservationLayout": "common.arena.observation",
     "layout_for": "common.arena.observation",
     "ACTIONS": "common.arena.actions",
-    "clamp_command": "common.arena.actions",
     "compute_rewards": "common.arena.rewards",
     "EVENT_NAMES": "common.arena.rewards",
 }

@@ -1,4 +1,4 @@
-"""The robot's action space: the paper's seven discrete actions and the Burger's velocity limits.
+"""The robot's action space: the paper's seven discrete actions.
 
 | index | name         | v [m/s] | w [rad/s] |
 |-------|--------------|---------|-----------|
@@ -10,18 +10,15 @@
 | 5     | Strong Left  |  0.15   | +1.5      |
 | 6     | Strong Right |  0.15   | -1.5      |
 
-Positive w turns counter-clockwise (left), as in ROS. A continuous (v, w) command is clamped to the
-Turtlebot3 Burger's limits, `MAX_LINEAR_VELOCITY` and `MAX_ANGULAR_VELOCITY` (`common/robot.py`).
+Positive w turns counter-clockwise (left), as in ROS. The world clamps every command to the
+Turtlebot3 Burger's limits (`common/robot.py`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
-
-from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
 
 
 class Action(NamedTuple):
@@ -59,13 +56,3 @@ def action_velocities(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         )
     return ACTION_V[actions], ACTION_W[actions]
 
-
-def clamp_command(v: float, w: float) -> tuple[float, float]:
-    """Clamp a continuous (v, w) command to the Burger's limits; raises on NaN or infinity."""
-    v = float(v)
-    w = float(w)
-    if not (math.isfinite(v) and math.isfinite(w)):
-        raise ValueError(f"velocity command must be finite, got v={v}, w={w}")
-    v = min(max(v, -MAX_LINEAR_VELOCITY), MAX_LINEAR_VELOCITY)
-    w = min(max(w, -MAX_ANGULAR_VELOCITY), MAX_ANGULAR_VELOCITY)
-    return v, w
