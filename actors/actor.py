@@ -1,10 +1,11 @@
 """One actor process: a batch of arenas stepped with the shared policy, feeding the replay service.
 
 The core (`ActorLoop`) knows nothing about zenoh: it steps the `VectorArena` epsilon-greedily with the
-`Policy`, builds n-step chunks (`NStepBuilder`) and episode results (`EpisodeTracker`). The process
-shell (`ActorShell`, run by `run_actor`) wires it to the run: chunks go to `ChunkSender` (acked,
-resent, backpressure), weights come from `WeightsFollower` (decoded off the simulation's path, applied
-between steps), the run's phase from `PhaseFollower` (actors/phase.py), and it publishes
+`Policy`, builds n-step chunks (`NStepBuilder`) and episode results (`episode_results`, from the
+env's own per-episode totals). The process shell (`ActorShell`, run by `run_actor`) wires it to the
+run: chunks go to `ChunkSender` (acked, resent, backpressure), weights come from `WeightsFollower`
+(decoded off the simulation's path, applied between steps), the run's phase from `PhaseFollower`
+(actors/phase.py), and it publishes
 
 - `episodes/<actor_id>`: `Episodes`, batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results (BLOCK);
 - `actors/<actor_id>/stats`: `ActorStats` about once a second;
@@ -15,7 +16,7 @@ and stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefl
 Phases: the learner announces each phase of the run (`wire.Phase`: stage, reward overrides, seed).
 On one with another index the actor sends what the old phase produced (episode results, finished
 transitions), then plays on a new env batch for the phase's stage and rewards, seeded as
-`phase_seed` says, with a fresh n-step builder and episode tracker; its session, sender, weights,
+`phase_seed` says, with a fresh n-step builder; its session, sender, weights,
 epsilon and counters carry on. Its episode results carry the phase index, so the learner can tell
 the phases apart.
 
@@ -90,45 +91,22 @@ def phase_seed(seed: int, phase: wire.Phase, config: Config) -> int:
     return max(0, int(seed) + phase.seed - config.learner.seed)
 
 
-class EpisodeTracker:
-    """Per-env running totals; turns finished episodes into `wire.EpisodeResult`s."""
-
-    def __init__(self, num_envs: int, actor: str, stage: str, phase: int = 0):
-        self.actor = actor
-        self.stage = stage
-        self.phase = phase
-        self.returns = np.zeros(num_envs, dtype=np.float64)
-        self.lengths = np.zeros(num_envs, dtype=np.int64)
-        self.human = np.zeros(num_envs, dtype=np.int64)
-        self.robot = np.zeros(num_envs, dtype=np.int64)
-        self.collisions = np.zeros(num_envs, dtype=np.int64)
-
-    def update(self, rewards: np.ndarray, done: np.ndarray, events: dict, weights_version: int
-               ) -> list[wire.EpisodeResult]:
-        self.returns += rewards
-        self.lengths += 1
-        if "human_violation" in events:
-            self.human += events["human_violation"]
-        if "robot_violation" in events:
-            self.robot += events["robot_violation"]
-        if "collision" in events:
-            self.collisions += events["collision"]
-        if not done.any():
-            return []
-        results = []
-        goal = events.get("goal")
-        timeout = events.get("timeout")
-        for e in np.flatnonzero(done):
-            results.append(wire.EpisodeResult(
-                actor=self.actor, env=int(e), episode_return=float(self.returns[e]), length=int(self.lengths[e]),
-                success=bool(goal[e]) if goal is not None else False, collisions=int(self.collisions[e]),
-                timeout=bool(timeout[e]) if timeout is not None else False, human_violations=int(self.human[e]),
-                robot_violations=int(self.robot[e]), weights_version=int(weights_version), stage=self.stage,
-                phase=self.phase,
-            ))
-            self.returns[e] = 0.0
-            self.lengths[e] = self.human[e] = self.robot[e] = self.collisions[e] = 0
-        return results
+def episode_results(infos: dict, done: np.ndarray, actor: str, stage: str, weights_version: int, phase: int = 0
+                    ) -> list[wire.EpisodeResult]:
+    """The `wire.EpisodeResult` of every env whose episode ended this step, from `VectorArena`'s infos
+    (its per-episode totals and the events of the last step)."""
+    events = infos["events"]
+    return [
+        wire.EpisodeResult(
+            actor=actor, env=e, episode_return=float(infos["episode_return"][e]),
+            length=int(infos["episode_length"][e]), success=bool(events["goal"][e]),
+            collisions=int(infos["episode_collisions"][e]), timeout=bool(events["timeout"][e]),
+            human_violations=int(infos["episode_human_violations"][e]),
+            robot_violations=int(infos["episode_robot_violations"][e]), weights_version=int(weights_version),
+            stage=stage, phase=phase,
+        )
+        for e in np.flatnonzero(done).tolist()
+    ]
 
 
 class ActorLoop:
@@ -140,21 +118,21 @@ class ActorLoop:
     a step costs one `is None` check more.
     """
 
-    def __init__(self, env, policy: Policy, builder: NStepBuilder, tracker: EpisodeTracker,
-                 rng: np.random.Generator, epsilon: float, phase: int = -1):
+    def __init__(self, env, policy: Policy, builder: NStepBuilder, rng: np.random.Generator, epsilon: float,
+                 actor: str, stage: str, phase: int = -1):
+        self.actor = actor
         self.policy = policy
         self.epsilon = float(epsilon)
         self.env_steps = 0
         self.view = None  # an ArenaView of env 0, set by run_actor with --view
         self.view_episode = 0
-        self.restart(env, builder, tracker, rng, phase)
+        self.restart(env, builder, rng, stage, phase)
 
-    def restart(self, env, builder: NStepBuilder, tracker: EpisodeTracker, rng: np.random.Generator,
-                phase: int) -> None:
+    def restart(self, env, builder: NStepBuilder, rng: np.random.Generator, stage: str, phase: int) -> None:
         """Play on a new env batch (a new phase of the run); policy, epsilon, counters and view carry on."""
         self.env = env
         self.builder = builder
-        self.tracker = tracker
+        self.stage = stage  # named in every episode result
         self.rng = rng
         self.phase = phase  # the run's phase index being played; -1 = the config's own, none announced
         self.obs, _ = env.reset()
@@ -165,7 +143,8 @@ class ActorLoop:
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
         chunks = self.builder.add(obs, actions, rewards, terminated, truncated, next_obs, infos.get("final_obs"))
         done = np.logical_or(terminated, truncated)
-        results = self.tracker.update(rewards, done, infos.get("events", {}), self.policy.version)
+        results = (episode_results(infos, done, self.actor, self.stage, self.policy.version, max(self.phase, 0))
+                   if done.any() else [])
         if self.view is not None:
             self._log_view(next_obs, actions, rewards, done, infos.get("events", {}))
         self.obs = next_obs
@@ -190,15 +169,15 @@ class ActorLoop:
 
 
 def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0, phase: int = -1) -> ActorLoop:
-    """The env batch, policy, n-step builder and episode tracker of one actor, playing `config`."""
+    """The env batch, policy and n-step builder of one actor, playing `config`."""
     policy = Policy(layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation),
                     config.network)
-    return ActorLoop(policy=policy, epsilon=config.actor.epsilon_start, phase=phase,
-                     **_phase_parts(config, actor_id, seed, actor_index, phase))
+    return ActorLoop(policy=policy, epsilon=config.actor.epsilon_start, actor=actor_id, phase=phase,
+                     **_phase_parts(config, seed, actor_index))
 
 
-def _phase_parts(config: Config, actor_id: str, seed: int, actor_index: int, phase: int) -> dict:
-    """What a phase renews: the env batch (seeded from `seed`), n-step builder, tracker and rng."""
+def _phase_parts(config: Config, seed: int, actor_index: int) -> dict:
+    """What a phase renews: the env batch (seeded from `seed`), n-step builder, rng and stage."""
     from common.arena.vector import VectorArena  # the simulator is heavy to import; only actors need it
 
     a = config.actor
@@ -206,13 +185,12 @@ def _phase_parts(config: Config, actor_id: str, seed: int, actor_index: int, pha
     return {
         "env": env,
         "builder": NStepBuilder(a.num_envs, a.n_step, config.learner.discount, a.chunk_size, env.layout.size),
-        "tracker": EpisodeTracker(a.num_envs, actor_id, config.arena.stage, max(phase, 0)),
         "rng": np.random.default_rng(np.random.SeedSequence([int(seed), int(actor_index), 1])),
+        "stage": config.arena.stage,
     }
 
 
-def switch_phase(loop: ActorLoop, config: Config, phase: wire.Phase, seed: int, actor_id: str,
-                 actor_index: int) -> Config:
+def switch_phase(loop: ActorLoop, config: Config, phase: wire.Phase, seed: int, actor_index: int) -> Config:
     """Play `phase` from now on (`config` is the run's, `seed` the actor's own); returns the phase's config.
 
     Raises ConfigError, leaving `loop` as it was, when the phase cannot be played with this actor's
@@ -223,8 +201,7 @@ def switch_phase(loop: ActorLoop, config: Config, phase: wire.Phase, seed: int, 
     if layout != loop.env.layout:
         raise ConfigError(f"phase {phase.index} ({phase.stage}) needs layout {layout.name}, this actor's network "
                           f"is {loop.env.layout.name}")
-    loop.restart(**_phase_parts(played, actor_id, phase_seed(seed, phase, config), actor_index, phase.index),
-                 phase=phase.index)
+    loop.restart(**_phase_parts(played, phase_seed(seed, phase, config), actor_index), phase=phase.index)
     return played
 
 
@@ -403,7 +380,7 @@ class ActorShell:
             if self.sender.submit(c, self.loop.policy.version, abort=self.stop) is None:
                 return  # stopping while blocked on backpressure
         try:
-            played = switch_phase(self.loop, self.config, phase, self.seed, self.actor_id, self.actor_index)
+            played = switch_phase(self.loop, self.config, phase, self.seed, self.actor_index)
         except (ConfigError, ValueError) as e:
             self.phases.reject("unplayable", f"phase {phase.index} not played: {e}")
             return

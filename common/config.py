@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
+
 STAGES = ("static", "dynamic", "semantic")
 NOISE_LEVELS = ("none", "low", "medium", "high")
 
@@ -258,8 +260,8 @@ class BridgeConfig:
     cmd_vel_type: str = setting("Twist", choices=("Twist", "TwistStamped"))  # ROS type of cmd_vel
     scan_rate_hz: float = setting(5.0, gt=0)  # [Hz] laser scans per simulated second
     odom_rate_hz: float = setting(20.0, gt=0)  # [Hz] odometry messages per simulated second
-    max_linear_velocity: float = setting(0.22, gt=0)  # [m/s]
-    max_angular_velocity: float = setting(2.84, gt=0)  # [rad/s]
+    max_linear_velocity: float = setting(MAX_LINEAR_VELOCITY, gt=0)  # [m/s]
+    max_angular_velocity: float = setting(MAX_ANGULAR_VELOCITY, gt=0)  # [rad/s]
     max_linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2]
     max_angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2]
     watchdog_s: float = setting(0.5, gt=0)  # [s] the robot stops when no command came for this long

@@ -24,8 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NO_DETECTION_DISTANCE = 10.0  # [m] the paper's "nothing nearby" value for the semantic inputs
-NO_DETECTION_ANGLE = 0.0
+from common.config import Config
+from common.geometry import (
+    NO_DETECTION_ANGLE,
+    NO_DETECTION_DISTANCE,
+    wrap_angle,  # noqa: F401  deploy/packer.py's import, until it imports common.geometry
+)
 
 
 @dataclass(frozen=True)
@@ -111,7 +115,18 @@ def layout_for(stage: str, num_beams: int = 360, semantic_observation: bool | No
     return ObservationLayout(num_beams=num_beams, semantic=semantic)
 
 
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to (-pi, pi]."""
-    wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=np.float64), 2 * np.pi)
-    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 of every observation value, for the Gymnasium spaces (see the tables in this
+    module's and in `env.py`'s docstrings)."""
+    arena = config.arena
+    low = np.empty(layout.size, dtype=np.float32)
+    high = np.empty(layout.size, dtype=np.float32)
+    low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
+    low[layout.goal] = (0.0, -np.pi)
+    high[layout.goal] = (1.5 * arena.size, np.pi)
+    if layout.semantic:
+        deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
+        for sl in (layout.human, layout.robot):
+            low[sl] = (-deepest, -np.pi)
+            high[sl] = (NO_DETECTION_DISTANCE, np.pi)
+    return low, high

@@ -3,9 +3,8 @@
 The actors' workhorse. Per step and env, Python does only the world's `advance` (robot arc, mover
 commands, pymunk step, one shape query) and the draws of sensor noise; the laser, goal geometry, the
 camera's detections (semantic inputs), rewards, noise-free
-observation packing and bookkeeping are numpy over the whole batch. Static geometry is written into
-padded per-env buffers once per episode, and each world's movers write their positions straight into
-the shared circle buffer (`ArenaWorld.bind_mover_buffer`).
+observation packing and bookkeeping are numpy over the whole batch, on the padded per-env geometry
+of `SceneBuffers` (`scene.py`), which the worlds' movers write into in place.
 
 Episode rules (issue 2, paper): terminated = goal reached or collision; truncated = timeout
 (`arena.timeout_s` of simulated time). On every end the stage is re-randomized (`generate_scenario`):
@@ -20,17 +19,21 @@ Seeding: env i draws everything (scenarios, mover seeds, start headings, laser a
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
+from numba import njit
 
-from common.arena.actions import action_velocities
-from common.arena.detection import detect, nearest_detection, to_robot_frame
+from common.arena.actions import NUM_ACTIONS, action_velocities
+from common.arena.detection import detect
 from common.arena.laser import cast_scans
 from common.arena.noise import apply_noise, noise_parameters
-from common.arena.observation import NO_DETECTION_DISTANCE, layout_for, wrap_angle
-from common.arena.rewards import EVENT_NAMES, compute_rewards
+from common.arena.observation import layout_for, observation_bounds
+from common.arena.rewards import EVENT_NAMES, avoidable_human_violation, compute_rewards
 from common.arena.scenario import Scenario
-from common.arena.world import MOVER_CODE, ArenaWorld
+from common.arena.scene import SceneBuffers
+from common.arena.world import ArenaWorld
 from common.config import Config
+from common.geometry import NO_DETECTION_DISTANCE, nearest_clearance, range_and_bearing, to_robot_frame
 
 
 def check_arena_config(config: Config) -> None:
@@ -38,24 +41,40 @@ def check_arena_config(config: Config) -> None:
     config.validate()
 
 
+EPISODE_COUNTS = ("episode_collisions", "episode_human_violations", "episode_avoidable_human_violations",
+                  "episode_robot_violations")
+EPISODE_TOTALS = ("episode_return", "episode_length", *EPISODE_COUNTS)  # infos keys, see VectorArena
+
+
 def fresh_seed() -> int:
     """A random root seed from OS entropy (used when no seed is given)."""
     return int(np.random.SeedSequence().generate_state(1, dtype=np.uint32)[0])
 
 
-class VectorArena:
+class VectorArena(gym.vector.VectorEnv):
     """`num_envs` arenas of `config.arena.stage`; env i seeded with `seed + i` (random root if None).
 
-    `reset(seed=None) -> (obs (N, D) float32, infos)`;
+    A Gymnasium vector env with same-step autoreset (`AutoresetMode.SAME_STEP`), so Gymnasium's
+    vector wrappers apply (e.g. `gymnasium.wrappers.vector.RecordEpisodeStatistics`).
+    `reset(*, seed=None) -> (obs (N, D) float32, infos)`;
     `step(actions (N,) int in 0..6) -> (obs, rewards (N,) float32, terminated (N,) bool, truncated (N,) bool,
-    infos)`. infos: "events" (dict of EVENT_NAMES -> (N,) bool), "human_clearance" and "robot_clearance"
-    ((N,) float64 [m], true clearances whether the camera sees them or not, NO_DETECTION_DISTANCE when
-    none), "goal_human_clearance" ((N,): the clearance a robot standing on its goal would have to the
-    nearest human, for `rewards.human_linger` and the avoidable share of the human-zone time),
-    "final_obs" ((N, D): where an episode ended, its last observation; elsewhere the same as obs),
-    "episode_return" and "episode_length" ((N,): the finished episode's totals where one ended, the
-    running ones elsewhere).
+    infos)`, where infos holds (N,) arrays but for "events" and "final_obs":
+
+    - "events": dict of EVENT_NAMES -> (N,) bool. An episode's outcome is the events of its last step:
+      "goal" (success), "collision", "timeout".
+    - "human_clearance", "robot_clearance": float64 [m], the true clearances whether the camera sees
+      them or not, NO_DETECTION_DISTANCE when none.
+    - "goal_human_clearance": the clearance a robot standing on its goal would have to the nearest
+      human, for `rewards.human_linger` and the avoidable share of the human-zone time.
+    - "final_obs" (N, D): where an episode ended, its last observation, elsewhere the same as obs;
+      "_final_obs": where an episode ended (Gymnasium's mask).
+    - the per-episode totals `EPISODE_TOTALS`, the finished episode's where one ended, the running ones
+      elsewhere: "episode_return" (float64, the sum of the float32 rewards), "episode_length" (steps),
+      and the steps with a collision, a human violation, an avoidable human violation
+      (`rewards.avoidable_human_violation`) and a robot violation (int64).
     """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
     def __init__(self, config: Config, num_envs: int, seed: int | None = None):
         check_arena_config(config)
@@ -65,6 +84,11 @@ class VectorArena:
         arena = config.arena
         self.num_envs = n = int(num_envs)
         self.layout = layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        low, high = observation_bounds(config, self.layout)
+        self.single_observation_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
+        self.single_action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n)
         self.seed = fresh_seed() if seed is None else int(seed)
         self.rngs = [np.random.default_rng(self.seed + i) for i in range(n)]
         self.worlds = [ArenaWorld(config, rng) for rng in self.rngs]
@@ -77,27 +101,23 @@ class VectorArena:
             movers = arena.num_dynamic_obstacles
         elif arena.stage == "semantic":
             movers = arena.num_humans + arena.num_robots
-        self._seg_capacity = 4 + 6 * arena.num_static_obstacles
-        self._circ_capacity = arena.num_static_obstacles + movers
-        self._segments = np.zeros((n, self._seg_capacity, 4), dtype=np.float64)
-        self._seg_counts = np.zeros(n, dtype=np.int64)
-        self._circ_capacity = max(1, self._circ_capacity)
-        self._circles = np.zeros((n, self._circ_capacity, 3), dtype=np.float64)
-        self._circ_counts = np.zeros(n, dtype=np.int64)
-        self._human_mask = np.zeros(self._circles.shape[:2], dtype=bool)
-        self._robot_mask = np.zeros(self._circles.shape[:2], dtype=bool)
-        self._has_semantic_movers = arena.stage == "semantic"  # else clearances are NO_DETECTION, no maths
+        self._scene = SceneBuffers(self.worlds, 4 + 6 * arena.num_static_obstacles,
+                                   arena.num_static_obstacles + movers, semantic=arena.stage == "semantic")
         self._poses = np.zeros((n, 3), dtype=np.float64)
         self._goals = np.zeros((n, 2), dtype=np.float64)
         self._steps = np.zeros(n, dtype=np.int64)
         self._returns = np.zeros(n, dtype=np.float64)
+        self._counts = np.zeros((len(EPISODE_COUNTS), n), dtype=np.int64)  # rows in EPISODE_COUNTS order
         self._previous_distance = np.zeros(n, dtype=np.float64)
         self._ranges = np.zeros((n, arena.num_beams), dtype=np.float32)
         self._needs_reset = True
 
     # ---- episode starts ----------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
-        """Start a new episode in every env (robot at the centre); reseed env i with seed + i if seed given."""
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Start a new episode in every env (robot at the centre); reseed env i with seed + i if seed given.
+        There are no reset options (a given world: `load_scenario`)."""
+        if options:
+            raise ValueError(f"VectorArena.reset takes no options, got {sorted(options)}")
         if seed is not None:
             self.seed = int(seed)
             for i, world in enumerate(self.worlds):
@@ -119,26 +139,6 @@ class VectorArena:
         self._previous_human[i], self._previous_robot[i] = human[0], robot[0]
         return obs[0]
 
-    def _ensure_capacity(self, n_segments: int, n_circles: int) -> None:
-        """Grow the padded laser buffers (only hand-made scenarios can need it); re-binds the movers."""
-        if n_segments <= self._seg_capacity and n_circles <= self._circ_capacity:
-            return
-        self._seg_capacity = max(self._seg_capacity, n_segments)
-        self._circ_capacity = max(self._circ_capacity, n_circles)
-        segments = np.zeros((self.num_envs, self._seg_capacity, 4), dtype=np.float64)
-        segments[:, : self._segments.shape[1]] = self._segments
-        circles = np.zeros((self.num_envs, self._circ_capacity, 3), dtype=np.float64)
-        circles[:, : self._circles.shape[1]] = self._circles
-        for name in ("_human_mask", "_robot_mask"):
-            mask = np.zeros(circles.shape[:2], dtype=bool)
-            mask[:, : self._circles.shape[1]] = getattr(self, name)
-            setattr(self, name, mask)
-        self._segments, self._circles = segments, circles
-        for i, world in enumerate(self.worlds):
-            if world.scenario is not None:
-                start = len(world.static_circles)
-                world.bind_mover_buffer(circles[i, start : start + len(world.mover_circles)])
-
     def _start_episode(
         self, i: int, robot_pose: tuple[float, float, float] | None, scenario: Scenario | None = None
     ) -> None:
@@ -147,25 +147,12 @@ class VectorArena:
             world.reset_stage(robot_pose)
         else:
             world.load(scenario)
-        segments, n_static_circles = world.static_segments, len(world.static_circles)
-        n_seg, n_movers = len(segments), len(world.mover_circles)
-        self._ensure_capacity(n_seg, n_static_circles + n_movers)
-        self._segments[i, :n_seg] = segments
-        self._seg_counts[i] = n_seg
-        self._circles[i, :n_static_circles] = world.static_circles
-        world.bind_mover_buffer(self._circles[i, n_static_circles : n_static_circles + n_movers])
-        self._circ_counts[i] = n_static_circles + n_movers
-        self._human_mask[i] = False
-        self._robot_mask[i] = False
-        movers = slice(n_static_circles, n_static_circles + n_movers)
-        self._human_mask[i, movers] = world.mover_codes == MOVER_CODE["human"]
-        self._robot_mask[i, movers] = world.mover_codes == MOVER_CODE["robot"]
-        if n_movers and (self._human_mask[i].any() or self._robot_mask[i].any()):
-            self._has_semantic_movers = True
+        self._scene.write(i)
         self._poses[i] = world.robot_pose
         self._goals[i] = world.goal
         self._steps[i] = 0
         self._returns[i] = 0.0
+        self._counts[:, i] = 0
         self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
 
     # ---- the step ----------------------------------------------------------------------
@@ -183,8 +170,8 @@ class VectorArena:
         self._poses[:] = [(world.x, world.y, world.theta) for world in self.worlds]
         collided = np.array(collided, dtype=bool)
 
-        obs, human, robot = self._observe(None)
         distance, angle = self._goal_geometry(None)
+        obs, human, robot = self._observe(None, (distance, angle))
         reached = distance <= self.config.arena.goal_reached_distance
         goal_human = self._goal_human_clearance()
         self._steps += 1
@@ -195,13 +182,11 @@ class VectorArena:
         )
         self._previous_distance = distance
         self._previous_human, self._previous_robot = human, robot
-        self._returns += rewards
+        totals = self._add_to_totals(rewards, events, goal_human)
         terminated = events["goal"] | events["collision"]
         truncated = events["timeout"]
         done = terminated | truncated
         final_obs = obs
-        episode_return = self._returns.copy()
-        episode_length = self._steps.copy()
         if done.any():
             final_obs = obs.copy()
             ended = np.flatnonzero(done)
@@ -220,67 +205,82 @@ class VectorArena:
             "robot_clearance": robot,
             "goal_human_clearance": goal_human,
             "final_obs": final_obs,
-            "episode_return": episode_return,
-            "episode_length": episode_length,
+            "_final_obs": done,
+            **totals,
         }
         return obs, rewards, terminated, truncated, infos
 
+    def _add_to_totals(self, rewards: np.ndarray, events: dict, goal_human: np.ndarray) -> dict[str, np.ndarray]:
+        """Count this step into the running episode totals; returns a copy of each (`EPISODE_TOTALS`)."""
+        human = events["human_violation"]
+        avoidable = avoidable_human_violation(self.config.rewards, human, goal_human)
+        _add_step(self._returns, self._counts, rewards, events["collision"], human, avoidable,
+                  events["robot_violation"])
+        counts = self._counts.copy()
+        totals = {"episode_return": self._returns.copy(), "episode_length": self._steps.copy()}
+        totals.update(zip(EPISODE_COUNTS, counts, strict=True))
+        return totals
+
     # ---- observations ------------------------------------------------------------------
     def _goal_geometry(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        poses = self._poses if idx is None else self._poses[idx]
-        goals = self._goals if idx is None else self._goals[idx]
-        dx = goals[:, 0] - poses[:, 0]
-        dy = goals[:, 1] - poses[:, 1]
-        return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[:, 2])
+        if idx is None:
+            return range_and_bearing(self._poses, self._goals)
+        return range_and_bearing(self._poses[idx], self._goals[idx])
 
     def _goal_human_clearance(self) -> np.ndarray:
         """(N,) the clearance a robot standing on its goal would have to the nearest human [m]."""
-        if not self._human_mask.any():  # stages without humans skip the arithmetic on every step
+        scene = self._scene
+        if not scene.human_mask.any():  # stages without humans skip the arithmetic on every step
             return np.full(self.num_envs, NO_DETECTION_DISTANCE)
-        offsets = self._circles[:, :, :2] - self._goals[:, None, :]
-        clearance = np.hypot(offsets[..., 0], offsets[..., 1]) - self._circles[:, :, 2] - self.config.arena.robot_radius
-        return _nearest_clearance(clearance, self._human_mask)
+        offsets = scene.circles[:, :, :2] - self._goals[:, None, :]
+        return nearest_clearance(offsets, scene.human_mask, scene.circles[:, :, 2], self.config.arena.robot_radius)[0]
 
     def _semantic(self, idx: np.ndarray | None) -> tuple[tuple, tuple, np.ndarray, np.ndarray]:
         """Per env (all, or envs `idx`): the camera's nearest human and nearest robot as (clearance,
         angle) pairs for the observation, and the true clearances to both (rewards, metrics)."""
         arena = self.config.arena
         poses = self._poses if idx is None else self._poses[idx]
-        circles = self._circles if idx is None else self._circles[idx]
-        humans = self._human_mask if idx is None else self._human_mask[idx]
-        robots = self._robot_mask if idx is None else self._robot_mask[idx]
+        scene = self._scene
+        circles = scene.circles if idx is None else scene.circles[idx]
+        humans = scene.human_mask if idx is None else scene.human_mask[idx]
+        robots = scene.robot_mask if idx is None else scene.robot_mask[idx]
         relative = to_robot_frame(poses, circles[:, :, :2])
-        clearance = np.hypot(relative[..., 0], relative[..., 1]) - circles[:, :, 2] - arena.robot_radius
+        radii = circles[:, :, 2]
         noise = None
         if arena.detection_noise > 0:
             envs = range(self.num_envs) if idx is None else idx.tolist()
             noise = np.stack([self.rngs[i].normal(0.0, arena.detection_noise, size=relative.shape[1:])
                               for i in envs])
         visible, reported = detect(relative, humans | robots, arena.detection_fov_deg, arena.detection_range, noise)
-        seen_human = nearest_detection(reported, visible & humans, circles[:, :, 2], arena.robot_radius)
-        seen_robot = nearest_detection(reported, visible & robots, circles[:, :, 2], arena.robot_radius)
-        return seen_human, seen_robot, _nearest_clearance(clearance, humans), _nearest_clearance(clearance, robots)
+        seen_human = nearest_clearance(reported, visible & humans, radii, arena.robot_radius)
+        seen_robot = nearest_clearance(reported, visible & robots, radii, arena.robot_radius)
+        human = nearest_clearance(relative, humans, radii, arena.robot_radius)[0]
+        robot = nearest_clearance(relative, robots, radii, arena.robot_radius)[0]
+        return seen_human, seen_robot, human, robot
 
-    def _observe(self, idx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`."""
+    def _observe(self, idx: np.ndarray | None, goal: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Observations, human clearances and robot clearances of all envs (idx None) or of envs `idx`;
+        `goal`: their `_goal_geometry`, where the caller has it already."""
         arena = self.config.arena
+        scene = self._scene
         if idx is None:
             ranges = cast_scans(
-                self._poses, self._segments, self._seg_counts, self._circles, self._circ_counts,
+                self._poses, scene.segments, scene.seg_counts, scene.circles, scene.circ_counts,
                 arena.num_beams, arena.range_min, arena.range_max, out=self._ranges,
             )
             envs = range(self.num_envs)
         else:
             ranges = cast_scans(
-                self._poses[idx], self._segments[idx], self._seg_counts[idx], self._circles[idx],
-                self._circ_counts[idx], arena.num_beams, arena.range_min, arena.range_max,
+                self._poses[idx], scene.segments[idx], scene.seg_counts[idx], scene.circles[idx],
+                scene.circ_counts[idx], arena.num_beams, arena.range_min, arena.range_max,
             )
             envs = idx.tolist()
         if self._noisy:
             for row, i in enumerate(envs):
                 apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
-        distance, angle = self._goal_geometry(idx)
-        if self._has_semantic_movers:
+        distance, angle = self._goal_geometry(idx) if goal is None else goal
+        if scene.has_semantic_movers:
             seen_human, seen_robot, human, robot = self._semantic(idx)
         else:
             human = robot = np.full(len(distance), NO_DETECTION_DISTANCE)
@@ -293,10 +293,15 @@ class VectorArena:
         return self.worlds[i].snapshot()
 
 
-def _nearest_clearance(clearance: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(N,) the smallest of the (N, C) clearances where `mask` holds; NO_DETECTION_DISTANCE where none."""
-    nearest = np.where(mask, clearance, np.inf).min(axis=1)
-    return np.where(np.isfinite(nearest), nearest, NO_DETECTION_DISTANCE)
+@njit(cache=True)
+def _add_step(returns, counts, rewards, collision, human, avoidable, robot):
+    # compiled: four bool-into-int64 numpy additions cost ~10 us a step, this well under 2 us
+    for i in range(returns.shape[0]):
+        returns[i] += rewards[i]
+        counts[0, i] += collision[i]
+        counts[1, i] += human[i]
+        counts[2, i] += avoidable[i]
+        counts[3, i] += robot[i]
 
 
-__all__ = ["VectorArena", "EVENT_NAMES", "check_arena_config"]
+__all__ = ["VectorArena", "EVENT_NAMES", "EPISODE_TOTALS", "check_arena_config"]

@@ -122,7 +122,7 @@ def test_a_late_actor_asks_for_the_current_phase(hub):
         env = shell.loop.env
         assert shell.loop.phase == 3 and env.config.arena.stage == "dynamic" and env.config.rewards.goal == 50.0
         assert env.seed == env_seed(_supervised_seed(SEED, 1, restarts=1), ACTOR_INDEX)
-        assert shell.loop.tracker.phase == 3
+        assert shell.loop.phase == 3
     finally:
         if shell is not None:
             shell.close()
