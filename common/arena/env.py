@@ -72,7 +72,7 @@ import numpy as np
 from common.arena.actions import NUM_ACTIONS, action_velocities
 from common.arena.observation import layout_for, observation_bounds
 from common.arena.rewards import EVENT_NAMES
-from common.arena.vector import VectorArena, check_arena_config, fresh_seed
+from common.arena.vector import VectorArena, fresh_seed
 from common.config import Config
 
 
@@ -85,7 +85,7 @@ class ArenaEnv(gym.Env):
         config = copy.deepcopy(config) if config is not None else Config()
         if stage is not None:
             config.arena.stage = stage
-        check_arena_config(config)
+        config.validate()
         if render_mode is not None:
             raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None (use world snapshots to view)")
         self.render_mode = None

@@ -35,12 +35,6 @@ from common.arena.world import ArenaWorld
 from common.config import Config
 from common.geometry import NO_DETECTION_DISTANCE, nearest_clearance, range_and_bearing, to_robot_frame
 
-
-def check_arena_config(config: Config) -> None:
-    """Refuse a config the arena cannot run: `Config.validate` (ConfigError naming what is allowed)."""
-    config.validate()
-
-
 EPISODE_COUNTS = ("episode_collisions", "episode_human_violations", "episode_avoidable_human_violations",
                   "episode_robot_violations")
 EPISODE_TOTALS = ("episode_return", "episode_length", *EPISODE_COUNTS)  # infos keys, see VectorArena
@@ -77,7 +71,7 @@ class VectorArena(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
     def __init__(self, config: Config, num_envs: int, seed: int | None = None):
-        check_arena_config(config)
+        config.validate()  # ConfigError naming what is allowed
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.config = config
@@ -304,4 +298,4 @@ def _add_step(returns, counts, rewards, collision, human, avoidable, robot):
         counts[3, i] += robot[i]
 
 
-__all__ = ["VectorArena", "EVENT_NAMES", "EPISODE_TOTALS", "check_arena_config"]
+__all__ = ["VectorArena", "EVENT_NAMES", "EPISODE_TOTALS"]
