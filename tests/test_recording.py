@@ -13,10 +13,10 @@ from mcap_ros2.decoder import DecoderFactory
 from rerun.chunk import RrdReader
 
 from common.arena.observation import NO_DETECTION_DISTANCE, layout_for
-from deploy import ros
 from deploy.bridge.wire import WireSample
-from deploy.packer import ObservationPacker
-from deploy.recording import McapRecorder, message_counts, read_recording, recording_to_transitions
+from deploy.control.packer import ObservationPacker
+from deploy.ros import messages as ros
+from deploy.ros.recording import McapRecorder, message_counts, read_recording, recording_to_transitions
 
 MS = 1_000_000
 

@@ -13,9 +13,9 @@ from rerun.chunk import RrdReader
 from common.arena.vector import VectorArena
 from common.config import Config, ViewConfig
 from common.view import ArenaView, RateLimiter, TrainingDashboard, open_recording
-from deploy import ros
-from deploy.playback import playback
-from deploy.recording import McapRecorder
+from deploy.ros import messages as ros
+from deploy.ros.playback import playback
+from deploy.ros.recording import McapRecorder
 
 
 class FakeClock:

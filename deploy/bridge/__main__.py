@@ -17,9 +17,9 @@ from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config, with_robot_endpoint
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, add_view_arguments, view_from_args
-from deploy import ros
 from deploy.bridge.sim import Bridge
-from deploy.recording import McapRecorder, topic_of_key
+from deploy.ros import messages as ros
+from deploy.ros.recording import McapRecorder, topic_of_key
 
 log = logging.getLogger("deploy.bridge")
 

@@ -35,10 +35,10 @@ from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import Config
-from deploy import ros
+from deploy.bridge.clock import NS_PER_S, SimClock, seconds_to_ns
+from deploy.bridge.robot import DiffDrive, DriveLimits, WheelOdometry
 from deploy.bridge.wire import RosWire
-from deploy.clock import NS_PER_S, SimClock, seconds_to_ns
-from deploy.robot import DiffDrive, DriveLimits, WheelOdometry
+from deploy.ros import messages as ros
 
 log = logging.getLogger("deploy.bridge")
 

@@ -28,7 +28,7 @@ from common.arena.scenario import Obstacle, Scenario
 from common.arena.world import ArenaWorld
 from common.config import Config, ZenohConfig
 from common.transport import close_session, free_loopback_endpoint, open_session
-from deploy import ros
+from deploy.ros import messages as ros
 from tests.deploy.test_ros import LASER_SCAN_MSG
 
 REPO = Path(__file__).resolve().parents[2]

@@ -6,9 +6,9 @@ import numpy as np
 
 from common.arena.scenario import Obstacle, Scenario
 from common.config import Config, DwaConfig
-from deploy.dwa import DWAPlanner, beam_angles, scan_to_points
-from deploy.metrics import run_metrics
-from deploy.planner import DwaController, run_direct
+from deploy.baselines.dwa import DWAPlanner, beam_angles, scan_to_points
+from deploy.control.planner import DwaController, run_direct
+from deploy.evaluation.metrics import run_metrics
 
 
 def test_dwa_reaches_goal_in_empty_arena():

@@ -3,7 +3,7 @@
 import numpy as np
 
 from common.arena.scenario import Scenario
-from deploy.global_planner import GlobalPlanner, path_length
+from deploy.baselines.global_planner import GlobalPlanner, path_length
 
 WALL = [[-0.05, -2.0], [0.05, -2.0], [0.05, 1.0], [-0.05, 1.0]]  # leaves a gap at the top
 

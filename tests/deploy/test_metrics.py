@@ -5,7 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from deploy.metrics import RunMetrics, Trajectory, aggregate, markdown_table, rising_edges, run_metrics, wilson_interval
+from deploy.evaluation.metrics import (
+    RunMetrics,
+    Trajectory,
+    aggregate,
+    markdown_table,
+    rising_edges,
+    run_metrics,
+    wilson_interval,
+)
 
 
 def test_hand_made_trajectory():

@@ -2,8 +2,8 @@
 
 from common.arena.scenario import Obstacle, Scenario
 from common.config import Config
-from deploy.metrics import run_metrics
-from deploy.planner import DwaController, NavController, run_direct
+from deploy.control.planner import DwaController, NavController, run_direct
+from deploy.evaluation.metrics import run_metrics
 
 
 def _wall_scenario() -> Scenario:

@@ -9,8 +9,8 @@ import pytest
 
 from common.arena.detection import detect, nearest_detection
 from common.arena.observation import NO_DETECTION_DISTANCE, ObservationLayout
-from deploy import ros
-from deploy.packer import ObservationPacker, PackerError
+from deploy.control.packer import ObservationPacker, PackerError
+from deploy.ros import messages as ros
 
 
 def make_packer(semantic: bool) -> ObservationPacker:

@@ -4,7 +4,7 @@ import json
 import math
 
 from common.config import Config
-from deploy.protocol import build_cases
+from deploy.evaluation.protocol import build_cases
 
 
 def _dump(cases) -> str:

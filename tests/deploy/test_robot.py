@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.config import BridgeConfig
-from deploy.robot import DiffDrive, DriveLimits, WheelOdometry
+from deploy.bridge.robot import DiffDrive, DriveLimits, WheelOdometry
 
 
 def make_drive() -> DiffDrive:

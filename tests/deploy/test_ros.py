@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mcap_ros2._dynamic import generate_dynamic
 
-from deploy import ros
+from deploy.ros import messages as ros
 
 # The LaserScan definition as ROS 2 ships it (sensor_msgs/msg/LaserScan.msg, comments removed),
 # written out here so the cross-check does not go through rosbags' own type store.

@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 
 from common import wire
-from deploy import ros
+from deploy.ros import messages as ros
 
 
 def _arrays(m: dict) -> list[tuple[dict, str]]:

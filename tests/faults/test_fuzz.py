@@ -27,7 +27,7 @@ from common.arena.observation import layout_for
 from common.config import Config, NetworkConfig
 from common.keys import Keys
 from common.network import build_q_network, state_to_arrays
-from deploy import ros
+from deploy.ros import messages as ros
 from replay.buffer import ReplayBuffer
 from replay.service import obs_size_for
 from tests.faults.fuzz_payloads import cdr_variants, wire_variants

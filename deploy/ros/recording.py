@@ -20,7 +20,7 @@ the recording is in the `arenaz` metadata record.
 Reading: `read_recording(path)` yields `RecordedMessage`s decoded with the mcap reader and the
 mcap_ros2 decoder (ROS messages) or `json` (JSON channels); `recording_to_transitions(path, layout)`
 turns a recording back into (observation, command, next observation) transitions, packed by the
-deployed agent's own `deploy.packer.ObservationPacker`.
+deployed agent's own `deploy.control.packer.ObservationPacker`.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.typesys import Stores, get_typestore
 
 from common.arena.observation import ObservationLayout
-from deploy import ros
-from deploy.packer import ObservationPacker, PackerError
+from deploy.control.packer import ObservationPacker, PackerError
+from deploy.ros import messages as ros
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +220,7 @@ def read_recording(path: str | Path, topics: list[str] | None = None, decode: bo
     """Every message of an MCAP recording in log-time order, decoded (ROS 2 CDR or JSON).
 
     With `decode=False` only the raw payloads come back (`message` is None): for callers that decode
-    with `deploy.ros` themselves.
+    with `deploy.ros.messages` themselves.
     """
     factory = DecoderFactory()
     decoders: dict[int, Any] = {}
@@ -267,8 +267,8 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
                              detection_timeout_s: float = 1.0) -> dict[str, np.ndarray]:
     """Turn a bridge recording into (obs, action (v, w), next_obs) transitions for offline analysis.
 
-    The observations are made by the deployed agent's `deploy.packer.ObservationPacker`, fed with the
-    recorded messages in log-time order, decoded by `deploy.ros` as the agent decodes them:
+    The observations are made by the deployed agent's `deploy.control.packer.ObservationPacker`, fed with the
+    recorded messages in log-time order, decoded by `deploy.ros.messages` as the agent decodes them:
     - one observation per LaserScan on `[ns/]scan` (the control instants the robot's sensors set),
       `packer.observation(scan log time)`: laser mapping, the goal from the last marker
       (`[ns/]marker/goal`) carried forward by odometry (`[ns/]odom`), the nearest detections of

@@ -7,7 +7,7 @@ As the Turtlebot3 navigation stack the paper compared against:
   blocked (a laser point within the robot's radius of the path in the next `blocked_distance`);
   replans mark the laser's current hits on a copy of the map (the costmap's obstacle layer), and fall
   back to the static map alone when those hits close every way (a crowd is transient, walls are not);
-- DWA (`deploy/dwa.py`) follows the path: its goal is the point `lookahead` metres along the path
+- DWA (`deploy/baselines/dwa.py`) follows the path: its goal is the point `lookahead` metres along the path
   beyond the robot's projection on it (the final goal once that is closer), and it avoids whatever the
   laser sees (moving obstacles, humans, robots);
 - no path on the static map (the goal walled in, or inside an obstacle) ends the run cleanly with
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import Config, DwaConfig, NavConfig
-from deploy.dwa import DWAPlanner, scan_to_points
-from deploy.global_planner import GlobalPlanner, PlanResult
+from deploy.baselines.dwa import DWAPlanner, scan_to_points
+from deploy.baselines.global_planner import GlobalPlanner, PlanResult
 
 
 @dataclass(frozen=True)

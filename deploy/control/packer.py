@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from common.arena.observation import ObservationLayout, wrap_angle
-from deploy import ros
+from deploy.ros import messages as ros
 
 
 class PackerError(ValueError):

@@ -14,7 +14,7 @@ import time
 
 import zenoh
 
-from deploy import ros
+from deploy.ros import messages as ros
 
 NS_PER_S = 1_000_000_000
 
