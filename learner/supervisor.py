@@ -12,13 +12,13 @@ A watcher thread restarts a child within about a second when
 A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
 not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
 
-`stop()`: publish `control/stop`, wait, SIGTERM, wait, SIGKILL the stragglers.
+`stop()`: publish `control/stop`, wait, SIGTERM, wait, SIGKILL the stragglers. Starting and stopping
+a process follow `common.processes`, as every child of arenaz does.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import zenoh
 
-from common import wire
+from common import processes, wire
 
 log = logging.getLogger(__name__)
 
@@ -144,15 +144,7 @@ class Supervisor:
         if child.log_file is None:
             child.log_file = open(self.logs_dir / f"{child.name}.log", "ab", buffering=0)
         child.log_file.write(f"\n=== {time.strftime('%H:%M:%S')} start {' '.join(argv)}\n".encode())
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        child.process = subprocess.Popen(
-            argv, stdout=child.log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
-        )
-        if child.niceness > 0:
-            try:  # from the parent, after exec: no code runs between fork and exec
-                os.setpriority(os.PRIO_PROCESS, child.process.pid, os.getpriority(os.PRIO_PROCESS, 0) + child.niceness)
-            except OSError as e:
-                log.warning("could not lower the priority of %s: %s", child.name, e)
+        child.process = processes.start_child(argv, child.log_file, niceness=child.niceness)
         child.started_at = time.monotonic()
         child.token_lost_at = None
         child.alive_token = False
@@ -240,7 +232,7 @@ class Supervisor:
             victims = [c for c in self.children.values() if c.role == role]
             for child in victims:
                 child.wanted = False
-        _terminate([c.process for c in victims if c.process], timeout_s)
+        processes.stop_children([c.process for c in victims if c.process], [(signal.SIGTERM, timeout_s)])
         with self._lock:
             for child in victims:
                 self._forget(child)
@@ -262,11 +254,8 @@ class Supervisor:
         except Exception as e:  # the session may already be closing; signals still work
             log.debug("control/stop not sent: %s", e)
         with self._lock:
-            processes = [c.process for c in self.children.values() if c.process]
-        deadline = time.monotonic() + timeout_s / 2
-        while time.monotonic() < deadline and any(p.poll() is None for p in processes):
-            time.sleep(0.05)
-        _terminate(processes, timeout_s / 2)
+            running = [c.process for c in self.children.values() if c.process]
+        processes.stop_children(running, [(None, timeout_s / 2), (signal.SIGTERM, timeout_s / 2)])
         with self._lock:
             for child in list(self.children.values()):
                 self._forget(child)
@@ -274,18 +263,3 @@ class Supervisor:
             self._liveliness.undeclare()
         except Exception as e:
             log.debug("liveliness subscriber undeclare failed: %s", e)
-
-
-def _terminate(processes: list[subprocess.Popen], timeout_s: float) -> None:
-    """SIGTERM every live process, wait up to `timeout_s`, then SIGKILL the stragglers."""
-    for p in processes:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + timeout_s
-    for p in processes:
-        try:
-            p.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            log.warning("pid %d ignored SIGTERM: SIGKILL", p.pid)
-            p.kill()
-            p.wait()
