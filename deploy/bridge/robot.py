@@ -1,4 +1,4 @@
-"""The simulated Turtlebot3 Burger's drive: velocity and acceleration limits, watchdog, wheel odometry.
+"""The simulated Turtlebot3 Burger: its drive, its wheel odometry, and the robot in its world.
 
 `DiffDrive` turns velocity commands into the velocities the base actually executes: every command
 is clamped to the velocity limits (never executed out of range), the executed velocity approaches
@@ -6,6 +6,8 @@ the command no faster than the acceleration limits allow, and without a command 
 of simulated time the base stops (and says so once; a new command resumes driving).
 `WheelOdometry` integrates the executed velocities with multiplicative noise, so the odometry
 pose drifts away from the true pose as a real robot's does. The world moves the true pose.
+`SimulatedRobot` is the three together with the laser: the one simulator that both the bridge (over
+zenoh, every tick) and the evaluation's direct mode (in-process, every control instant) step.
 """
 
 from __future__ import annotations
@@ -15,7 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import BridgeConfig
+from common.arena.laser import cast_scan
+from common.arena.noise import apply_noise
+from common.arena.scenario import Scenario
+from common.arena.world import ArenaWorld
+from common.config import BridgeConfig, Config
 
 
 @dataclass
@@ -126,3 +132,51 @@ class WheelOdometry:
         self.theta = math.atan2(math.sin(self.theta + dtheta), math.cos(self.theta + dtheta))
         self.v = ds / dt if dt > 0 else 0.0
         self.w = dtheta / dt if dt > 0 else 0.0
+
+
+class SimulatedRobot:
+    """A Burger (drive, wheel odometry, laser) in an `ArenaWorld`, stepped by its owner.
+
+    The owner commands (`drive.command`), steps (`step`) and reads the sensors (`scan`, `odometry`);
+    the world is `world`. Against an obstacle the base stops: the world keeps the robot at its last
+    free pose, the executed velocity drops to 0 and the wheels (so the odometry) do not turn.
+
+    Args:
+        config: the Config (`bridge`: drive limits, watchdog, odometry drift; `arena`: the laser, noise).
+        world: the world to drive in (its own generator moves the movers).
+        odometry_rng: the generator of the odometry drift.
+        sensor_rng: the generator of the laser noise.
+    """
+
+    def __init__(self, config: Config, world: ArenaWorld, odometry_rng: np.random.Generator,
+                 sensor_rng: np.random.Generator):
+        b = config.bridge
+        self.arena = config.arena
+        self.world = world
+        self.drive = DiffDrive(DriveLimits.from_config(b), b.watchdog_s)
+        self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, odometry_rng)
+        self.sensor_rng = sensor_rng
+
+    def load(self, scenario: Scenario) -> None:
+        """A new world: the base stands still and the odometry starts at the origin (a fresh bring-up)."""
+        self.world.load(scenario)
+        self.drive.stop_now()
+        self.odometry.reset()
+
+    def step(self, dt: float) -> bool:
+        """Drive for dt seconds (acceleration limits, world, odometry); returns whether it collides."""
+        v, w = self.drive.step(dt)
+        colliding = self.world.advance(v, w, dt)
+        if colliding:
+            self.drive.v = self.drive.w = 0.0
+            v = w = 0.0
+        self.odometry.update(v, w, dt)
+        return colliding
+
+    def scan(self) -> np.ndarray:
+        """The laser ranges at the true pose, with the `arena.noise` level's noise, (num_beams,) float32."""
+        a = self.arena
+        segments, circles = self.world.geometry()
+        ranges = cast_scan(np.asarray(self.world.robot_pose, dtype=np.float64), segments, circles, a.num_beams,
+                           a.range_min, a.range_max)
+        return apply_noise(ranges, a.noise, self.sensor_rng, a.range_min, a.range_max)

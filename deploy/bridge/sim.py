@@ -29,14 +29,12 @@ import numpy as np
 import zenoh
 
 from common.arena.detection import detect, to_robot_frame
-from common.arena.laser import cast_scan
-from common.arena.noise import apply_noise
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import Config
 from deploy.bridge.clock import NS_PER_S, SimClock, seconds_to_ns
-from deploy.bridge.robot import DiffDrive, DriveLimits, WheelOdometry
+from deploy.bridge.robot import SimulatedRobot
 from deploy.bridge.wire import RosWire
 from deploy.ros import messages as ros
 
@@ -90,9 +88,8 @@ class Bridge:
         self.scan_every = max(1, round(b.odom_rate_hz / b.scan_rate_hz))
         self.camera_every = max(1, round(b.odom_rate_hz / b.camera_rate_hz))
         self.clock = SimClock(b.time_factor)
-        self.world = ArenaWorld(config, rng)
-        self.drive = DiffDrive(DriveLimits.from_config(b), b.watchdog_s)
-        self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, rng)
+        self.robot = SimulatedRobot(config, ArenaWorld(config, rng), rng, rng)
+        self.world, self.drive, self.odometry = self.robot.world, self.robot.drive, self.robot.odometry
         self.counters = BridgeCounters()
         self.last_ranges: np.ndarray | None = None  # the last published scan, as the simulator computed it
         self._scan_wall: dict[int, float] = {}  # scan stamp -> wall time published (latency)
@@ -127,9 +124,7 @@ class Bridge:
         return generate_scenario(self.config, rng)
 
     def _load(self, scenario: Scenario) -> None:
-        self.world.load(scenario)
-        self.drive.stop_now()
-        self.odometry.reset()  # a fresh bring-up: odometry starts at the origin
+        self.robot.load(scenario)
         self.counters.collisions = 0
         self.counters.episode += 1
         self.episode_start_ns = self.clock.now_ns
@@ -233,17 +228,12 @@ class Bridge:
         t_before = self.clock.now_s
         if self.drive.watchdog_expired(t_before):
             log.warning("watchdog: no cmd_vel for %.2f s of simulated time, stopping the robot", b.watchdog_s)
-        v, w = self.drive.step(dt)
-        colliding = self.world.advance(v, w, dt)
-        if colliding:
-            self.drive.v = self.drive.w = 0.0  # it stopped against the obstacle; the wheels did not turn
-            if not self._was_colliding:
-                self.counters.collisions += 1
-                log.info("collision %d at t=%.2f s (robot at %.2f, %.2f)", self.counters.collisions,
-                         self.clock.now_s + dt, *self.world.robot_pose[:2])
-            v = w = 0.0
+        colliding = self.robot.step(dt)
+        if colliding and not self._was_colliding:
+            self.counters.collisions += 1
+            log.info("collision %d at t=%.2f s (robot at %.2f, %.2f)", self.counters.collisions,
+                     self.clock.now_s + dt, *self.world.robot_pose[:2])
         self._was_colliding = colliding
-        self.odometry.update(v, w, dt)
         now = self.clock.tick(dt)
         self.counters.ticks += 1
         if self.goal_reached_at_ns is None and self.world.goal_reached():
@@ -300,11 +290,7 @@ class Bridge:
 
     def _publish_scan(self, now: int) -> None:
         a = self.arena
-        segments, circles = self.world.geometry()
-        ranges = cast_scan(np.asarray(self.world.robot_pose, dtype=np.float64), segments, circles, a.num_beams,
-                           a.range_min, a.range_max)
-        ranges = apply_noise(ranges, a.noise, self.rng, a.range_min, a.range_max)
-        self.last_ranges = ranges
+        ranges = self.last_ranges = self.robot.scan()
         self.wire.publish(self.topics.scan, ros.encode_scan(ranges, now, a.range_min, a.range_max,
                                                             1.0 / self.bcfg.scan_rate_hz), now)
         self._scan_wall[now] = time.monotonic()

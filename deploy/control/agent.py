@@ -38,6 +38,7 @@ from common.transport import install_signal_handlers, session_scope
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
 from deploy.bridge.sim import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
+from deploy.control.node import ControlInstants, run_paced
 from deploy.control.packer import ObservationPacker, PackerError
 from deploy.ros import messages as ros
 
@@ -68,7 +69,8 @@ class ScriptedPolicy:
 
 
 class Agent:
-    """The policy on the robot's topics; `run` is the control loop (on the caller's thread)."""
+    """The policy on the robot's topics; `run` is the clock-paced control loop (`deploy.control.node`) on
+    the caller's thread, `step` one control instant."""
 
     def __init__(self, config: Config, session: zenoh.Session, policy, goal_tolerance: float | None = None,
                  cmd_vel_type: str | None = None):
@@ -80,14 +82,18 @@ class Agent:
         a = config.arena
         self.goal_tolerance = a.goal_reached_distance if goal_tolerance is None else goal_tolerance
         self.period_ns = seconds_to_ns(a.dt)
-        self.packer = ObservationPacker(self.layout, a.range_min, a.range_max, a.robot_radius, a.human_radius,
-                                        a.other_robot_radius)
+        self.packer = ObservationPacker.for_arena(self.layout, a)
         self.rng = np.random.default_rng(0)
         self._lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.steps = 0
-        self.skipped_steps = 0  # control instants missed because the agent fell behind the clock
         self.goals_reached = 0
+        self.holding = False  # at the goal: zero commands until a new goal shows up
+        self.exit_on_goal = False
+        self.max_sim_ns: int | None = None
+        self.progress_every_s = 5.0
+        self.next_progress = time.monotonic() + self.progress_every_s
+        self.instants = ControlInstants(self.period_ns)
         self.wire = RosWire(session)
         self.wire.advertise(self.topics.cmd_vel, ros.CMD_VEL_TYPES[self.cmd_vel_type])
         self.follower = ClockFollower(session, self.topics.clock)
@@ -124,70 +130,54 @@ class Agent:
     def run(self, stop: threading.Event, exit_on_goal: bool = False, max_sim_s: float | None = None,
             progress_every_s: float = 5.0) -> str:
         """Control until stopped; returns "goal_reached" (with exit_on_goal), "stopped" or "time_limit"."""
-        next_ns: int | None = None
-        holding = False  # at the goal: zero commands until a new goal shows up
-        start_ns: int | None = None
-        next_progress = time.monotonic() + progress_every_s
-        waiting_logged = False
-        while not stop.is_set():
-            now = self.follower.wait_until(next_ns or 0, timeout_s=1.0)
-            if now is None:
-                current = self.follower.now_ns
-                if current is not None and next_ns is not None and current + 10 * self.period_ns < next_ns:
-                    log.warning("the clock went back (bridge restarted?): following it from %.2f s", current / 1e9)
-                    next_ns = None
-                elif not waiting_logged:
-                    log.info("waiting for the clock on %s ...", self.topics.clock)
-                    waiting_logged = True
-                continue
-            if next_ns is None:
-                next_ns = -(-now // self.period_ns) * self.period_ns
-                start_ns = now
-                if now < next_ns:
-                    continue
-            control_ns = next_ns
-            next_ns += self.period_ns
-            if now >= next_ns:  # fell behind: skip to the current instant rather than send stale commands
-                behind = (now - control_ns) // self.period_ns
-                self.skipped_steps += int(behind)
-                control_ns += behind * self.period_ns
-                next_ns = control_ns + self.period_ns
-            with self._lock:
-                try:
-                    obs = self.packer.observation(control_ns)
-                    marker = self.packer.marker_distance
-                    scan_ns = self.packer.scan_stamp_ns or 0
-                except PackerError as e:
-                    obs = None
-                    scan_ns = 0
-                    if self.steps == 0 and time.monotonic() >= next_progress:
-                        log.info("%s", e)
-                        next_progress = time.monotonic() + progress_every_s
-            if obs is None:
-                self.publish_command(0.0, 0.0, control_ns, scan_ns)  # keeps the robot still, and alive
-                continue
-            if marker is not None and marker <= self.goal_tolerance:
-                if not holding:
-                    self.goals_reached += 1
-                    log.info("goal reached (marker at %.3f m <= %.3f m) at t=%.2f s: stopping the robot",
-                             marker, self.goal_tolerance, control_ns / 1e9)
-                    holding = True
-                self.publish_command(0.0, 0.0, control_ns, scan_ns)
-                if exit_on_goal:
-                    return "goal_reached"
-                continue
-            if holding and marker is not None and marker > 2 * self.goal_tolerance:
-                log.info("new goal at %.2f m: driving again", marker)
-                holding = False
-            action = STOP_ACTION if holding else int(self.policy.act(obs[None], 0.0, self.rng)[0])
-            self.publish_command(ACTIONS[action].v, ACTIONS[action].w, control_ns, scan_ns)
-            self.steps += 1
-            if time.monotonic() >= next_progress:
-                next_progress = time.monotonic() + progress_every_s
-                log.info(self.progress_line(control_ns, action))
-            if max_sim_s is not None and start_ns is not None and control_ns - start_ns >= seconds_to_ns(max_sim_s):
-                return "time_limit"
-        return "stopped"
+        self.exit_on_goal = exit_on_goal
+        self.max_sim_ns = seconds_to_ns(max_sim_s) if max_sim_s is not None else None
+        self.progress_every_s = progress_every_s
+        self.next_progress = time.monotonic() + progress_every_s
+        return run_paced(self.follower, self.instants, self.step, stop, self.topics.clock)
+
+    @property
+    def skipped_steps(self) -> int:
+        """Control instants missed because the agent fell behind the clock."""
+        return self.instants.skipped
+
+    def step(self, control_ns: int) -> str | None:
+        """One control instant: pack, decide (or hold at the goal), publish; a result ends the run."""
+        with self._lock:
+            try:
+                obs = self.packer.observation(control_ns)
+                marker = self.packer.marker_distance
+                scan_ns = self.packer.scan_stamp_ns or 0
+            except PackerError as e:
+                obs = None
+                scan_ns = 0
+                if self.steps == 0 and time.monotonic() >= self.next_progress:
+                    log.info("%s", e)
+                    self.next_progress = time.monotonic() + self.progress_every_s
+        if obs is None:
+            self.publish_command(0.0, 0.0, control_ns, scan_ns)  # keeps the robot still, and alive
+            return None
+        if marker is not None and marker <= self.goal_tolerance:
+            if not self.holding:
+                self.goals_reached += 1
+                log.info("goal reached (marker at %.3f m <= %.3f m) at t=%.2f s: stopping the robot",
+                         marker, self.goal_tolerance, control_ns / 1e9)
+                self.holding = True
+            self.publish_command(0.0, 0.0, control_ns, scan_ns)
+            return "goal_reached" if self.exit_on_goal else None
+        if self.holding and marker is not None and marker > 2 * self.goal_tolerance:
+            log.info("new goal at %.2f m: driving again", marker)
+            self.holding = False
+        action = STOP_ACTION if self.holding else int(self.policy.act(obs[None], 0.0, self.rng)[0])
+        self.publish_command(ACTIONS[action].v, ACTIONS[action].w, control_ns, scan_ns)
+        self.steps += 1
+        if time.monotonic() >= self.next_progress:
+            self.next_progress = time.monotonic() + self.progress_every_s
+            log.info(self.progress_line(control_ns, action))
+        start_ns = self.instants.start_ns
+        if self.max_sim_ns is not None and start_ns is not None and control_ns - start_ns >= self.max_sim_ns:
+            return "time_limit"
+        return None
 
     def progress_line(self, now_ns: int, action: int) -> str:
         d, a = self.packer.goal_relative()

@@ -10,7 +10,9 @@ As in the paper's deployment, the network's inputs come from several sources:
   robot frame), turned into (clearance, angle) with clearance = distance minus both radii; nothing
   detected (or a detection older than `detection_timeout_s`) reads NO_DETECTION_DISTANCE, 0.
 
-The vector itself is built by `ObservationLayout.pack`, the same function training uses.
+The vector itself is built by `ObservationLayout.pack`, the same function training uses. `pack`
+is the entry for values sensed elsewhere (the evaluation's direct mode: ranges, goal and nearest
+movers from the simulated robot), with the same checks and clean-up of the ranges.
 Bad input raises `PackerError` (the caller counts and logs it); the packer state is then unchanged.
 """
 
@@ -21,6 +23,7 @@ import math
 import numpy as np
 
 from common.arena.observation import ObservationLayout, wrap_angle
+from common.config import ArenaConfig
 from deploy.ros import messages as ros
 
 
@@ -47,6 +50,12 @@ class ObservationPacker:
         self.marker_distance: float | None = None  # the goal distance the camera saw last
         self.detections: dict[str, tuple[int, np.ndarray]] = {}  # class -> (stamp, (N, 2) robot frame)
 
+    @classmethod
+    def for_arena(cls, layout: ObservationLayout, arena: ArenaConfig) -> ObservationPacker:
+        """A packer with the arena's laser limits and body radii."""
+        return cls(layout, arena.range_min, arena.range_max, arena.robot_radius, arena.human_radius,
+                   arena.other_robot_radius)
+
     # ---- inputs ---------------------------------------------------------------------------
     def on_scan(self, scan: ros.Scan) -> None:
         n = self.layout.num_beams
@@ -57,10 +66,14 @@ class ObservationPacker:
                 f"scan geometry angle_min={scan.angle_min:.4f} increment={scan.angle_increment:.5f} is not "
                 f"the layout's (beam i at i*2pi/{n} from the heading)"
             )
-        ranges = np.nan_to_num(scan.ranges.astype(np.float32), nan=self.range_max, posinf=self.range_max,
-                               neginf=self.range_min)
-        self.ranges = np.clip(ranges, self.range_min, self.range_max)
+        self.ranges = self._clean_ranges(scan.ranges)
         self.scan_stamp_ns = scan.stamp_ns
+
+    def _clean_ranges(self, ranges: np.ndarray) -> np.ndarray:
+        """float32 in [range_min, range_max]: NaN and +inf (no return) read range_max."""
+        ranges = np.nan_to_num(np.asarray(ranges).astype(np.float32), nan=self.range_max, posinf=self.range_max,
+                               neginf=self.range_min)
+        return np.clip(ranges, self.range_min, self.range_max)
 
     def on_odom(self, odom: ros.Odom) -> None:
         self.odom = odom
@@ -121,3 +134,14 @@ class ObservationPacker:
             human = self.nearest("human", now_ns)
             robot = self.nearest("robot", now_ns)
         return self.layout.pack(self.ranges, distance, angle, human=human, robot=robot)
+
+    def pack(self, ranges: np.ndarray, goal_distance: float, goal_angle: float,
+             human: tuple[float, float] | None = None, robot: tuple[float, float] | None = None) -> np.ndarray:
+        """The observation from values sensed elsewhere: (B,) ranges (cleaned as a scan's), the goal's
+        distance and angle, the nearest human's and robot's (clearance, angle) or None (nothing seen)."""
+        ranges = np.asarray(ranges)
+        if ranges.shape != (self.layout.num_beams,):
+            raise PackerError(f"ranges of shape {ranges.shape}, the model's layout needs ({self.layout.num_beams},)")
+        if not (math.isfinite(goal_distance) and math.isfinite(goal_angle)):
+            raise PackerError(f"goal distance {goal_distance} and angle {goal_angle} must be finite")
+        return self.layout.pack(self._clean_ranges(ranges), goal_distance, goal_angle, human=human, robot=robot)

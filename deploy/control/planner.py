@@ -1,149 +1,38 @@
-"""Classic planners as controllers, the in-process ("direct") run loop, and the planner process.
+"""`python -m deploy.planner --kind dwa|nav`: a classic planner driving the robot over the agent's topics.
 
-Controllers (`make_controller`) turn what the robot senses into a velocity command every control
-period (10 Hz, as the agent):
-
-| kind    | sees                                              | does |
-|---------|---------------------------------------------------|------|
-| `dwa`   | laser scan, odometry, the goal (marker)           | `DWAPlanner` straight to the goal, map-free |
-| `nav`   | the same + the pre-built map of the static world  | `NavStack`: A* on the map, DWA along the path |
-| `model` | the agent's observation (laser, goal, semantics)  | greedy DQN policy, the action table's (v, w) |
-
-`Sensed` is what a controller gets: poses are in the map frame. Through the bridge the pose is the
-start pose composed with the bridge's odometry (the stack's localization, see `deploy/baselines/nav.py`); the
-goal is the marker's estimate, tracked in the odom frame between detections as the agent's packer
-does. In the direct mode (`run_direct`, used by tests and by `deploy.evaluate --direct`) the same
-controllers drive an in-process `ArenaWorld` with the same drive limits, wheel odometry, laser and
-noise as the bridge, and the same 60 s limit.
-
-`python -m deploy.planner --kind dwa|nav` is the planner PROCESS: it drives the bridge through the
-same zenoh topics as `python -m deploy.agent` (scan, odom, marker/goal in; cmd_vel out).
+The planner process drives the bridge (or a Turtlebot3 behind zenoh-bridge-ros2dds) through the
+same zenoh topics as `python -m deploy.agent` (scan, odom, marker/goal in; cmd_vel out), paced by the
+simulated clock in the same control loop (`deploy.control.node`). `make_controller` builds any
+controller by name: `dwa`, `nav`, or a model file path.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
 import math
 import sys
 import threading
 import time
-import zlib
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
-from common.arena.actions import ACTIONS
-from common.arena.laser import cast_scan
-from common.arena.noise import apply_noise
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
-from common.arena.world import ArenaWorld
 from common.config import Config, with_robot_endpoint
-from deploy.baselines.dwa import DWAPlanner, beam_angles
-from deploy.baselines.nav import NavStack
-from deploy.bridge.robot import DiffDrive, DriveLimits, WheelOdometry
-from deploy.evaluation.metrics import Trajectory
+from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
+from deploy.baselines.dwa import beam_angles
+from deploy.control.controller import Controller, Sensed, compose
+from deploy.control.model import ModelController
+from deploy.control.node import ControlInstants, run_paced
 from deploy.ros import messages as ros
 
 log = logging.getLogger("deploy.planner")
 
-CLASSIC_KINDS = ("dwa", "nav")
 
-
-@dataclass
-class Sensed:
-    """One control step's inputs (map frame)."""
-
-    now: float  # [s] simulated time since the run started
-    pose: tuple[float, float, float]  # estimated (x, y, theta)
-    velocity: tuple[float, float]  # measured (v, w)
-    ranges: np.ndarray  # (B,) laser ranges, beam i at angles[i]
-    angles: np.ndarray  # (B,)
-    goal: tuple[float, float]  # goal estimate (x, y)
-    human: tuple[float, float] | None = None  # (clearance, angle) of the nearest human, model only
-    robot: tuple[float, float] | None = None
-
-
-@dataclass(frozen=True)
-class Command:
-    v: float
-    w: float
-    status: str  # "ok", "goal", "recovery", "no path" (ends the run as an error)
-    reason: str = ""
-
-
-class DwaController:
-    """DWA alone: the goal in the robot frame, obstacles from the laser."""
-
-    name = "dwa"
-
-    def __init__(self, config: Config):
-        self.config = config
-        self.planner = DWAPlanner(config.dwa, config.arena.robot_radius, config.arena.range_max)
-
-    def start(self, scenario: Scenario, pose: tuple[float, float, float]) -> None:
-        del scenario, pose  # map-free: nothing to prepare
-
-    def act(self, s: Sensed) -> Command:
-        x, y, th = s.pose
-        dx, dy = s.goal[0] - x, s.goal[1] - y
-        c, sn = math.cos(th), math.sin(th)
-        d = self.planner.decide(s.ranges, s.angles, (c * dx + sn * dy, -sn * dx + c * dy), s.velocity)
-        return Command(d.v, d.w, d.status)
-
-
-class NavController:
-    """The traditional stack (global planner on the static map + DWA)."""
-
-    name = "nav"
-
-    def __init__(self, config: Config):
-        self.config = config
-        self.stack: NavStack | None = None
-
-    def start(self, scenario: Scenario, pose: tuple[float, float, float]) -> None:
-        """Build the pre-built map of the scenario's static world; the first `act` plans to its goal."""
-        del pose
-        self.stack = NavStack.from_scenario(self.config, scenario)
-
-    def act(self, s: Sensed) -> Command:
-        if self.stack is None:
-            raise RuntimeError("NavController.act before start()")
-        c = self.stack.step(s.pose, s.velocity, s.ranges, s.angles, s.now, goal=s.goal)
-        return Command(c.v, c.w, c.status, c.reason)
-
-
-class ModelController:
-    """A trained DQN model, greedy (for the direct mode; through the bridge it is `deploy.agent`)."""
-
-    def __init__(self, config: Config, path: str):
-        from common.policy import Policy  # torch only where a model is evaluated
-
-        self.config = config
-        self.policy = Policy.from_model_file(path)
-        self.layout = self.policy.layout
-        self.name = path
-
-    def start(self, scenario: Scenario, pose: tuple[float, float, float]) -> None:
-        del scenario, pose
-
-    def act(self, s: Sensed) -> Command:
-        x, y, th = s.pose
-        dx, dy = s.goal[0] - x, s.goal[1] - y
-        angle = math.atan2(dy, dx) - th
-        angle = math.atan2(math.sin(angle), math.cos(angle))
-        ranges = np.clip(np.asarray(s.ranges, dtype=np.float32), self.config.arena.range_min,
-                         self.config.arena.range_max)
-        obs = self.layout.pack(ranges, math.hypot(dx, dy), angle, human=s.human, robot=s.robot)
-        action = int(self.policy.greedy(obs[None])[0])
-        return Command(ACTIONS[action].v, ACTIONS[action].w, "ok")
-
-
-def make_controller(planner: str, config: Config):
+def make_controller(planner: str, config: Config) -> Controller:
     """`dwa`, `nav`, or a model file path."""
     if planner == "dwa":
         return DwaController(config)
@@ -152,87 +41,6 @@ def make_controller(planner: str, config: Config):
     return ModelController(config, planner)
 
 
-def compose(start: tuple[float, float, float], odom: tuple[float, float, float]) -> tuple[float, float, float]:
-    """The map pose of an odometry pose whose frame origin is `start` (odom starts at 0, 0, 0)."""
-    sx, sy, st = start
-    ox, oy, ot = odom
-    c, s = math.cos(st), math.sin(st)
-    th = st + ot
-    return sx + c * ox - s * oy, sy + s * ox + c * oy, math.atan2(math.sin(th), math.cos(th))
-
-
-def case_seed(case_id: str, salt: int = 0) -> int:
-    """A stable per-case seed (odometry drift, laser noise): the same for every planner."""
-    return zlib.crc32(case_id.encode()) ^ (salt * 0x9E3779B1 & 0xFFFFFFFF)
-
-
-def out_of_arena(xy: tuple[float, float], size: float) -> bool:
-    half = size / 2
-    return not (-half <= xy[0] <= half and -half <= xy[1] <= half)
-
-
-def run_direct(controller, scenario: Scenario, config: Config, case_id: str = "case") -> Trajectory:
-    """One run of `controller` in an in-process ArenaWorld (no zenoh): the fallback/test mode.
-
-    Same loop as the bridge: the drive's velocity and acceleration limits, wheel odometry with drift
-    (seeded from `case_id`, the same for every planner), the laser with `arena.noise`, control at
-    `1 / arena.dt`, and the run ends at the goal, at `evaluation.time_limit_s`, outside the arena, or
-    when the controller reports "no path".
-    """
-    arena = config.arena
-    dt = arena.dt
-    world = ArenaWorld(config, np.random.default_rng(0))
-    world.load(copy.deepcopy(scenario))
-    drive = DiffDrive(DriveLimits.from_config(config.bridge), config.bridge.watchdog_s)
-    odom = WheelOdometry(config.bridge.odom_drift_linear, config.bridge.odom_drift_angular,
-                         np.random.default_rng(case_seed(case_id, 1)))
-    noise_rng = np.random.default_rng(case_seed(case_id, 2))
-    angles = beam_angles(arena.num_beams)
-    start = tuple(float(v) for v in scenario.robot_pose)
-    controller.start(scenario, start)
-    limit = config.evaluation.time_limit_s
-    t_log, xy_log, contact_log, human_log, robot_log, theta_log = [], [], [], [], [], []
-    outcome = "timeout"
-    steps = int(round(limit / dt))
-    for k in range(steps + 1):
-        now = k * dt
-        pose = world.robot_pose
-        t_log.append(now)
-        xy_log.append(pose[:2])
-        theta_log.append(pose[2])
-        contact_log.append(world.robot_in_collision())
-        human = world.nearest("human")
-        robot = world.nearest("robot")
-        human_log.append(human[0])
-        robot_log.append(robot[0])
-        if world.goal_reached():
-            outcome = "goal"
-            break
-        if out_of_arena(pose[:2], world.size):
-            outcome = "left_arena"
-            break
-        if k == steps:
-            break
-        segments, circles = world.geometry()
-        ranges = cast_scan(np.asarray(pose), segments, circles, arena.num_beams, arena.range_min, arena.range_max)
-        ranges = apply_noise(ranges, arena.noise, noise_rng, arena.range_min, arena.range_max)
-        sensed = Sensed(now=now, pose=compose(start, odom.pose), velocity=(odom.v, odom.w), ranges=ranges,
-                        angles=angles, goal=world.goal,
-                        human=human if human[0] < 10.0 else None, robot=robot if robot[0] < 10.0 else None)
-        cmd = controller.act(sensed)
-        if cmd.status == "no path":
-            outcome = "no_path"
-            break
-        drive.command(cmd.v, cmd.w, now)
-        v, w = drive.step(dt)
-        world.advance(v, w, dt)
-        odom.update(v, w, dt)
-    return Trajectory(t=np.asarray(t_log), xy=np.asarray(xy_log), contact=np.asarray(contact_log),
-                      human_clearance=np.asarray(human_log), robot_clearance=np.asarray(robot_log),
-                      outcome=outcome, theta=np.asarray(theta_log))
-
-
-# ---- the planner process ---------------------------------------------------------------------------
 def status_key(namespace: str = "") -> str:
     """`[ns/]planner/status`: JSON {"episode", "status", "reason", "planner"} from a planner process,
     published when it is ready for an episode and when it gives up on one ("no path")."""
@@ -261,8 +69,7 @@ class PlannerNode:
         self.topics = ros.topics(config.bridge.robot_namespace)
         self.status_key = status_key(config.bridge.robot_namespace)
         self.period_ns = int(round(a.dt * 1e9))
-        self.packer = ObservationPacker(layout_for("static", a.num_beams), a.range_min, a.range_max,
-                                        a.robot_radius, a.human_radius, a.other_robot_radius)
+        self.packer = ObservationPacker.for_arena(layout_for("static", a.num_beams), a)
         self.angles = beam_angles(a.num_beams)
         self._lock = threading.Lock()
         self.rejected = 0
@@ -380,22 +187,11 @@ class PlannerNode:
         self.steps += 1
 
     def run(self, stop: threading.Event, progress_every_s: float = 10.0) -> None:
-        next_ns: int | None = None
+        """Control until stopped, paced by the simulated clock (`deploy.control.node`)."""
         next_progress = time.monotonic() + progress_every_s
-        while not stop.is_set():
-            now = self.follower.wait_until(next_ns or 0, timeout_s=1.0)
-            if now is None:
-                current = self.follower.now_ns
-                if current is not None and next_ns is not None and current < next_ns - 10 * self.period_ns:
-                    next_ns = None  # the clock went back: the bridge restarted
-                continue
-            control_ns = -(-now // self.period_ns) * self.period_ns if next_ns is None else next_ns
-            if now < control_ns:
-                next_ns = control_ns
-                continue
-            if now >= control_ns + self.period_ns:  # behind: act on the current instant, skip stale ones
-                control_ns = (now // self.period_ns) * self.period_ns
-            next_ns = control_ns + self.period_ns
+
+        def step(control_ns: int) -> None:
+            nonlocal next_progress
             self.step(control_ns)
             if time.monotonic() >= next_progress:
                 next_progress = time.monotonic() + progress_every_s
@@ -403,6 +199,8 @@ class PlannerNode:
                 log.info("t=%.1f s, episode %s, steps %d, plan %.1f ms median / %.1f ms max, rejected %d",
                          control_ns / 1e9, self.episode, self.steps, float(np.median(ms)), float(ms.max()),
                          self.rejected)
+
+        run_paced(self.follower, ControlInstants(self.period_ns), step, stop, self.topics.clock)
 
     def close(self) -> None:
         for sub in self._subs:

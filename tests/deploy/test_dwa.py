@@ -6,8 +6,9 @@ import numpy as np
 
 from common.arena.scenario import Obstacle, Scenario
 from common.config import Config, DwaConfig
+from deploy.baselines.controllers import DwaController
 from deploy.baselines.dwa import DWAPlanner, beam_angles, scan_to_points
-from deploy.control.planner import DwaController, run_direct
+from deploy.evaluation.direct import run_direct
 from deploy.evaluation.metrics import run_metrics
 
 

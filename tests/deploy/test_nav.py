@@ -2,7 +2,8 @@
 
 from common.arena.scenario import Obstacle, Scenario
 from common.config import Config
-from deploy.control.planner import DwaController, NavController, run_direct
+from deploy.baselines.controllers import DwaController, NavController
+from deploy.evaluation.direct import run_direct
 from deploy.evaluation.metrics import run_metrics
 
 
