@@ -16,7 +16,13 @@ from common.arena.observation import NO_DETECTION_DISTANCE, layout_for
 from deploy.bridge.wire import WireSample
 from deploy.control.packer import ObservationPacker
 from deploy.ros import messages as ros
-from deploy.ros.recording import McapRecorder, message_counts, read_recording, recording_to_transitions
+from deploy.ros.recording import (
+    McapRecorder,
+    message_counts,
+    read_recording,
+    recording_to_transitions,
+    ros2_message_definition,
+)
 
 MS = 1_000_000
 
@@ -212,3 +218,8 @@ def test_evaluate_records_one_mcap_per_run_and_saves_the_view(tmp_path):
     assert all(len(e) == 1 for e in episodes) and episodes[0] != episodes[1]  # one run per file
     entities = {c.entity_path for c in RrdReader(rrd).stream().collect().stream().to_chunks()}
     assert {"/arena/robot/body", "/arena/movers/bodies", "/arena/laser/hits", "/arena/events"} <= entities
+
+
+def test_the_ros2msg_schema_is_the_message_definition_with_its_dependencies():
+    text = ros2_message_definition(ros.LASER_SCAN)
+    assert "float32[] ranges" in text and "MSG: std_msgs/Header" in text

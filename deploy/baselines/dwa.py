@@ -156,28 +156,49 @@ class DWAPlanner:
         if goal_distance <= c.goal_tolerance:
             return DwaDecision(0.0, 0.0, "goal", 0, float("nan"))
 
+        points = self._nearby_points(scan_ranges, angles)
+        v, w = self.window(velocity)
+        x, y, theta = self.rollout(v, w)  # (N, T)
+        clearance, clearance_now = self._clearances(x, y, points)
+        admissible = self._admissible(v, w, clearance, clearance_now)
+        count = int(admissible.sum())
+        if count == 0:
+            return self._recovery(gx, gy, velocity)
+        score = self._scores(v, x, y, theta, clearance, (gx, gy), goal_distance)
+        score = np.where(admissible, score, -np.inf)
+        best = int(np.argmax(score))
+        bv, bw = float(v[best]), float(w[best])
+        if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
+            # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
+            # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
+            return self._recovery(gx, gy, velocity, count)
+        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+
+    def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2)."""
         points = scan_to_points(scan_ranges, angles, self.range_max)
         if len(points):
             near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
             # One point per 1 cm cell: close walls return many nearly identical hits.
             points = np.unique(np.round(points[near] * 100.0), axis=0) / 100.0 if near.any() else points[near]
+        return points
 
-        v, w = self.window(velocity)
-        x, y, theta = self.rollout(v, w)  # (N, T)
+    def _clearances(self, x: np.ndarray, y: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
+        """Clearance (to the robot's disc) at every step of every arc, (N, T), and right now."""
+        if not len(points):
+            return np.full(x.shape, np.inf), math.inf
+        # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b as one matrix product: (N*T, 2) @ (2, P).
+        poses = np.stack([x.ravel(), y.ravel()], axis=1)
+        sq = (poses * poses).sum(axis=1)[:, None] + (points * points).sum(axis=1)[None, :] - 2.0 * poses @ points.T
+        nearest_sq = np.maximum(sq.min(axis=1), 0.0).reshape(x.shape)
+        clearance = np.sqrt(nearest_sq) - self.robot_radius  # (N, T)
+        clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
+        return clearance, clearance_now
+
+    def _admissible(self, v: np.ndarray, w: np.ndarray, clearance: np.ndarray, clearance_now: float) -> np.ndarray:
+        """(N,) bool: the arcs the robot can brake on before their first collision (Fox's admissibility)."""
+        c = self.cfg
         collide_radius = self.robot_radius + c.safety_margin
-
-        # Clearance (to the robot's disc) at every step of every arc, and right now.
-        if len(points):
-            # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b as one matrix product: (N*T, 2) @ (2, P).
-            poses = np.stack([x.ravel(), y.ravel()], axis=1)
-            sq = (poses * poses).sum(axis=1)[:, None] + (points * points).sum(axis=1)[None, :] - 2.0 * poses @ points.T
-            nearest_sq = np.maximum(sq.min(axis=1), 0.0).reshape(x.shape)
-            clearance = np.sqrt(nearest_sq) - self.robot_radius  # (N, T)
-            clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
-        else:
-            clearance = np.full(x.shape, np.inf)
-            clearance_now = math.inf
-
         # First collision on each arc; a step only counts as a collision when it is inside the
         # margin AND closer than now, so a robot already inside its margin may still back away.
         margin = c.safety_margin
@@ -198,10 +219,13 @@ class DWAPlanner:
         admissible = (stop_dist <= dist + 1e-12) & ((stop_angle <= ang + 1e-12) | (speed < 1e-9))
         # A pure rotation never sweeps the (circular) footprint into anything new.
         admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
-        count = int(admissible.sum())
-        if count == 0:
-            return self._recovery(gx, gy, velocity)
+        return admissible
 
+    def _scores(self, v: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, clearance: np.ndarray,
+                goal: tuple[float, float], goal_distance: float) -> np.ndarray:
+        """(N,) the weighted sum of heading, clearance, velocity and progress of every arc."""
+        c = self.cfg
+        gx, gy = goal
         # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
         ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
         to_goal = np.arctan2(gy - ey, gx - ex) - eth
@@ -211,18 +235,10 @@ class DWAPlanner:
         heading = np.where(reached, 1.0, heading)
         best_reach = max(abs(c.max_linear_velocity), abs(c.min_linear_velocity)) * float(self.times[-1])
         progress = np.clip((goal_distance - goal_d.min(axis=1)) / max(best_reach, 1e-9), -1.0, 1.0)
-        clear = np.clip(np.min(clearance, axis=1) - margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
+        clear = np.clip(np.min(clearance, axis=1) - c.safety_margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
         speed = np.clip(v / max(c.max_linear_velocity, 1e-9), 0.0, 1.0)
         score = c.heading_weight * heading + c.clearance_weight * clear + c.velocity_weight * speed
-        score = score + c.progress_weight * progress
-        score = np.where(admissible, score, -np.inf)
-        best = int(np.argmax(score))
-        bv, bw = float(v[best]), float(w[best])
-        if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
-            # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
-            # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
-            return self._recovery(gx, gy, velocity, count)
-        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+        return score + c.progress_weight * progress
 
     def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
         """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the

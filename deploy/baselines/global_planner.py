@@ -164,10 +164,6 @@ class GlobalPlanner:
     def centre_of(self, i: int, j: int) -> tuple[float, float]:
         return (self.origin[0] + (j + 0.5) * self.resolution, self.origin[1] + (i + 0.5) * self.resolution)
 
-    def is_free(self, x: float, y: float) -> bool:
-        cell = self.cell_of(x, y)
-        return cell is not None and not self.lethal[cell]
-
     # ---- planning ------------------------------------------------------------------------------
     def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> PlanResult:
         """A* from `start` to `goal` (world x, y). The first and last points are start and goal

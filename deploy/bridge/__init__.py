@@ -4,7 +4,8 @@
 (deploy.bridge.wire) is the one place every published and accepted sample passes (recording taps).
 """
 
-from deploy.bridge.sim import CONTROL_ATTACHMENT, Bridge
+from deploy.bridge.latency import CONTROL_ATTACHMENT
+from deploy.bridge.sim import Bridge
 from deploy.bridge.wire import RosWire, WireSample
 
 __all__ = ["Bridge", "CONTROL_ATTACHMENT", "RosWire", "WireSample"]

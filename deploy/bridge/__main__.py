@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             wall_start = time.monotonic()
             bridge.run(stop, duration_s=args.duration, progress_every_s=args.progress_every)
             wall_s = time.monotonic() - wall_start
-            lat = bridge.latency_summary()
+            lat = bridge.latency.summary()
             print(json.dumps({"bridge": "stopped", "sim_time_s": bridge.clock.now_s, "wall_s": wall_s,
                               "achieved_factor": bridge.clock.now_s / max(wall_s, 1e-9), "latency": lat,
                               **{k: v for k, v in bridge.state(bridge.clock.now_ns).items()

@@ -105,16 +105,5 @@ class ClockFollower:
                 self._cond.wait(remaining)
             return self.now_ns
 
-    def wait_for_change(self, last_ns: int | None, timeout_s: float) -> int | None:
-        """Block until a clock value different from last_ns arrives (handles bridge restarts)."""
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self.now_ns is None or self.now_ns == last_ns:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
-            return self.now_ns
-
     def close(self) -> None:
         self._sub.undeclare()

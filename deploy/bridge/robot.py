@@ -17,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.arena.detection import detect, to_robot_frame
 from common.arena.laser import cast_scan
 from common.arena.noise import apply_noise
 from common.arena.scenario import Scenario
-from common.arena.world import ArenaWorld
+from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import BridgeConfig, Config
 
 
@@ -142,16 +143,18 @@ class SimulatedRobot:
     free pose, the executed velocity drops to 0 and the wheels (so the odometry) do not turn.
 
     Args:
-        config: the Config (`bridge`: drive limits, watchdog, odometry drift; `arena`: the laser, noise).
+        config: the Config (`bridge`: drive limits, watchdog, odometry drift, the camera's marker noise
+            and dropouts; `arena`: the laser, its noise, the pose-estimation detections).
         world: the world to drive in (its own generator moves the movers).
         odometry_rng: the generator of the odometry drift.
-        sensor_rng: the generator of the laser noise.
+        sensor_rng: the generator of the laser noise and of the camera's noise and dropouts.
     """
 
     def __init__(self, config: Config, world: ArenaWorld, odometry_rng: np.random.Generator,
                  sensor_rng: np.random.Generator):
         b = config.bridge
         self.arena = config.arena
+        self.bridge = b
         self.world = world
         self.drive = DiffDrive(DriveLimits.from_config(b), b.watchdog_s)
         self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, odometry_rng)
@@ -180,3 +183,22 @@ class SimulatedRobot:
         ranges = cast_scan(np.asarray(self.world.robot_pose, dtype=np.float64), segments, circles, a.num_beams,
                            a.range_min, a.range_max)
         return apply_noise(ranges, a.noise, self.sensor_rng, a.range_min, a.range_max)
+
+    def camera(self) -> tuple[tuple[float, float] | None, np.ndarray, np.ndarray]:
+        """The top-down camera's marker detection of the goal (robot frame, None when it drops out) and
+        the pose-estimation module's visible humans and robots, (H, 2) and (R, 2) in the robot frame."""
+        b, a, rng = self.bridge, self.arena, self.sensor_rng
+        x, y, theta = self.world.robot_pose
+        goal = None
+        if rng.random() >= b.marker_dropout:
+            c, s = math.cos(theta), math.sin(theta)
+            dx, dy = self.world.goal[0] - x, self.world.goal[1] - y
+            gx, gy = c * dx + s * dy, -s * dx + c * dy
+            goal = (gx + rng.normal(0.0, b.marker_noise), gy + rng.normal(0.0, b.marker_noise))
+        circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
+        relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])
+        noise = rng.normal(0.0, a.detection_noise, size=relative.shape) if a.detection_noise > 0 else None
+        codes = np.asarray(self.world.mover_codes).reshape(1, -1)
+        humans, robots = codes == MOVER_CODE["human"], codes == MOVER_CODE["robot"]
+        visible, reported = detect(relative, humans | robots, a.detection_fov_deg, a.detection_range, noise)
+        return goal, reported[visible & humans], reported[visible & robots]

@@ -9,8 +9,9 @@ One main loop owns the world (nothing else touches it). Each tick of `tick_s` si
    detections and sim/state (every 1/camera_rate_hz), and last the clock, so a follower woken by a
    clock value already has every sample stamped with it,
 4. sleeps until the wall clock catches up with the time factor.
-Zenoh callbacks only append raw bytes to bounded inboxes; queries are served from a worker thread
-that hands them to the main loop and waits for the answer.
+Zenoh callbacks only append raw bytes to bounded inboxes; queries are served from worker threads
+that hand them to the main loop and wait for the answer (`deploy.bridge.queries`). What is simulated
+(drive, world, odometry, laser, camera) is `SimulatedRobot`; the bridge is its shell on zenoh.
 """
 
 from __future__ import annotations
@@ -18,34 +19,28 @@ from __future__ import annotations
 import json
 import logging
 import math
-import queue
-import struct
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
-from common.arena.detection import detect, to_robot_frame
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
-from common.arena.world import MOVER_CODE, ArenaWorld
+from common.arena.world import ArenaWorld
 from common.config import Config
 from deploy.bridge.clock import NS_PER_S, SimClock, seconds_to_ns
+from deploy.bridge.latency import CommandLatency
+from deploy.bridge.queries import JSON, BridgeQueries
 from deploy.bridge.robot import SimulatedRobot
 from deploy.bridge.wire import RosWire
 from deploy.ros import messages as ros
 
 log = logging.getLogger("deploy.bridge")
 
-JSON = zenoh.Encoding.APPLICATION_JSON
 CMD_VEL_INBOX = 64  # received commands kept between ticks; older ones are dropped (counted): only the latest matters
-LATENCY_WINDOW = 10_000
-# Attachment the deploy agent puts on its cmd_vel (optional; a real ROS node sends none):
-# int64 control instant [sim ns], int64 stamp of the scan the command was computed from [sim ns].
-CONTROL_ATTACHMENT = struct.Struct("<qq")
 
 
 @dataclass
@@ -57,8 +52,6 @@ class BridgeCounters:
     malformed_queries: int = 0
     collisions: int = 0  # collision events (not-colliding -> colliding), this episode
     episode: int = 0
-    late_commands: int = 0  # commands that arrived a full control period after their control instant
-    latencies_ms: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
 
 
 class Bridge:
@@ -92,10 +85,9 @@ class Bridge:
         self.world, self.drive, self.odometry = self.robot.world, self.robot.drive, self.robot.odometry
         self.counters = BridgeCounters()
         self.last_ranges: np.ndarray | None = None  # the last published scan, as the simulator computed it
-        self._scan_wall: dict[int, float] = {}  # scan stamp -> wall time published (latency)
+        self.latency = CommandLatency(seconds_to_ns(self.arena.dt))
         self._inbox: deque = deque(maxlen=CMD_VEL_INBOX)
         self._inbox_lock = threading.Lock()
-        self._requests: queue.Queue = queue.Queue(maxsize=16)
         self.session = session
         self.wire = RosWire(session)
         self._load(scenario if scenario is not None else self._generate(None))
@@ -106,15 +98,7 @@ class Bridge:
             self.wire.advertise(key, msgtype)
         self.wire.advertise(t.sim_state, "json", JSON)
         self._cmd_sub = session.declare_subscriber(t.cmd_vel, self._on_cmd_vel)
-        self._reset_queryable = session.declare_queryable(t.sim_reset)
-        self._snapshot_queryable = session.declare_queryable(t.sim_snapshot)
-        self._stop = threading.Event()
-        self._query_threads = [
-            threading.Thread(target=self._serve, args=(q, kind), name=f"bridge-{kind}", daemon=True)
-            for q, kind in ((self._reset_queryable, "reset"), (self._snapshot_queryable, "snapshot"))
-        ]
-        for th in self._query_threads:
-            th.start()
+        self.queries = BridgeQueries(session, t.sim_reset, t.sim_snapshot)
 
     # ---- world ------------------------------------------------------------------------------
     def _generate(self, seed: int | None) -> Scenario:
@@ -142,34 +126,6 @@ class Bridge:
             if len(self._inbox) == self._inbox.maxlen:
                 self.counters.commands_dropped_backlog += 1
             self._inbox.append((sample.payload.to_bytes(), attachment, time.monotonic()))
-
-    def _serve(self, queryable: zenoh.Queryable, kind: str) -> None:
-        """Worker thread: hand each query to the main loop, wait for its answer, reply."""
-        while not self._stop.is_set():
-            try:
-                query = queryable.try_recv()
-            except Exception:  # undeclared at shutdown
-                return
-            if query is None:
-                self._stop.wait(0.01)
-                continue
-            with query:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                done = threading.Event()
-                slot: dict = {}
-                try:
-                    self._requests.put_nowait((kind, payload, slot, done))
-                except queue.Full:
-                    query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
-                    continue
-                if not done.wait(10.0) or "reply" not in slot:
-                    query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
-                    continue
-                ok, body = slot["reply"]
-                if ok:
-                    query.reply(query.key_expr, json.dumps(body), encoding=JSON)
-                else:
-                    query.reply_err(json.dumps(body))
 
     def _handle_request(self, kind: str, payload: bytes) -> tuple[bool, dict]:
         if kind == "snapshot":
@@ -210,19 +166,13 @@ class Bridge:
                     log.info(self.progress_line(now - wall_start))
                 self.clock.pace()
         finally:
-            self._stop.set()
+            self.queries.stop()
             log.info("stopped: %s", self.progress_line(time.monotonic() - wall_start))
 
     def tick(self) -> None:
         b = self.bcfg
         self._drain_commands()
-        while True:
-            try:
-                kind, payload, slot, done = self._requests.get_nowait()
-            except queue.Empty:
-                break
-            slot["reply"] = self._handle_request(kind, payload)
-            done.set()
+        self.queries.serve_pending(self._handle_request)
 
         dt = self.tick_s
         t_before = self.clock.now_s
@@ -275,52 +225,22 @@ class Bridge:
             if was_stopped:
                 log.info("cmd_vel resumed at t=%.2f s: driving again", now_s)
             self.wire.received(self.topics.cmd_vel, self.cmd_vel_msgtype, payload, self.clock.now_ns)
-            self._record_latency(attachment, wall)
-
-    def _record_latency(self, attachment: bytes | None, wall: float) -> None:
-        if attachment is None or len(attachment) != CONTROL_ATTACHMENT.size:
-            return
-        control_ns, scan_ns = CONTROL_ATTACHMENT.unpack(attachment)
-        published = self._scan_wall.get(scan_ns)
-        if published is not None and scan_ns == control_ns:
-            # only a command computed at the instant of its scan measures scan -> command latency
-            self.counters.latencies_ms.append((wall - published) * 1e3)
-        if self.clock.now_ns - control_ns >= seconds_to_ns(self.arena.dt):
-            self.counters.late_commands += 1
+            self.latency.command_received(attachment, wall, self.clock.now_ns)
 
     def _publish_scan(self, now: int) -> None:
         a = self.arena
         ranges = self.last_ranges = self.robot.scan()
         self.wire.publish(self.topics.scan, ros.encode_scan(ranges, now, a.range_min, a.range_max,
                                                             1.0 / self.bcfg.scan_rate_hz), now)
-        self._scan_wall[now] = time.monotonic()
-        if len(self._scan_wall) > 64:
-            del self._scan_wall[min(self._scan_wall)]
+        self.latency.scan_published(now, time.monotonic())
 
     def _publish_camera(self, now: int) -> None:
         """The top-down camera's marker detection and the pose-estimation module's detections."""
-        b = self.bcfg
-        x, y, theta = self.world.robot_pose
-        c, s = math.cos(theta), math.sin(theta)
-
-        def to_robot(px: float, py: float) -> tuple[float, float]:
-            dx, dy = px - x, py - y
-            return c * dx + s * dy, -s * dx + c * dy
-
-        if self.rng.random() >= b.marker_dropout:
-            gx, gy = to_robot(*self.world.goal)
-            gx += self.rng.normal(0.0, b.marker_noise)
-            gy += self.rng.normal(0.0, b.marker_noise)
-            self.wire.publish(self.topics.goal, ros.encode_point(gx, gy, now), now)
-        a = self.arena
-        circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
-        relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])
-        noise = self.rng.normal(0.0, a.detection_noise, size=relative.shape) if a.detection_noise > 0 else None
-        codes = np.asarray(self.world.mover_codes).reshape(1, -1)
-        humans, robots = codes == MOVER_CODE["human"], codes == MOVER_CODE["robot"]
-        visible, reported = detect(relative, humans | robots, a.detection_fov_deg, a.detection_range, noise)
-        self.wire.publish(self.topics.humans, ros.encode_pose_array(reported[visible & humans], now), now)
-        self.wire.publish(self.topics.robots, ros.encode_pose_array(reported[visible & robots], now), now)
+        goal, humans, robots = self.robot.camera()
+        if goal is not None:
+            self.wire.publish(self.topics.goal, ros.encode_point(*goal, now), now)
+        self.wire.publish(self.topics.humans, ros.encode_pose_array(humans, now), now)
+        self.wire.publish(self.topics.robots, ros.encode_pose_array(robots, now), now)
 
     # ---- reporting --------------------------------------------------------------------------
     def state(self, now: int) -> dict:
@@ -354,40 +274,32 @@ class Bridge:
             "cmd_vel_backlog_dropped": c.commands_dropped_backlog,
             "watchdog_stops": self.drive.watchdog_stops,
             "stopped_by_watchdog": self.drive.stopped_by_watchdog,
-            "late_commands": c.late_commands,
+            "late_commands": self.latency.late_commands,
             "clock_overruns": self.clock.overruns,
         }
-
-    def latency_summary(self) -> dict:
-        lat = np.asarray(self.counters.latencies_ms, dtype=np.float64)
-        if lat.size == 0:
-            return {"count": 0}
-        return {"count": int(lat.size), "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99))}
 
     def progress_line(self, wall_s: float) -> str:
         c = self.counters
         x, y, theta = self.world.robot_pose
-        lat = self.latency_summary()
+        lat = self.latency.summary()
         lat_text = ""
         if lat["count"]:
             lat_text = f", scan->cmd_vel median {lat['median_ms']:.1f} ms p99 {lat['p99_ms']:.1f} ms"
         return (f"t={self.clock.now_s:.1f} s sim ({self.clock.now_s / max(wall_s, 1e-9):.1f}x wall), "
                 f"episode {c.episode}, robot ({x:.2f}, {y:.2f}, {theta:.2f}), "
                 f"v={self.drive.v:.2f} w={self.drive.w:.2f}, "
-                f"cmds {c.commands} (clamped {self.drive.clamped}, malformed {c.malformed_cmd_vel}, late "
-                f"{c.late_commands}), watchdog stops {self.drive.watchdog_stops}, collisions {c.collisions}, "
+                f"cmds {c.commands} (clamped {self.drive.clamped}, malformed {c.malformed_cmd_vel}, "
+                f"late {self.latency.late_commands}), watchdog stops {self.drive.watchdog_stops}, "
+                f"collisions {c.collisions}, "
                 f"overruns {self.clock.overruns}{lat_text}")
 
     def close(self) -> None:
         """Undeclare everything (the caller closes the session)."""
-        self._stop.set()
-        for th in self._query_threads:
-            th.join(timeout=2.0)
-        for entity in (self._cmd_sub, self._reset_queryable, self._snapshot_queryable):
-            try:
-                entity.undeclare()
-            except Exception as e:
-                log.debug("undeclare: %s", e)
+        self.queries.close()
+        try:
+            self._cmd_sub.undeclare()
+        except Exception as e:
+            log.debug("undeclare: %s", e)
         self.wire.close()
 
 

@@ -36,7 +36,7 @@ from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import STAGES, Config, with_robot_endpoint
 from common.transport import install_signal_handlers, session_scope
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
-from deploy.bridge.sim import CONTROL_ATTACHMENT
+from deploy.bridge.latency import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
 from deploy.control.node import ControlInstants, run_paced
 from deploy.control.packer import ObservationPacker, PackerError

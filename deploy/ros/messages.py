@@ -7,8 +7,6 @@ forwards, so a real robot behind that bridge could stand in for the simulated on
 Key convention (zenoh-bridge-ros2dds, `ros2_name_to_key_expr`): a ROS topic name without its
 leading slash, under the optional robot namespace. A relative topic (`scan`) resolves under the
 namespace (`tb3_0/scan`); an absolute one (`/clock`) does not (`clock`), as in ROS name resolution.
-`rmw_zenoh_key` builds the other convention (`<domain>/<topic>/<dds type>/<RIHS01 hash>`) for
-reference; rmw_zenoh also needs an attachment and liveliness tokens, which this module does not make.
 
 Every decoder validates what it returns (finite numbers, sane sizes) and raises `RosDecodeError`
 with a reason; callers drop the sample, count it and log it. Nothing here talks to zenoh.
@@ -60,16 +58,6 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def message_definition(msgtype: str) -> str:
-    """The ROS 2 `.msg` definition text (with its dependencies) as MCAP `ros2msg` schemas want it."""
-    return typestore().generate_msgdef(msgtype, ros_version=2)[0]
-
-
-def type_hash(msgtype: str) -> str:
-    """The RIHS01 type hash rmw_zenoh and ROS 2 Iron+ use, e.g. `RIHS01_64c19139...`."""
-    return typestore().hash_rihs01(msgtype)
-
-
 # ---- keys -------------------------------------------------------------------------------------
 def ros_key(topic: str, namespace: str = "") -> str:
     """The zenoh key of a ROS 2 topic, zenoh-bridge-ros2dds style.
@@ -116,12 +104,6 @@ def topics(namespace: str = "") -> Topics:
         sim_state=ros_key("sim/state", namespace),
         sim_snapshot=ros_key("sim/snapshot", namespace),
     )
-
-
-def rmw_zenoh_key(topic: str, msgtype: str, namespace: str = "", domain_id: int = 0) -> str:
-    """The rmw_zenoh data key `<domain>/<ns/topic>/<pkg>::msg::dds_::<Type>_/<RIHS01 hash>`."""
-    package, _, name = msgtype.partition("/msg/")
-    return f"{domain_id}/{ros_key(topic, namespace)}/{package}::msg::dds_::{name}_/{type_hash(msgtype)}"
 
 
 def _clean(name: str) -> str:

@@ -39,7 +39,6 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
-from rosbags.typesys import Stores, get_typestore
 
 from common.arena.observation import ObservationLayout
 from deploy.control.packer import ObservationPacker, PackerError
@@ -61,16 +60,11 @@ class RecordingError(ValueError):
     """A recording that cannot be written or read as asked; the message says why."""
 
 
-@lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
 @lru_cache(maxsize=64)
 def ros2_message_definition(msgtype: str) -> str:
     """The concatenated `.msg` definition of `msgtype` (e.g. `sensor_msgs/msg/LaserScan`) for `ros2msg`."""
     try:
-        return _typestore().generate_msgdef(msgtype, ros_version=2)[0]
+        return ros.typestore().generate_msgdef(msgtype, ros_version=2)[0]
     except Exception as e:
         raise RecordingError(f"unknown ROS 2 message type {msgtype!r}: {e}") from None
 
@@ -287,6 +281,19 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
     time_ns (K,) int64 (the scan's time), next_time_ns (K,) int64, and skipped_no_command, rejected
     (int arrays of one element).
     """
+    def make_packer(lo: float, hi: float) -> ObservationPacker:
+        return ObservationPacker(layout, lo, hi, robot_radius, human_radius, other_robot_radius,
+                                 detection_timeout_s)
+
+    frames, commands, rejected = _observations_and_commands(path, namespace, make_packer, range_min, range_max)
+    return _transitions(frames, commands, layout.size, rejected)
+
+
+def _observations_and_commands(path: str | Path, namespace: str, make_packer, range_min: float | None,
+                               range_max: float | None) -> tuple[list[tuple[int, np.ndarray]],
+                                                                 list[tuple[int, float, float]], int]:
+    """The recording's observations (one per scan, once the packer is ready), its velocity commands
+    (log time, v, w), and the number of messages refused, in log-time order."""
     ns = namespace.strip("/")
     prefix = f"/{ns}/" if ns else "/"
     t_scan, t_odom, t_goal = prefix + "scan", prefix + "odom", prefix + "marker/goal"
@@ -310,10 +317,6 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
         rejected += 1
         if rejected <= 10:
             log.warning("recording_to_transitions: dropped a message on %s at %d ns: %s", topic, time_ns, error)
-
-    def make_packer(lo: float, hi: float) -> ObservationPacker:
-        return ObservationPacker(layout, lo, hi, robot_radius, human_radius, other_robot_radius,
-                                 detection_timeout_s)
 
     if range_min is not None and range_max is not None:
         packer = make_packer(range_min, range_max)
@@ -349,7 +352,12 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
                     _feed(packer, apply, msg)
         except (ros.RosDecodeError, PackerError) as e:
             drop(m.topic, m.log_time_ns, e)
+    return frames, commands, rejected
 
+
+def _transitions(frames: list[tuple[int, np.ndarray]], commands: list[tuple[int, float, float]], d: int,
+                 rejected: int) -> dict[str, np.ndarray]:
+    """Pair each observation with the first command in its interval and the next observation."""
     cmd_times = np.array([c[0] for c in commands], dtype=np.int64)
     out_obs, out_next, out_act, out_t, out_nt = [], [], [], [], []
     skipped = 0
@@ -364,7 +372,6 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
         out_act.append(commands[i][1:])
         out_t.append(t0)
         out_nt.append(t1)
-    d = layout.size
     return {
         "obs": np.asarray(out_obs, dtype=np.float32).reshape(-1, d),
         "action": np.asarray(out_act, dtype=np.float32).reshape(-1, 2),

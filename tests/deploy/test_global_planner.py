@@ -5,6 +5,12 @@ import numpy as np
 from common.arena.scenario import Scenario
 from deploy.baselines.global_planner import GlobalPlanner, path_length
 
+
+def _is_free(gp: GlobalPlanner, x: float, y: float) -> bool:
+    """A point on the map outside every lethal cell."""
+    cell = gp.cell_of(x, y)
+    return cell is not None and not gp.lethal[cell]
+
 WALL = [[-0.05, -2.0], [0.05, -2.0], [0.05, 1.0], [-0.05, 1.0]]  # leaves a gap at the top
 
 
@@ -18,7 +24,7 @@ def test_plan_goes_around_a_wall_and_keeps_out_of_lethal_cells():
     # Every point along the pruned path is on a non-lethal cell.
     for a, b in zip(result.path[:-1], result.path[1:], strict=True):
         for t in np.linspace(0, 1, 50):
-            assert gp.is_free(*(a + t * (b - a)))
+            assert _is_free(gp, *(a + t * (b - a)))
 
 
 def test_walled_in_goal_has_no_path_and_goal_in_obstacle_is_named():
@@ -37,8 +43,8 @@ def test_from_scenario_uses_static_obstacles_only():
                     "seed": 1}],
         "robot_pose": [-1.0, 0.0, 0.0], "goal": [1.0, 0.0]})
     gp = GlobalPlanner.from_scenario(scenario, 0.05, 0.11, 0.05)
-    assert not gp.is_free(0.0, 0.0) and not gp.is_free(0.35, 0.0)
-    assert gp.is_free(1.0, 1.0)  # the human is not on the pre-built map
-    assert not gp.is_free(-1.95, 0.0)  # walls are
+    assert not _is_free(gp, 0.0, 0.0) and not _is_free(gp, 0.35, 0.0)
+    assert _is_free(gp, 1.0, 1.0)  # the human is not on the pre-built map
+    assert not _is_free(gp, -1.95, 0.0)  # walls are
     marked = gp.with_points(np.array([[1.0, 1.0]]), 0.05)
-    assert not marked.is_free(1.0, 1.0) and gp.is_free(1.0, 1.0)
+    assert not _is_free(marked, 1.0, 1.0) and _is_free(gp, 1.0, 1.0)

@@ -43,8 +43,6 @@ def test_keys_follow_the_ros2dds_convention():
     assert (t.scan, t.odom, t.cmd_vel, t.clock) == ("tb3_0/scan", "tb3_0/odom", "tb3_0/cmd_vel", "clock")
     with pytest.raises(ValueError):
         ros.ros_key("sc*n")
-    key = ros.rmw_zenoh_key("scan", ros.LASER_SCAN)
-    assert key.startswith("0/scan/sensor_msgs::msg::dds_::LaserScan_/RIHS01_64c19139")
 
 
 def test_scan_decodes_with_an_independent_decoder():
@@ -76,7 +74,6 @@ def test_round_trips():
     pa = ros.decode_pose_array(ros.encode_pose_array(np.array([[1.0, 2.0], [3.0, -4.0]]), 9))
     np.testing.assert_array_equal(pa.xy, [[1.0, 2.0], [3.0, -4.0]])
     assert ros.decode_pose_array(ros.encode_pose_array(np.zeros((0, 2)), 9)).xy.shape == (0, 2)
-    assert "float32[] ranges" in ros.message_definition(ros.LASER_SCAN)
 
 
 @pytest.mark.parametrize("payload", [

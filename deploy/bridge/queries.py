@@ -1,0 +1,93 @@
+"""The bridge's queryables (`[ns/]sim/reset`, `[ns/]sim/snapshot`), served without touching the world.
+
+A worker thread per queryable takes each query off zenoh, hands it to the bridge's main loop (a
+bounded queue: a full queue answers "bridge busy") and waits up to 10 s for the answer, which it
+sends back as JSON (`reply`) or as an error (`reply_err`). The main loop answers in `serve_pending`,
+so the world is only ever touched on its own thread.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+from collections.abc import Callable
+
+import zenoh
+
+log = logging.getLogger("deploy.bridge")
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+PENDING_QUERIES = 16  # queries waiting for the main loop; more are answered "bridge busy"
+ANSWER_TIMEOUT_S = 10.0
+
+# (kind, payload) -> (ok, JSON-able body); kind is "reset" or "snapshot"
+Handler = Callable[[str, bytes], tuple[bool, dict]]
+
+
+class BridgeQueries:
+    """The reset and snapshot queryables and their worker threads."""
+
+    def __init__(self, session: zenoh.Session, reset_key: str, snapshot_key: str):
+        self._requests: queue.Queue = queue.Queue(maxsize=PENDING_QUERIES)
+        self._stop = threading.Event()
+        self._queryables = [(session.declare_queryable(reset_key), "reset"),
+                            (session.declare_queryable(snapshot_key), "snapshot")]
+        self._threads = [threading.Thread(target=self._serve, args=(q, kind), name=f"bridge-{kind}", daemon=True)
+                         for q, kind in self._queryables]
+        for th in self._threads:
+            th.start()
+
+    def serve_pending(self, handler: Handler) -> None:
+        """Answer every query waiting for the main loop (called from the main loop)."""
+        while True:
+            try:
+                kind, payload, slot, done = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            slot["reply"] = handler(kind, payload)
+            done.set()
+
+    def _serve(self, queryable: zenoh.Queryable, kind: str) -> None:
+        """Worker thread: hand each query to the main loop, wait for its answer, reply."""
+        while not self._stop.is_set():
+            try:
+                query = queryable.try_recv()
+            except Exception:  # undeclared at shutdown
+                return
+            if query is None:
+                self._stop.wait(0.01)
+                continue
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                done = threading.Event()
+                slot: dict = {}
+                try:
+                    self._requests.put_nowait((kind, payload, slot, done))
+                except queue.Full:
+                    query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
+                    continue
+                if not done.wait(ANSWER_TIMEOUT_S) or "reply" not in slot:
+                    query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
+                    continue
+                ok, body = slot["reply"]
+                if ok:
+                    query.reply(query.key_expr, json.dumps(body), encoding=JSON)
+                else:
+                    query.reply_err(json.dumps(body))
+
+    def stop(self) -> None:
+        """Stop taking queries (the main loop is ending)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Stop the workers and undeclare the queryables."""
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=2.0)
+        for queryable, _ in self._queryables:
+            try:
+                queryable.undeclare()
+            except Exception as e:
+                log.debug("undeclare: %s", e)
