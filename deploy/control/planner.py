@@ -24,9 +24,12 @@ from common.arena.scenario import Scenario
 from common.config import Config, with_robot_endpoint
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
+from deploy.bridge.clock import ClockFollower
+from deploy.bridge.wire import RosWire
 from deploy.control.controller import Controller, Sensed, compose
 from deploy.control.model import ModelController
 from deploy.control.node import ControlInstants, run_paced
+from deploy.control.packer import ObservationPacker, PackerError
 from deploy.ros import messages as ros
 
 log = logging.getLogger("deploy.planner")
@@ -58,10 +61,6 @@ class PlannerNode:
     """
 
     def __init__(self, config: Config, session, controller):
-        from deploy.bridge.clock import ClockFollower
-        from deploy.bridge.wire import RosWire
-        from deploy.control.packer import ObservationPacker
-
         self.config = config
         self.session = session
         self.controller = controller
@@ -94,8 +93,6 @@ class PlannerNode:
         self._subs = [session.declare_subscriber(k, self._callback(k, *h)) for k, h in handlers.items()]
 
     def _callback(self, key, decode, apply):
-        from deploy.control.packer import PackerError
-
         def on_sample(sample) -> None:  # decode and store only: no zenoh calls here
             try:
                 msg = decode(sample.payload.to_bytes())
