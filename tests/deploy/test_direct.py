@@ -4,6 +4,7 @@ what the bridge's tick gives, and the direct runs are the runs of the loop it re
 import copy
 
 import numpy as np
+import pytest
 
 from common.arena.laser import cast_scan
 from common.arena.noise import apply_noise
@@ -102,3 +103,24 @@ def test_the_bridge_tick_and_the_direct_step_drive_the_same_robot():
     assert collisions >= 1 and any(row[-1] for row in in_process)  # it did drive into the wall
     np.testing.assert_allclose(np.asarray(through_bridge, dtype=float), np.asarray(in_process, dtype=float),
                                rtol=0, atol=1e-12)
+
+
+def test_a_model_drives_the_direct_mode_through_the_observation_packer(tmp_path):
+    from common.arena.observation import ObservationLayout
+    from common.config import NetworkConfig
+    from common.network import build_q_network, save_model
+    from deploy.control.model import ModelController
+    from deploy.control.packer import PackerError
+
+    layout = ObservationLayout(360, semantic=True)
+    save_model(tmp_path / "m.pt", build_q_network(layout, NetworkConfig()), {"layout": layout, "stage": "semantic"})
+    config = Config()
+    config.evaluation.time_limit_s = 2.0
+    controller = ModelController(config, str(tmp_path / "m.pt"))
+    traj = run_direct(controller, _open_scenario(), config, "model")
+    assert len(traj.t) == 21 and traj.outcome == "timeout"
+    obs = controller.packer.pack(np.full(360, np.inf), 1.0, 0.5, human=(0.4, -1.0))
+    assert obs[359] == config.arena.range_max and obs[360:362].tolist() == [1.0, 0.5]  # no return reads range_max
+    with pytest.raises(PackerError, match="360"):
+        controller.act(Sensed(now=0.0, pose=(0.0, 0.0, 0.0), velocity=(0.0, 0.0), ranges=np.ones(90),
+                              angles=beam_angles(90), goal=(1.0, 0.0)))
