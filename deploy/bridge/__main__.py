@@ -17,9 +17,9 @@ from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config, with_robot_endpoint
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, add_view_arguments, view_from_args
-from deploy import ros
 from deploy.bridge.sim import Bridge
-from deploy.recording import McapRecorder, topic_of_key
+from deploy.ros import messages as ros
+from deploy.ros.recording import McapRecorder, topic_of_key
 
 log = logging.getLogger("deploy.bridge")
 
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             wall_start = time.monotonic()
             bridge.run(stop, duration_s=args.duration, progress_every_s=args.progress_every)
             wall_s = time.monotonic() - wall_start
-            lat = bridge.latency_summary()
+            lat = bridge.latency.summary()
             print(json.dumps({"bridge": "stopped", "sim_time_s": bridge.clock.now_s, "wall_s": wall_s,
                               "achieved_factor": bridge.clock.now_s / max(wall_s, 1e-9), "latency": lat,
                               **{k: v for k, v in bridge.state(bridge.clock.now_ns).items()

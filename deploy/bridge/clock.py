@@ -14,7 +14,7 @@ import time
 
 import zenoh
 
-from deploy import ros
+from deploy.ros import messages as ros
 
 NS_PER_S = 1_000_000_000
 
@@ -99,17 +99,6 @@ class ClockFollower:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while self.now_ns is None or self.now_ns < t_ns:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
-            return self.now_ns
-
-    def wait_for_change(self, last_ns: int | None, timeout_s: float) -> int | None:
-        """Block until a clock value different from last_ns arrives (handles bridge restarts)."""
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self.now_ns is None or self.now_ns == last_ns:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None

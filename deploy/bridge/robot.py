@@ -1,4 +1,4 @@
-"""The simulated Turtlebot3 Burger's drive: velocity and acceleration limits, watchdog, wheel odometry.
+"""The simulated Turtlebot3 Burger: its drive, its wheel odometry, and the robot in its world.
 
 `DiffDrive` turns velocity commands into the velocities the base actually executes: every command
 is clamped to the velocity limits (never executed out of range), the executed velocity approaches
@@ -6,6 +6,8 @@ the command no faster than the acceleration limits allow, and without a command 
 of simulated time the base stops (and says so once; a new command resumes driving).
 `WheelOdometry` integrates the executed velocities with multiplicative noise, so the odometry
 pose drifts away from the true pose as a real robot's does. The world moves the true pose.
+`SimulatedRobot` is the three together with the laser: the one simulator that both the bridge (over
+zenoh, every tick) and the evaluation's direct mode (in-process, every control instant) step.
 """
 
 from __future__ import annotations
@@ -15,7 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import BridgeConfig
+from common.arena.detection import detect, to_robot_frame
+from common.arena.laser import cast_scan
+from common.arena.noise import apply_noise
+from common.arena.scenario import Scenario
+from common.arena.world import MOVER_CODE, ArenaWorld
+from common.config import BridgeConfig, Config
 
 
 @dataclass
@@ -126,3 +133,72 @@ class WheelOdometry:
         self.theta = math.atan2(math.sin(self.theta + dtheta), math.cos(self.theta + dtheta))
         self.v = ds / dt if dt > 0 else 0.0
         self.w = dtheta / dt if dt > 0 else 0.0
+
+
+class SimulatedRobot:
+    """A Burger (drive, wheel odometry, laser) in an `ArenaWorld`, stepped by its owner.
+
+    The owner commands (`drive.command`), steps (`step`) and reads the sensors (`scan`, `odometry`);
+    the world is `world`. Against an obstacle the base stops: the world keeps the robot at its last
+    free pose, the executed velocity drops to 0 and the wheels (so the odometry) do not turn.
+
+    Args:
+        config: the Config (`bridge`: drive limits, watchdog, odometry drift, the camera's marker noise
+            and dropouts; `arena`: the laser, its noise, the pose-estimation detections).
+        world: the world to drive in (its own generator moves the movers).
+        odometry_rng: the generator of the odometry drift.
+        sensor_rng: the generator of the laser noise and of the camera's noise and dropouts.
+    """
+
+    def __init__(self, config: Config, world: ArenaWorld, odometry_rng: np.random.Generator,
+                 sensor_rng: np.random.Generator):
+        b = config.bridge
+        self.arena = config.arena
+        self.bridge = b
+        self.world = world
+        self.drive = DiffDrive(DriveLimits.from_config(b), b.watchdog_s)
+        self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, odometry_rng)
+        self.sensor_rng = sensor_rng
+
+    def load(self, scenario: Scenario) -> None:
+        """A new world: the base stands still and the odometry starts at the origin (a fresh bring-up)."""
+        self.world.load(scenario)
+        self.drive.stop_now()
+        self.odometry.reset()
+
+    def step(self, dt: float) -> bool:
+        """Drive for dt seconds (acceleration limits, world, odometry); returns whether it collides."""
+        v, w = self.drive.step(dt)
+        colliding = self.world.advance(v, w, dt)
+        if colliding:
+            self.drive.v = self.drive.w = 0.0
+            v = w = 0.0
+        self.odometry.update(v, w, dt)
+        return colliding
+
+    def scan(self) -> np.ndarray:
+        """The laser ranges at the true pose, with the `arena.noise` level's noise, (num_beams,) float32."""
+        a = self.arena
+        segments, circles = self.world.geometry()
+        ranges = cast_scan(np.asarray(self.world.robot_pose, dtype=np.float64), segments, circles, a.num_beams,
+                           a.range_min, a.range_max)
+        return apply_noise(ranges, a.noise, self.sensor_rng, a.range_min, a.range_max)
+
+    def camera(self) -> tuple[tuple[float, float] | None, np.ndarray, np.ndarray]:
+        """The top-down camera's marker detection of the goal (robot frame, None when it drops out) and
+        the pose-estimation module's visible humans and robots, (H, 2) and (R, 2) in the robot frame."""
+        b, a, rng = self.bridge, self.arena, self.sensor_rng
+        x, y, theta = self.world.robot_pose
+        goal = None
+        if rng.random() >= b.marker_dropout:
+            c, s = math.cos(theta), math.sin(theta)
+            dx, dy = self.world.goal[0] - x, self.world.goal[1] - y
+            gx, gy = c * dx + s * dy, -s * dx + c * dy
+            goal = (gx + rng.normal(0.0, b.marker_noise), gy + rng.normal(0.0, b.marker_noise))
+        circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
+        relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])
+        noise = rng.normal(0.0, a.detection_noise, size=relative.shape) if a.detection_noise > 0 else None
+        codes = np.asarray(self.world.mover_codes).reshape(1, -1)
+        humans, robots = codes == MOVER_CODE["human"], codes == MOVER_CODE["robot"]
+        visible, reported = detect(relative, humans | robots, a.detection_fov_deg, a.detection_range, noise)
+        return goal, reported[visible & humans], reported[visible & robots]

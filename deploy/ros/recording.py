@@ -20,7 +20,7 @@ the recording is in the `arenaz` metadata record.
 Reading: `read_recording(path)` yields `RecordedMessage`s decoded with the mcap reader and the
 mcap_ros2 decoder (ROS messages) or `json` (JSON channels); `recording_to_transitions(path, layout)`
 turns a recording back into (observation, command, next observation) transitions, packed by the
-deployed agent's own `deploy.packer.ObservationPacker`.
+deployed agent's own `deploy.control.packer.ObservationPacker`.
 """
 
 from __future__ import annotations
@@ -39,11 +39,10 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
-from rosbags.typesys import Stores, get_typestore
 
 from common.arena.observation import ObservationLayout
-from deploy import ros
-from deploy.packer import ObservationPacker, PackerError
+from deploy.control.packer import ObservationPacker, PackerError
+from deploy.ros import messages as ros
 
 log = logging.getLogger(__name__)
 
@@ -61,16 +60,11 @@ class RecordingError(ValueError):
     """A recording that cannot be written or read as asked; the message says why."""
 
 
-@lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
 @lru_cache(maxsize=64)
 def ros2_message_definition(msgtype: str) -> str:
     """The concatenated `.msg` definition of `msgtype` (e.g. `sensor_msgs/msg/LaserScan`) for `ros2msg`."""
     try:
-        return _typestore().generate_msgdef(msgtype, ros_version=2)[0]
+        return ros.typestore().generate_msgdef(msgtype, ros_version=2)[0]
     except Exception as e:
         raise RecordingError(f"unknown ROS 2 message type {msgtype!r}: {e}") from None
 
@@ -220,7 +214,7 @@ def read_recording(path: str | Path, topics: list[str] | None = None, decode: bo
     """Every message of an MCAP recording in log-time order, decoded (ROS 2 CDR or JSON).
 
     With `decode=False` only the raw payloads come back (`message` is None): for callers that decode
-    with `deploy.ros` themselves.
+    with `deploy.ros.messages` themselves.
     """
     factory = DecoderFactory()
     decoders: dict[int, Any] = {}
@@ -267,8 +261,8 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
                              detection_timeout_s: float = 1.0) -> dict[str, np.ndarray]:
     """Turn a bridge recording into (obs, action (v, w), next_obs) transitions for offline analysis.
 
-    The observations are made by the deployed agent's `deploy.packer.ObservationPacker`, fed with the
-    recorded messages in log-time order, decoded by `deploy.ros` as the agent decodes them:
+    The observations are made by the deployed agent's `deploy.control.packer.ObservationPacker`, fed with the
+    recorded messages in log-time order, decoded by `deploy.ros.messages` as the agent decodes them:
     - one observation per LaserScan on `[ns/]scan` (the control instants the robot's sensors set),
       `packer.observation(scan log time)`: laser mapping, the goal from the last marker
       (`[ns/]marker/goal`) carried forward by odometry (`[ns/]odom`), the nearest detections of
@@ -287,6 +281,19 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
     time_ns (K,) int64 (the scan's time), next_time_ns (K,) int64, and skipped_no_command, rejected
     (int arrays of one element).
     """
+    def make_packer(lo: float, hi: float) -> ObservationPacker:
+        return ObservationPacker(layout, lo, hi, robot_radius, human_radius, other_robot_radius,
+                                 detection_timeout_s)
+
+    frames, commands, rejected = _observations_and_commands(path, namespace, make_packer, range_min, range_max)
+    return _transitions(frames, commands, layout.size, rejected)
+
+
+def _observations_and_commands(path: str | Path, namespace: str, make_packer, range_min: float | None,
+                               range_max: float | None) -> tuple[list[tuple[int, np.ndarray]],
+                                                                 list[tuple[int, float, float]], int]:
+    """The recording's observations (one per scan, once the packer is ready), its velocity commands
+    (log time, v, w), and the number of messages refused, in log-time order."""
     ns = namespace.strip("/")
     prefix = f"/{ns}/" if ns else "/"
     t_scan, t_odom, t_goal = prefix + "scan", prefix + "odom", prefix + "marker/goal"
@@ -310,10 +317,6 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
         rejected += 1
         if rejected <= 10:
             log.warning("recording_to_transitions: dropped a message on %s at %d ns: %s", topic, time_ns, error)
-
-    def make_packer(lo: float, hi: float) -> ObservationPacker:
-        return ObservationPacker(layout, lo, hi, robot_radius, human_radius, other_robot_radius,
-                                 detection_timeout_s)
 
     if range_min is not None and range_max is not None:
         packer = make_packer(range_min, range_max)
@@ -349,7 +352,12 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
                     _feed(packer, apply, msg)
         except (ros.RosDecodeError, PackerError) as e:
             drop(m.topic, m.log_time_ns, e)
+    return frames, commands, rejected
 
+
+def _transitions(frames: list[tuple[int, np.ndarray]], commands: list[tuple[int, float, float]], d: int,
+                 rejected: int) -> dict[str, np.ndarray]:
+    """Pair each observation with the first command in its interval and the next observation."""
     cmd_times = np.array([c[0] for c in commands], dtype=np.int64)
     out_obs, out_next, out_act, out_t, out_nt = [], [], [], [], []
     skipped = 0
@@ -364,7 +372,6 @@ def recording_to_transitions(path: str | Path, layout: ObservationLayout, namesp
         out_act.append(commands[i][1:])
         out_t.append(t0)
         out_nt.append(t1)
-    d = layout.size
     return {
         "obs": np.asarray(out_obs, dtype=np.float32).reshape(-1, d),
         "action": np.asarray(out_act, dtype=np.float32).reshape(-1, 2),

@@ -1,0 +1,223 @@
+"""The evaluation's bridge mode: runs through `python -m deploy.bridge` and planner processes over zenoh.
+
+One bridge process and, per planner, one planner process (`python -m deploy.planner --kind dwa|nav`
+or `python -m deploy.agent --model PATH`) that stays up for all its runs, on a loopback endpoint of
+their own; started and stopped by `common.processes` (Ctrl-C with 10 s of grace, then SIGKILL). Each
+run: `sim/reset` with the scenario, then the bridge's `sim/state` (the truth, 10 Hz) is recorded
+until the goal is reached, `evaluation.time_limit_s` of simulated time pass, the robot leaves the
+arena, or the planner reports "no path" on `planner/status`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from common.config import Config
+from common.processes import start_child, stop_children
+from deploy.baselines.controllers import CLASSIC_KINDS
+from deploy.control.planner import status_key
+from deploy.evaluation.direct import out_of_arena
+from deploy.evaluation.metrics import Trajectory
+from deploy.evaluation.protocol import EvalCase
+from deploy.evaluation.report import planner_label
+
+log = logging.getLogger("deploy.evaluate")
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _spawn(args: list[str], log_path: Path) -> subprocess.Popen:
+    """`python ARGS` from the repository root (this checkout's packages first), logging to `log_path`."""
+    log_file = open(log_path, "w")  # noqa: SIM115 - the child owns it until it exits (closed by _finish)
+    env = {"PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = start_child([sys.executable, *args], log_file, env=env, cwd=REPO)
+    proc.log_file = log_file
+    return proc
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """Ctrl-C (SIGINT) and `timeout` seconds of grace, then SIGKILL; returns the exit code."""
+    stop_children([proc], [(signal.SIGINT, timeout)])
+    proc.log_file.close()
+    return proc.returncode
+
+def model_stage(path: str) -> str:
+    """The stage whose layout a model has (semantic inputs or not), for `deploy.agent --stage`."""
+    from common.network import load_model
+
+    _, meta = load_model(path)
+    return "semantic" if meta.get("layout", {}).get("semantic") else "static"
+
+
+class BridgeRunner:
+    """Runs through `python -m deploy.bridge` and planner processes over zenoh on loopback."""
+
+    def __init__(self, config: Config, out_dir: Path, time_factor: float, overrides: list[str],
+                 robot_namespace: str = "eval", bridge_args: list[str] | None = None, view=None):
+        import zenoh
+
+        from common.transport import free_loopback_endpoint, open_session
+        from deploy.ros import messages as ros
+
+        self.zenoh = zenoh
+        self.config = config
+        self.out_dir = out_dir
+        self.time_factor = time_factor
+        self.overrides = overrides
+        self.ns = robot_namespace
+        self.topics = ros.topics(robot_namespace)
+        self.mode = f"bridge (zenoh, deploy.bridge at time factor {time_factor:g}, odometry localization)"
+        self.endpoint = free_loopback_endpoint()
+        common = [a for o in overrides for a in ("--set", o)]
+        self.common_args = common
+        self.view = view  # a common.view.ViewSession: the bridge logs its world into it, we add run events
+        self.spans: list[tuple[str, str, int, int]] = []  # (planner, case_id, reset time, last state time) [ns]
+        extra = list(bridge_args or [])
+        if view is not None and view.url:
+            extra += ["--view-connect", view.url, "--view-recording-id", view.recording_id]
+        self.bridge = _spawn(["-m", "deploy.bridge", "--listen", self.endpoint, "--namespace", self.ns,
+                              "--time-factor", str(time_factor), "--noise", config.arena.noise,
+                              "--stage", "semantic", "--progress-every", "30", *common, *extra],
+                             out_dir / "bridge.log")
+        zcfg = dataclasses.replace(config.zenoh, connect=[self.endpoint], listen=["tcp/127.0.0.1:0"])
+        self.session = open_session(zcfg)
+        self.states = self.session.declare_subscriber(self.topics.sim_state, zenoh.handlers.FifoChannel(100_000))
+        self.statuses = self.session.declare_subscriber(status_key(self.ns), zenoh.handlers.FifoChannel(10_000))
+        if self._next_state(30.0) is None:
+            raise RuntimeError(f"the bridge published no sim/state within 30 s (see {out_dir / 'bridge.log'})")
+
+    def _next_state(self, timeout_s: float) -> dict | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.bridge.poll() is not None:
+                raise RuntimeError(f"the bridge exited with {self.bridge.returncode} (see bridge.log)")
+            sample = self.states.try_recv()
+            if sample is None:
+                time.sleep(0.002)
+                continue
+            try:
+                return json.loads(sample.payload.to_bytes())
+            except ValueError:
+                continue
+        return None
+
+    def _drain_statuses(self) -> list[dict]:
+        out = []
+        while (sample := self.statuses.try_recv()) is not None:
+            try:
+                out.append(json.loads(sample.payload.to_bytes()))
+            except ValueError:
+                pass
+        return out
+
+    def _reset(self, case: EvalCase) -> tuple[int, int]:
+        """Load the case's world; returns (episode number, simulated time of the reset [ns])."""
+        payload = json.dumps({"scenario": case.scenario.to_dict()})
+        for _ in range(3):
+            for reply in self.session.get(self.topics.sim_reset, payload=payload, timeout=10.0):
+                if reply.ok is not None:
+                    body = json.loads(reply.ok.payload.to_bytes())
+                    return int(body["episode"]), int(body["time_ns"])
+                log.warning("sim/reset refused: %s", reply.err.payload.to_bytes().decode(errors="replace"))
+            time.sleep(0.5)
+        raise RuntimeError("the bridge did not answer sim/reset")
+
+    def _start_planner(self, planner: str) -> subprocess.Popen:
+        common = ["--connect", self.endpoint, "--namespace", self.ns, *self.common_args, "--log-level", "WARNING"]
+        safe = "".join(ch if ch.isalnum() else "_" for ch in planner)[-60:]
+        if planner in CLASSIC_KINDS:
+            return _spawn(["-m", "deploy.planner", "--kind", planner, *common], self.out_dir / f"planner_{safe}.log")
+        return _spawn(["-m", "deploy.agent", "--model", planner, "--stage", model_stage(planner), "--goal-tolerance",
+                       "0", *common], self.out_dir / f"planner_{safe}.log")
+
+    def _wait_driving(self, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+        """Until the planner process sends commands (model loaded, loop running)."""
+        deadline = time.monotonic() + timeout_s
+        first = None
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"planner process exited with {proc.returncode} before driving")
+            state = self._next_state(1.0)
+            if state is None:
+                continue
+            n = int(state.get("commands", 0))
+            if first is None:
+                first = n
+            elif n > first:
+                return
+        raise RuntimeError("planner process sent no cmd_vel within its start-up time")
+
+    def run_planner(self, planner: str, cases: list[EvalCase], progress) -> list[Trajectory]:
+        proc = self._start_planner(planner)
+        try:
+            self._wait_driving(proc)
+            out = []
+            for i, case in enumerate(cases):
+                if proc.poll() is not None:
+                    raise RuntimeError(f"planner {planner} exited with {proc.returncode} (see its log)")
+                traj = self._run_case(planner, case)
+                out.append(traj)
+                progress(planner, i, case, traj)
+                self._log_run(planner, case, traj)
+            return out
+        finally:
+            _finish(proc)
+
+    def _log_run(self, planner: str, case: EvalCase, traj: Trajectory) -> None:
+        if self.view is None:
+            return
+        import rerun as rr
+
+        self.view.recording.log("arena/events", rr.TextLog(f"{planner_label(planner)} {case.case_id}: {traj.outcome}"))
+
+    def _run_case(self, planner: str, case: EvalCase) -> Trajectory:
+        limit = self.config.evaluation.time_limit_s
+        episode, reset_ns = self._reset(case)
+        wall_deadline = time.monotonic() + limit / max(self.time_factor, 0.25) * 3.0 + 30.0
+        rows = []
+        outcome = "failed"
+        while time.monotonic() < wall_deadline:
+            if any(s.get("episode") == episode and s.get("status") == "no path" for s in self._drain_statuses()):
+                outcome = "no_path"
+                break
+            state = self._next_state(1.0)
+            if state is None or int(state.get("episode", -1)) != episode:
+                continue
+            rows.append(state)
+            if state.get("goal_reached"):
+                outcome = "goal"
+                break
+            if out_of_arena(state["pose"][:2], case.scenario.size):
+                outcome = "left_arena"
+                break
+            if float(state["episode_time_s"]) >= limit:
+                outcome = "timeout"
+                break
+        self.spans.append((planner, case.case_id, reset_ns, int(rows[-1]["time_ns"]) if rows else reset_ns))
+        if not rows:
+            rows = [{"episode_time_s": 0.0, "pose": list(case.scenario.robot_pose), "in_collision": False,
+                     "human_clearance": 10.0, "robot_clearance": 10.0}]
+        return Trajectory(
+            t=[float(r["episode_time_s"]) for r in rows], xy=[r["pose"][:2] for r in rows],
+            contact=[bool(r["in_collision"]) for r in rows],
+            human_clearance=[float(r["human_clearance"]) for r in rows],
+            robot_clearance=[float(r["robot_clearance"]) for r in rows],
+            outcome=outcome, theta=[float(r["pose"][2]) for r in rows])
+
+    def close(self) -> None:
+        from common.transport import close_session
+
+        for sub in (self.states, self.statuses):
+            try:
+                sub.undeclare()
+            except Exception as e:  # already closed
+                log.debug("undeclare: %s", e)
+        close_session(self.session)
+        _finish(self.bridge)
