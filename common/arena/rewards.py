@@ -16,8 +16,8 @@ The one source of the reward table; every value is a field of `config.rewards` (
 (*) Once per entry into the zone: the default `violation_penalty = "enter"` charges the step that
 enters it, and `violation_stay_share` (0) of it on every further step inside; `"step"` charges every
 step inside (the paper's table read per step).
-(**) Not in the paper's table. A semantic run's safety phase uses `safety_human_violation` (-40) as
-`human_violation` and `safety_human_linger` (-2) as `human_linger`.
+(**) Not in the paper's table. A semantic run's safety phase uses `schedule.safety_human_violation`
+(-40) as `human_violation` and `schedule.safety_human_linger` (-2) as `human_linger`.
 Why the defaults depart from the paper: `docs/experiments.md`.
 
 The precise rules (all evaluated on the state *after* the step, as the paper says "based on the new state"):
