@@ -19,7 +19,7 @@ Two schedules are built from the config, one after the other:
   humans at a price the DQN notices; meanwhile the shipped weights are chosen (learner/selection.py).
 
 The learner announces each phase to the actors as a `wire.Phase` (learner/loop.py); its seed is
-`learner.seed + 17 x` the index of the phase's stage, the seed actors were once restarted with.
+`learner.seed + 17 x` the index of the phase's stage (`SEED_STRIDE`), so each stage plays its own episodes.
 """
 
 from __future__ import annotations

@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise", choices=NOISE_LEVELS, default=None, help="laser noise level (arena.noise)")
     parser.add_argument("--seed", type=int, default=None, help="protocol seed (evaluation.seed)")
     parser.add_argument("--direct", action="store_true",
-                        help="fallback: run in-process against ArenaWorld instead of through the bridge")
+                        help="fallback without zenoh: step the bridge's simulated robot in-process instead")
     parser.add_argument("--time-factor", type=float, default=4.0, metavar="F",
                         help="bridge mode: simulated seconds per wall second (default 4)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default runs/eval-<timestamp>)")
