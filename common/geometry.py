@@ -5,7 +5,9 @@ odom) frame, a pose is (x, y, theta) with theta counter-clockwise from the world
 frame has x ahead and y to the robot's left. Angles handed out are wrapped to (-pi, pi].
 
 - `wrap_angle`: one wrap for every angle (floats and arrays alike, the same arithmetic).
-- `to_robot_frame` / `to_world_frame`: points between the world frame and robot frames, batched.
+- `to_robot_frame` / `to_world_frame`: points between the world frame and robot frames, batched;
+  `point_to_robot_frame` / `point_to_world_frame` are the same for one pose and one point (deployment's
+  controllers, camera and packer handle one robot at a time).
 - `range_and_bearing`: distance and heading-relative angle of targets (the goal inputs).
 - `nearest_clearance`: the nearest mover's clearance (centre distance minus both radii) and bearing;
   compiled, because the simulator calls it on every step. With nothing to consider it answers
@@ -54,6 +56,18 @@ def to_world_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     c = np.cos(poses[:, 2:3])
     s = np.sin(poses[:, 2:3])
     return np.stack((poses[:, 0:1] + c * x - s * y, poses[:, 1:2] + s * x + c * y), axis=-1)
+
+
+def point_to_robot_frame(pose: tuple[float, float, float], point: tuple[float, float]) -> tuple[float, float]:
+    """One world point seen from one pose (x, y, theta): (x ahead, y left), `to_robot_frame`'s arithmetic."""
+    x, y = to_robot_frame(np.array([pose], dtype=np.float64), np.array([[point]], dtype=np.float64))[0, 0]
+    return float(x), float(y)
+
+
+def point_to_world_frame(pose: tuple[float, float, float], point: tuple[float, float]) -> tuple[float, float]:
+    """One robot-frame point of a robot at one pose: the world point, `to_world_frame`'s arithmetic."""
+    x, y = to_world_frame(np.array([pose], dtype=np.float64), np.array([[point]], dtype=np.float64))[0, 0]
+    return float(x), float(y)
 
 
 def range_and_bearing(poses: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rerun.chunk import RrdReader
 
-from common.arena.observation import NO_DETECTION_DISTANCE, layout_for
+from common.arena.observation import layout_for
+from common.geometry import NO_DETECTION_DISTANCE
 from deploy.bridge.wire import WireSample
 from deploy.control.packer import ObservationPacker
 from deploy.ros import messages as ros

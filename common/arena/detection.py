@@ -15,10 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# deploy/bridge/sim.py and tests/deploy import these from here, until they import common.geometry
-from common.geometry import nearest_clearance as nearest_detection  # noqa: F401
-from common.geometry import to_robot_frame  # noqa: F401
-
 
 def in_view(relative: np.ndarray, fov_deg: float, range_m: float) -> np.ndarray:
     """(N, C) bool: which robot-frame centres (N, C, 2) the camera sees."""

@@ -25,11 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import Config
-from common.geometry import (
-    NO_DETECTION_ANGLE,
-    NO_DETECTION_DISTANCE,
-    wrap_angle,  # noqa: F401  deploy/packer.py's import, until it imports common.geometry
-)
+from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
 
 
 @dataclass(frozen=True)

@@ -8,10 +8,9 @@
 
 from __future__ import annotations
 
-import math
-
 from common.arena.scenario import Scenario
 from common.config import Config
+from common.geometry import point_to_robot_frame
 from deploy.baselines.dwa import DWAPlanner
 from deploy.baselines.nav import NavStack
 from deploy.control.controller import Command, Sensed
@@ -32,10 +31,7 @@ class DwaController:
         del scenario, pose  # map-free: nothing to prepare
 
     def act(self, s: Sensed) -> Command:
-        x, y, th = s.pose
-        dx, dy = s.goal[0] - x, s.goal[1] - y
-        c, sn = math.cos(th), math.sin(th)
-        d = self.planner.decide(s.ranges, s.angles, (c * dx + sn * dy, -sn * dx + c * dy), s.velocity)
+        d = self.planner.decide(s.ranges, s.angles, point_to_robot_frame(s.pose, s.goal), s.velocity)
         return Command(d.v, d.w, d.status)
 
 

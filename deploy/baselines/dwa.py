@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import DwaConfig
+from common.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -229,7 +230,7 @@ class DWAPlanner:
         # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
         ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
         to_goal = np.arctan2(gy - ey, gx - ex) - eth
-        heading = 1.0 - np.abs(np.angle(np.exp(1j * to_goal))) / math.pi
+        heading = 1.0 - np.abs(wrap_angle(to_goal)) / math.pi
         goal_d = np.hypot(gx - x, gy - y)  # (N, T)
         reached = goal_d.min(axis=1) <= max(c.goal_tolerance, 1e-3)
         heading = np.where(reached, 1.0, heading)

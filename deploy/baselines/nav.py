@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import Config, DwaConfig, NavConfig
+from common.geometry import point_to_robot_frame, to_world_frame
 from deploy.baselines.dwa import DWAPlanner, scan_to_points
 from deploy.baselines.global_planner import GlobalPlanner, PlanResult
 
@@ -37,19 +38,6 @@ class NavCommand:
     w: float
     status: str  # "goal", "ok", "recovery" (from DWA), "no path" (the run fails)
     reason: str = ""  # the planner's reason for "no path"
-
-
-def _rotate_to_map(pose: tuple[float, float, float], points: np.ndarray) -> np.ndarray:
-    x, y, th = pose
-    c, s = math.cos(th), math.sin(th)
-    return np.stack([x + c * points[:, 0] - s * points[:, 1], y + s * points[:, 0] + c * points[:, 1]], axis=1)
-
-
-def _to_robot(pose: tuple[float, float, float], point: tuple[float, float]) -> tuple[float, float]:
-    x, y, th = pose
-    dx, dy = point[0] - x, point[1] - y
-    c, s = math.cos(th), math.sin(th)
-    return c * dx + s * dy, -s * dx + c * dy
 
 
 class NavStack:
@@ -173,7 +161,7 @@ class NavStack:
         if self.failed is not None:
             return NavCommand(0.0, 0.0, "no path", self.failed.reason)
         points = scan_to_points(ranges, angles, self.range_max)
-        map_points = _rotate_to_map(pose, points) if len(points) else np.empty((0, 2))
+        map_points = to_world_frame(np.array([pose], dtype=np.float64), points[None])[0]
         since = now - self.last_plan_time
         # Blocked paths replan at once, but at most twice per period (a human standing on the path
         # would otherwise trigger a replan every step).
@@ -183,9 +171,9 @@ class NavStack:
             if not result.ok:
                 return NavCommand(0.0, 0.0, "no path", result.reason)
         target = self.local_goal(pose)
-        d = self.local.decide(ranges, angles, _to_robot(pose, target), velocity)
+        d = self.local.decide(ranges, angles, point_to_robot_frame(pose, target), velocity)
         at_goal = math.hypot(pose[0] - self.goal[0], pose[1] - self.goal[1]) <= self.local.cfg.goal_tolerance
         if d.status == "goal" and not at_goal:
             # At the lookahead point but not at the goal (the path ended short): aim at the goal itself.
-            d = self.local.decide(ranges, angles, _to_robot(pose, self.goal), velocity)
+            d = self.local.decide(ranges, angles, point_to_robot_frame(pose, self.goal), velocity)
         return NavCommand(d.v, d.w, d.status)

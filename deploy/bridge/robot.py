@@ -17,18 +17,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.arena.detection import detect, to_robot_frame
+from common.arena.detection import detect
 from common.arena.laser import cast_scan
 from common.arena.noise import apply_noise
 from common.arena.scenario import Scenario
 from common.arena.world import MOVER_CODE, ArenaWorld
 from common.config import BridgeConfig, Config
+from common.geometry import point_to_robot_frame, to_robot_frame, wrap_angle
+from common.robot import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
 
 
 @dataclass
 class DriveLimits:
-    max_linear_velocity: float = 0.22  # [m/s]
-    max_angular_velocity: float = 2.84  # [rad/s]
+    max_linear_velocity: float = MAX_LINEAR_VELOCITY  # [m/s]
+    max_angular_velocity: float = MAX_ANGULAR_VELOCITY  # [rad/s]
     max_linear_acceleration: float = 2.5  # [m/s^2]
     max_angular_acceleration: float = 3.2  # [rad/s^2]
 
@@ -130,7 +132,7 @@ class WheelOdometry:
         mid = self.theta + 0.5 * dtheta
         self.x += ds * math.cos(mid)
         self.y += ds * math.sin(mid)
-        self.theta = math.atan2(math.sin(self.theta + dtheta), math.cos(self.theta + dtheta))
+        self.theta = wrap_angle(self.theta + dtheta)
         self.v = ds / dt if dt > 0 else 0.0
         self.w = dtheta / dt if dt > 0 else 0.0
 
@@ -188,12 +190,9 @@ class SimulatedRobot:
         """The top-down camera's marker detection of the goal (robot frame, None when it drops out) and
         the pose-estimation module's visible humans and robots, (H, 2) and (R, 2) in the robot frame."""
         b, a, rng = self.bridge, self.arena, self.sensor_rng
-        x, y, theta = self.world.robot_pose
         goal = None
         if rng.random() >= b.marker_dropout:
-            c, s = math.cos(theta), math.sin(theta)
-            dx, dy = self.world.goal[0] - x, self.world.goal[1] - y
-            gx, gy = c * dx + s * dy, -s * dx + c * dy
+            gx, gy = point_to_robot_frame(self.world.robot_pose, self.world.goal)
             goal = (gx + rng.normal(0.0, b.marker_noise), gy + rng.normal(0.0, b.marker_noise))
         circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
         relative = to_robot_frame(np.array([self.world.robot_pose], dtype=np.float64), circles[:, :, :2])

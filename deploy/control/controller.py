@@ -9,13 +9,13 @@ answer. The controllers: `deploy.baselines.controllers` (dwa, nav) and `deploy.c
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from common.arena.scenario import Scenario
+from common.geometry import point_to_world_frame, wrap_angle
 
 
 @dataclass
@@ -52,8 +52,5 @@ class Controller(Protocol):
 
 def compose(start: tuple[float, float, float], odom: tuple[float, float, float]) -> tuple[float, float, float]:
     """The map pose of an odometry pose whose frame origin is `start` (odom starts at 0, 0, 0)."""
-    sx, sy, st = start
-    ox, oy, ot = odom
-    c, s = math.cos(st), math.sin(st)
-    th = st + ot
-    return sx + c * ox - s * oy, sy + s * ox + c * oy, math.atan2(math.sin(th), math.cos(th))
+    x, y = point_to_world_frame(start, odom[:2])
+    return x, y, wrap_angle(start[2] + odom[2])

@@ -3,11 +3,12 @@ mode drives with it in-process; through the bridge the model runs in `deploy.age
 
 from __future__ import annotations
 
-import math
+import numpy as np
 
 from common.arena.actions import ACTIONS
 from common.arena.scenario import Scenario
 from common.config import Config
+from common.geometry import range_and_bearing
 from deploy.control.controller import Command, Sensed
 from deploy.control.packer import ObservationPacker
 
@@ -28,10 +29,7 @@ class ModelController:
         del scenario, pose
 
     def act(self, s: Sensed) -> Command:
-        x, y, th = s.pose
-        dx, dy = s.goal[0] - x, s.goal[1] - y
-        angle = math.atan2(dy, dx) - th
-        angle = math.atan2(math.sin(angle), math.cos(angle))
-        obs = self.packer.pack(s.ranges, math.hypot(dx, dy), angle, human=s.human, robot=s.robot)
+        distance, angle = range_and_bearing(np.array([s.pose], dtype=np.float64), np.array([s.goal], dtype=np.float64))
+        obs = self.packer.pack(s.ranges, float(distance[0]), float(angle[0]), human=s.human, robot=s.robot)
         action = int(self.policy.greedy(obs[None])[0])
         return Command(ACTIONS[action].v, ACTIONS[action].w, "ok")

@@ -22,8 +22,9 @@ import math
 
 import numpy as np
 
-from common.arena.observation import ObservationLayout, wrap_angle
+from common.arena.observation import ObservationLayout
 from common.config import ArenaConfig
+from common.geometry import nearest_clearance, point_to_world_frame, range_and_bearing, wrap_angle
 from deploy.ros import messages as ros
 
 
@@ -84,9 +85,7 @@ class ObservationPacker:
             raise PackerError(f"goal marker in frame {point.frame_id!r}, expected {ros.BASE_FRAME!r}")
         if self.odom is None:
             raise PackerError("goal marker before any odometry: cannot anchor it yet")
-        ox, oy, oth = self.odom.x, self.odom.y, self.odom.theta
-        c, s = math.cos(oth), math.sin(oth)
-        self.goal_odom = (ox + c * point.x - s * point.y, oy + s * point.x + c * point.y)
+        self.goal_odom = point_to_world_frame((self.odom.x, self.odom.y, self.odom.theta), (point.x, point.y))
         self.goal_stamp_ns = point.stamp_ns
         self.marker_distance = math.hypot(point.x, point.y)
 
@@ -107,9 +106,9 @@ class ObservationPacker:
         """(distance, angle relative to the heading) of the goal, from the odometry-tracked estimate."""
         if self.goal_odom is None or self.odom is None:
             raise PackerError("no goal estimate yet")
-        dx = self.goal_odom[0] - self.odom.x
-        dy = self.goal_odom[1] - self.odom.y
-        return math.hypot(dx, dy), float(wrap_angle(math.atan2(dy, dx) - self.odom.theta))
+        pose = np.array([[self.odom.x, self.odom.y, self.odom.theta]], dtype=np.float64)
+        distance, angle = range_and_bearing(pose, np.array([self.goal_odom], dtype=np.float64))
+        return float(distance[0]), float(angle[0])
 
     def nearest(self, cls: str, now_ns: int) -> tuple[float, float] | None:
         """(clearance, angle) of the nearest detection of a class, None if nothing (recent) seen."""
@@ -117,10 +116,9 @@ class ObservationPacker:
         if entry is None or now_ns - entry[0] > self.detection_timeout_ns or len(entry[1]) == 0:
             return None
         xy = entry[1]
-        d = np.hypot(xy[:, 0], xy[:, 1])
-        i = int(np.argmin(d))
-        clearance = float(d[i]) - self.robot_radius - self.radius[cls]
-        return clearance, float(math.atan2(xy[i, 1], xy[i, 0]))
+        clearance, bearing = nearest_clearance(xy[None], np.ones((1, len(xy)), dtype=bool), self.radius[cls],
+                                               self.robot_radius)
+        return float(clearance[0]), float(bearing[0])
 
     def observation(self, now_ns: int) -> np.ndarray:
         """The observation in the model's layout; raises PackerError until scan, odom and goal exist."""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 import threading
 import time
@@ -22,6 +21,7 @@ import zenoh
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.config import Config, with_robot_endpoint
+from common.geometry import point_to_world_frame
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.clock import ClockFollower
@@ -123,10 +123,11 @@ class PlannerNode:
         """Set the controller up for the state's episode; False when the bridge gave no snapshot."""
         pose = tuple(float(v) for v in state["pose"])
         odom = tuple(float(v) for v in state["odom_pose"])
-        # map <- odom such that compose(map_from_odom, odom) == pose
+        # map <- odom such that compose(map_from_odom, odom) == pose: the odometry position turned by the
+        # frames' angle, subtracted from the true position
         th = pose[2] - odom[2]
-        c, sn = math.cos(th), math.sin(th)
-        self.map_from_odom = (pose[0] - (c * odom[0] - sn * odom[1]), pose[1] - (sn * odom[0] + c * odom[1]), th)
+        rx, ry = point_to_world_frame((0.0, 0.0, th), odom[:2])
+        self.map_from_odom = (pose[0] - rx, pose[1] - ry, th)
         scenario = Scenario(size=4.0, obstacles=[], movers=[], robot_pose=pose, goal=(0.0, 0.0))
         if isinstance(self.controller, NavController):
             snap = self._snapshot()

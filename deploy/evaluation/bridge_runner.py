@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from common.config import Config
+from common.geometry import NO_DETECTION_DISTANCE
 from common.processes import start_child, stop_children
 from deploy.baselines.controllers import CLASSIC_KINDS
 from deploy.control.planner import status_key
@@ -203,7 +204,7 @@ class BridgeRunner:
         self.spans.append((planner, case.case_id, reset_ns, int(rows[-1]["time_ns"]) if rows else reset_ns))
         if not rows:
             rows = [{"episode_time_s": 0.0, "pose": list(case.scenario.robot_pose), "in_collision": False,
-                     "human_clearance": 10.0, "robot_clearance": 10.0}]
+                     "human_clearance": NO_DETECTION_DISTANCE, "robot_clearance": NO_DETECTION_DISTANCE}]
         return Trajectory(
             t=[float(r["episode_time_s"]) for r in rows], xy=[r["pose"][:2] for r in rows],
             contact=[bool(r["in_collision"]) for r in rows],

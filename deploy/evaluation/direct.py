@@ -16,6 +16,7 @@ import numpy as np
 from common.arena.scenario import Scenario
 from common.arena.world import ArenaWorld
 from common.config import Config
+from common.geometry import NO_DETECTION_DISTANCE
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.robot import SimulatedRobot
 from deploy.control.controller import Controller, Sensed, compose
@@ -66,8 +67,8 @@ def run_direct(controller: Controller, scenario: Scenario, config: Config, case_
         if k == steps:
             break
         sensed = Sensed(now=now, pose=compose(start, odom.pose), velocity=(odom.v, odom.w), ranges=robot.scan(),
-                        angles=angles, goal=world.goal, human=human if human[0] < 10.0 else None,
-                        robot=robot_near if robot_near[0] < 10.0 else None)
+                        angles=angles, goal=world.goal, human=human if human[0] < NO_DETECTION_DISTANCE else None,
+                        robot=robot_near if robot_near[0] < NO_DETECTION_DISTANCE else None)
         cmd = controller.act(sensed)
         if cmd.status == "no path":
             outcome = "no_path"

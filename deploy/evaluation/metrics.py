@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from common.geometry import NO_DETECTION_DISTANCE
 from common.stats import wilson_interval
 
 OUTCOMES = ("goal", "timeout", "left_arena", "no_path", "failed")
@@ -34,8 +35,8 @@ OUTCOMES = ("goal", "timeout", "left_arena", "no_path", "failed")
 
 @dataclass
 class Trajectory:
-    """One run, step by step. Clearances are NaN (or >= 10 m, "no detection") when there is no
-    human / robot in the world."""
+    """One run, step by step. Clearances are NaN (or >= NO_DETECTION_DISTANCE, 10 m, "no detection")
+    when there is no human / robot in the world."""
 
     t: np.ndarray  # (T,) [s] simulated time of each step
     xy: np.ndarray  # (T, 2) [m] robot positions (map frame, ground truth)
@@ -91,7 +92,7 @@ def _present(clearance: np.ndarray, no_detection: float) -> np.ndarray:
 
 
 def run_metrics(traj: Trajectory, human_safety_distance: float = 0.7, robot_safety_distance: float = 0.2,
-                no_detection: float = 10.0) -> RunMetrics:
+                no_detection: float = NO_DETECTION_DISTANCE) -> RunMetrics:
     """The metrics of one recorded run (see the module table)."""
     n = len(traj.t)
     steps = np.diff(traj.xy, axis=0) if n > 1 else np.zeros((0, 2))

@@ -202,13 +202,22 @@ def encode_pose_array(points: np.ndarray, stamp: int, frame_id: str = BASE_FRAME
     return bytes(typestore().serialize_cdr(msg, POSE_ARRAY))
 
 
+def quaternion_of_yaw(theta: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation by `theta` [rad] about z: a planar heading as ROS orientations carry it."""
+    return 0.0, 0.0, math.sin(theta / 2.0), math.cos(theta / 2.0)
+
+
+def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """The heading [rad] (rotation about z) of a unit quaternion (x, y, z, w), in [-pi, pi]."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def _pose(x: float, y: float, theta: float):
     ts = typestore().types
+    qx, qy, qz, qw = quaternion_of_yaw(theta)
     return ts["geometry_msgs/msg/Pose"](
         position=ts["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-        orientation=ts["geometry_msgs/msg/Quaternion"](
-            x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0)
-        ),
+        orientation=ts["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
     )
 
 
@@ -301,8 +310,8 @@ def decode_odometry(data: bytes) -> Odom:
     norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
     if not 0.5 < norm < 1.5:
         raise RosDecodeError(f"{ODOMETRY}: orientation is not a unit quaternion (norm {norm:.3g})")
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    return Odom(stamp_ns(m.header.stamp), float(p.x), float(p.y), yaw, float(t.linear.x), float(t.angular.z))
+    return Odom(stamp_ns(m.header.stamp), float(p.x), float(p.y), yaw_of_quaternion(q.x, q.y, q.z, q.w),
+                float(t.linear.x), float(t.angular.z))
 
 
 def decode_cmd_vel(data: bytes, cmd_vel_type: str) -> Command:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import math
 import signal
 import sys
 import threading
@@ -27,7 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from common.config import Config
+from common.geometry import point_to_world_frame
 from common.view import ArenaView, ViewError, choose_mode, start_view
+from deploy.ros.messages import yaw_of_quaternion
 from deploy.ros.recording import RecordingError, read_recording
 
 log = logging.getLogger("deploy.playback")
@@ -80,15 +81,13 @@ def playback(path: str, view: ArenaView, namespace: str = "") -> int:
                                f"goal reached {outcome[2]}")
         elif m.topic == t_odom:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            odom = (float(p.x), float(p.y), math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z)))
+            odom = (float(p.x), float(p.y), yaw_of_quaternion(q.x, q.y, q.z, q.w))
             if not has_world and goal_odom is not None:
                 step += 1
                 frames += view.maybe_log(_odometry_snapshot(odom, goal_odom, m.log_time_ns), step=step,
                                          ranges=ranges, action=command)
         elif m.topic == t_goal and odom is not None:
-            x, y, th = odom
-            gx, gy = float(msg.point.x), float(msg.point.y)
-            goal_odom = (x + math.cos(th) * gx - math.sin(th) * gy, y + math.sin(th) * gx + math.cos(th) * gy)
+            goal_odom = point_to_world_frame(odom, (float(msg.point.x), float(msg.point.y)))
         elif m.topic == t_world and isinstance(msg, dict):
             step += 1
             frames += view.maybe_log(msg, step=step, ranges=ranges, action=command,

@@ -11,6 +11,8 @@ from common.geometry import (
     NO_DETECTION_ANGLE,
     NO_DETECTION_DISTANCE,
     nearest_clearance,
+    point_to_robot_frame,
+    point_to_world_frame,
     range_and_bearing,
     to_robot_frame,
     to_world_frame,
@@ -103,3 +105,11 @@ def test_nearest_clearance_takes_one_radius_for_all_and_matches_numpy_bit_for_bi
     assert clearance.tobytes() == numpy_min.tobytes()  # the rewards' thresholds see the same numbers
     empty = nearest_clearance(np.zeros((2, 0, 2)), np.zeros((2, 0), dtype=bool), 0.2, 0.11)
     assert empty[0].tolist() == [NO_DETECTION_DISTANCE] * 2 and empty[1].tolist() == [NO_DETECTION_ANGLE] * 2
+
+
+def test_the_one_point_transforms_are_the_batched_ones():
+    pose, point = (0.4, -1.2, 2.3), (1.5, 0.7)
+    seen = point_to_robot_frame(pose, point)
+    assert seen == tuple(to_robot_frame(np.array([pose]), np.array([[point]]))[0, 0])
+    assert all(isinstance(v, float) for v in seen)
+    assert point_to_world_frame(pose, seen) == pytest.approx(point, abs=1e-12)

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from common.arena.detection import detect, nearest_detection
-from common.arena.observation import NO_DETECTION_DISTANCE, ObservationLayout
+from common.arena.detection import detect
+from common.arena.observation import ObservationLayout
+from common.geometry import NO_DETECTION_DISTANCE, nearest_clearance
 from deploy.control.packer import ObservationPacker, PackerError
 from deploy.ros import messages as ros
 
@@ -93,5 +94,5 @@ def test_packer_reads_the_bridges_detections_as_the_simulator_does():
     assert 0 < seen.sum() < humans.sum()  # the case has humans both in and out of view
     p = make_packer(True)
     p.on_detections("human", ros.decode_pose_array(ros.encode_pose_array(reported[seen], 0)))
-    clearance, angle = nearest_detection(reported, seen, 0.2, 0.11)
+    clearance, angle = nearest_clearance(reported, seen, 0.2, 0.11)
     assert p.nearest("human", 0) == pytest.approx((clearance[0], angle[0]), abs=1e-9)

@@ -65,6 +65,8 @@ def test_round_trips():
     o = ros.decode_odometry(ros.encode_odometry((1.0, -2.0, 3.0), (0.1, -0.2), 17))
     assert (o.stamp_ns, o.x, o.y, o.v, o.w) == (17, 1.0, -2.0, 0.1, -0.2)
     assert math.isclose(o.theta, 3.0, abs_tol=1e-9)
+    for yaw in (-math.pi + 1e-9, -1.0, 0.0, 0.5, math.pi):
+        assert math.isclose(ros.yaw_of_quaternion(*ros.quaternion_of_yaw(yaw)), yaw, abs_tol=1e-12)
     for kind in ("Twist", "TwistStamped"):
         c = ros.decode_cmd_vel(ros.encode_cmd_vel(0.2, 1.0, kind, 5), kind)
         assert (c.v, c.w) == (0.2, 1.0)
