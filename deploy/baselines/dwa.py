@@ -69,7 +69,7 @@ class DWAPlanner:
     Example::
 
         planner = DWAPlanner(DwaConfig(), robot_radius=0.11)
-        v, w = planner.plan(scan, beam_angles(), goal_xy_in_robot_frame, (v_now, w_now))
+        decision = planner.decide(scan, beam_angles(), goal_xy_in_robot_frame, (v_now, w_now))
     """
 
     def __init__(self, cfg: DwaConfig, robot_radius: float, range_max: float = 3.5):
@@ -127,26 +127,10 @@ class DWAPlanner:
         y = np.where(straight, 0.0, v / w_safe * (1.0 - np.cos(theta)))
         return x, y, theta
 
-    def plan(
-        self,
-        scan_ranges: np.ndarray,
-        angles: np.ndarray,
-        goal: tuple[float, float],
-        velocity: tuple[float, float],
-    ) -> tuple[float, float]:
-        """One control step: the (v, w) command; see `decide` for the reason as well."""
-        d = self.decide(scan_ranges, angles, goal, velocity)
-        return d.v, d.w
-
-    def decide(
-        self,
-        scan_ranges: np.ndarray,
-        angles: np.ndarray,
-        goal: tuple[float, float],
-        velocity: tuple[float, float],
-    ) -> DwaDecision:
-        """One control step with its reasons. `goal` is (x, y) in the robot frame [m], `velocity`
-        the current (v, w). Non-finite goal or velocity raise ValueError."""
+    def decide(self, scan_ranges: np.ndarray, angles: np.ndarray, goal: tuple[float, float],
+               velocity: tuple[float, float]) -> DwaDecision:
+        """One control step: the (v, w) command and why. `goal` is (x, y) in the robot frame [m],
+        `velocity` the current (v, w). Non-finite goal or velocity raise ValueError."""
         c = self.cfg
         gx, gy = float(goal[0]), float(goal[1])
         if not (math.isfinite(gx) and math.isfinite(gy)):

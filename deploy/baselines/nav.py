@@ -55,7 +55,6 @@ class NavStack:
         self.goal: tuple[float, float] | None = None
         self.last_plan_time = -math.inf
         self.failed: PlanResult | None = None
-        self.replans = 0
 
     @classmethod
     def from_scenario(cls, config: Config, scenario) -> NavStack:
@@ -86,7 +85,6 @@ class NavStack:
     def replan(self, pose: tuple[float, float, float], map_points: np.ndarray, now: float) -> PlanResult:
         """Plan again with the laser's hits marked; the static map alone if that finds nothing."""
         self.last_plan_time = now
-        self.replans += 1
         marked = self.static_map.with_points(map_points, self.cfg.laser_obstacle_radius)
         result = marked.plan(pose[:2], self.goal)
         if not result.ok:

@@ -38,7 +38,6 @@ class SimClock:
         self.max_lag_s = max_lag_s
         self.now_ns = 0
         self.overruns = 0  # ticks that started later than max_lag_s behind schedule
-        self.behind_s = 0.0  # wall seconds the last pace() was behind schedule (0 when on time)
         self._anchor_wall = time.monotonic()
         self._anchor_sim_ns = 0
 
@@ -58,14 +57,11 @@ class SimClock:
         due = self._anchor_wall + (self.now_ns - self._anchor_sim_ns) / NS_PER_S / self.time_factor
         delay = due - time.monotonic()
         if delay > 0:
-            self.behind_s = 0.0
             time.sleep(delay)
-        else:
-            self.behind_s = -delay
-            if -delay > self.max_lag_s:
-                self.overruns += 1
-                self._anchor_wall = time.monotonic()
-                self._anchor_sim_ns = self.now_ns
+        elif -delay > self.max_lag_s:
+            self.overruns += 1
+            self._anchor_wall = time.monotonic()
+            self._anchor_sim_ns = self.now_ns
 
 
 class ClockFollower:

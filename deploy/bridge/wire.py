@@ -41,8 +41,6 @@ class RosWire:
         self.taps: list[Tap] = []
         self._publishers: dict[str, tuple[zenoh.Publisher, str]] = {}
         self._lock = threading.Lock()
-        self.published = 0
-        self.accepted = 0
 
     def advertise(self, key: str, msgtype: str, encoding: zenoh.Encoding = zenoh.Encoding.APPLICATION_CDR) -> None:
         """Declare the publisher of `key` (BLOCK: nothing is lost on the way; express: no batching delay)."""
@@ -55,12 +53,10 @@ class RosWire:
     def publish(self, key: str, payload: bytes, sim_time_ns: int, attachment: bytes | None = None) -> None:
         pub, msgtype = self._publishers[key]
         pub.put(payload, attachment=attachment)
-        self.published += 1
         self._tap(WireSample("out", key, msgtype, payload, sim_time_ns, time.time_ns()))
 
     def received(self, key: str, msgtype: str, payload: bytes, sim_time_ns: int) -> None:
         """Report an accepted incoming sample to the taps."""
-        self.accepted += 1
         self._tap(WireSample("in", key, msgtype, payload, sim_time_ns, time.time_ns()))
 
     def _tap(self, sample: WireSample) -> None:

@@ -72,13 +72,12 @@ class Agent:
     """The policy on the robot's topics; `run` is the clock-paced control loop (`deploy.control.node`) on
     the caller's thread, `step` one control instant."""
 
-    def __init__(self, config: Config, session: zenoh.Session, policy, goal_tolerance: float | None = None,
-                 cmd_vel_type: str | None = None):
+    def __init__(self, config: Config, session: zenoh.Session, policy, goal_tolerance: float | None = None):
         self.config = config
         self.policy = policy
         self.layout: ObservationLayout = policy.layout
         self.topics = ros.topics(config.bridge.robot_namespace)
-        self.cmd_vel_type = cmd_vel_type or config.bridge.cmd_vel_type
+        self.cmd_vel_type = config.bridge.cmd_vel_type
         a = config.arena
         self.goal_tolerance = a.goal_reached_distance if goal_tolerance is None else goal_tolerance
         self.period_ns = seconds_to_ns(a.dt)

@@ -47,7 +47,6 @@ class ObservationPacker:
         self.scan_stamp_ns: int | None = None
         self.odom: ros.Odom | None = None
         self.goal_odom: tuple[float, float] | None = None  # goal position in the odom frame
-        self.goal_stamp_ns: int | None = None
         self.marker_distance: float | None = None  # the goal distance the camera saw last
         self.detections: dict[str, tuple[int, np.ndarray]] = {}  # class -> (stamp, (N, 2) robot frame)
 
@@ -86,7 +85,6 @@ class ObservationPacker:
         if self.odom is None:
             raise PackerError("goal marker before any odometry: cannot anchor it yet")
         self.goal_odom = point_to_world_frame((self.odom.x, self.odom.y, self.odom.theta), (point.x, point.y))
-        self.goal_stamp_ns = point.stamp_ns
         self.marker_distance = math.hypot(point.x, point.y)
 
     def on_detections(self, cls: str, points: ros.Points) -> None:
