@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import sys
@@ -13,11 +12,12 @@ import time
 import numpy as np
 
 from common.arena.scenario import Scenario
-from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
-from common.config import NOISE_LEVELS, STAGES, Config, with_robot_endpoint
+from common.cli import EXIT_CONFIG_ERROR
+from common.config import NOISE_LEVELS, STAGES
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, add_view_arguments, view_from_args
 from deploy.bridge.sim import Bridge
+from deploy.cli import robot_config, robot_parser, setup_logging
 from deploy.ros import messages as ros
 from deploy.ros.recording import McapRecorder, topic_of_key
 
@@ -25,27 +25,20 @@ log = logging.getLogger("deploy.bridge")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m deploy.bridge", conflict_handler="resolve",
-        description="A hardware-less Turtlebot3 Burger: publishes [ns/]scan (LaserScan), [ns/]odom (Odometry), "
-                    "clock (rosgraph_msgs/Clock), [ns/]marker/goal, [ns/]detections/{humans,robots}, "
-                    "[ns/]sim/state; subscribes [ns/]cmd_vel (Twist or TwistStamped); serves [ns/]sim/reset "
-                    "and [ns/]sim/snapshot. Keys follow zenoh-bridge-ros2dds. See docs/deploy.md.")
+    parser = robot_parser("python -m deploy.bridge",
+                          "A hardware-less Turtlebot3 Burger: publishes [ns/]scan (LaserScan), [ns/]odom (Odometry), "
+                          "clock (rosgraph_msgs/Clock), [ns/]marker/goal, [ns/]detections/{humans,robots}, "
+                          "[ns/]sim/state; subscribes [ns/]cmd_vel (Twist or TwistStamped); serves [ns/]sim/reset "
+                          "and [ns/]sim/snapshot. Keys follow zenoh-bridge-ros2dds. See docs/deploy.md.")
     world = parser.add_mutually_exclusive_group()
     world.add_argument("--stage", choices=STAGES, default=None, help="generate worlds of this stage (arena.stage)")
     world.add_argument("--scenario", metavar="FILE.json", default=None, help="the world to load (a Scenario as JSON)")
-    add_common_arguments(parser)
-    parser.add_argument("--namespace", dest="robot_namespace", metavar="NS", default=None,
-                        help="robot namespace: keys NS/scan, NS/cmd_vel, ... (bridge.robot_namespace; default none)")
-    parser.add_argument("--cmd-vel-type", choices=("Twist", "TwistStamped"), default=None,
-                        help="velocity command type (bridge.cmd_vel_type; Jazzy's bring-up uses TwistStamped)")
     parser.add_argument("--time-factor", type=float, default=None, metavar="F",
                         help="simulated seconds per wall second (bridge.time_factor; 0 = as fast as possible)")
     parser.add_argument("--noise", choices=NOISE_LEVELS, default=None, help="laser noise level (arena.noise)")
     parser.add_argument("--seed", type=int, default=0, help="seed of worlds, sensor noise, drift and dropouts")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     parser.add_argument("--progress-every", type=float, default=5.0, metavar="S", help="progress line period (wall s)")
-    parser.add_argument("--log-level", default="INFO", help="Python log level")
     parser.add_argument("--record", metavar="FILE.mcap", default=None,
                         help="record every topic the bridge carries plus the true world ([ns/]sim/world) in FILE.mcap")
     add_view_arguments(parser)
@@ -73,22 +66,6 @@ def attach_recording_and_view(bridge: Bridge, recorder: McapRecorder | None, vie
     bridge.wire.taps.append(world_tap)
 
 
-def config_with_arguments(config: Config, args: argparse.Namespace) -> Config:
-    arena, bridge = {}, {}
-    if args.stage:
-        arena["stage"] = args.stage
-    if args.noise:
-        arena["noise"] = args.noise
-    if args.robot_namespace is not None:
-        bridge["robot_namespace"] = args.robot_namespace
-    if args.cmd_vel_type:
-        bridge["cmd_vel_type"] = args.cmd_vel_type
-    if args.time_factor is not None:
-        bridge["time_factor"] = args.time_factor
-    return dataclasses.replace(config, arena=dataclasses.replace(config.arena, **arena),
-                               bridge=dataclasses.replace(config.bridge, **bridge))
-
-
 def load_scenario(path: str) -> Scenario:
     try:
         with open(path, encoding="utf-8") as f:
@@ -100,9 +77,9 @@ def load_scenario(path: str) -> Scenario:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    config = with_robot_endpoint(config_with_arguments(config_from_args(args), args), listen=True)
+    setup_logging(args.log_level)
+    config = robot_config(args, listen=True, arena={"stage": args.stage, "noise": args.noise},
+                          bridge={"time_factor": args.time_factor})
     if config.bridge.time_factor < 0:
         print("error: --time-factor must be >= 0", file=sys.stderr)
         return EXIT_CONFIG_ERROR

@@ -19,7 +19,6 @@ the configured stage's. A mismatch exits with code 2 and a message naming both l
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import math
@@ -32,12 +31,13 @@ import zenoh
 
 from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, layout_for
-from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
-from common.config import STAGES, Config, with_robot_endpoint
+from common.cli import EXIT_CONFIG_ERROR
+from common.config import STAGES, Config
 from common.transport import install_signal_handlers, session_scope
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
 from deploy.bridge.latency import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
+from deploy.cli import robot_config, robot_parser, setup_logging
 from deploy.control.node import ControlInstants, run_paced
 from deploy.control.packer import ObservationPacker, PackerError
 from deploy.ros import messages as ros
@@ -213,43 +213,26 @@ def announced_layout(session: zenoh.Session, key: str, timeout_s: float) -> Obse
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m deploy.agent", conflict_handler="resolve",
-                                     description="Drive a Turtlebot3 (the deploy bridge or a real one behind "
-                                                 "zenoh-bridge-ros2dds) with a trained model. See docs/deploy.md.")
+    parser = robot_parser("python -m deploy.agent", "Drive a Turtlebot3 (the deploy bridge or a real one behind "
+                                                    "zenoh-bridge-ros2dds) with a trained model. See docs/deploy.md.")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", metavar="PATH", help="model file saved by the learner (common.network.save_model)")
     source.add_argument("--policy", choices=("scripted",), help="a scripted go-to-goal controller instead of a model")
     parser.add_argument("--stage", choices=STAGES, default=None,
                         help="the stage whose observation layout the model must have (default: ask the bridge)")
-    add_common_arguments(parser)
-    parser.add_argument("--namespace", dest="robot_namespace", metavar="NS", default=None,
-                        help="robot namespace: keys NS/scan, NS/cmd_vel, ... (bridge.robot_namespace)")
-    parser.add_argument("--cmd-vel-type", choices=("Twist", "TwistStamped"), default=None,
-                        help="velocity command type (bridge.cmd_vel_type)")
     parser.add_argument("--goal-tolerance", type=float, default=None, metavar="M",
                         help="marker distance that counts as reached (default arena.goal_reached_distance)")
     parser.add_argument("--exit-on-goal", action="store_true", help="exit once the goal is reached")
     parser.add_argument("--max-sim-seconds", type=float, default=None, metavar="S", help="stop after S sim seconds")
     parser.add_argument("--layout-wait", type=float, default=3.0, metavar="S",
                         help="wall seconds to wait for the bridge's sim/state when --stage is not given")
-    parser.add_argument("--log-level", default="INFO", help="Python log level")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    config = config_from_args(args)
-    bridge_changes = {}
-    if args.robot_namespace is not None:
-        bridge_changes["robot_namespace"] = args.robot_namespace
-    if args.cmd_vel_type:
-        bridge_changes["cmd_vel_type"] = args.cmd_vel_type
-    arena_changes = {"stage": args.stage} if args.stage else {}
-    config = dataclasses.replace(config, bridge=dataclasses.replace(config.bridge, **bridge_changes),
-                                 arena=dataclasses.replace(config.arena, **arena_changes))
-    config = with_robot_endpoint(config, listen=False)
+    setup_logging(args.log_level)
+    config = robot_config(args, listen=False, arena={"stage": args.stage})
     stop = threading.Event()
     install_signal_handlers(stop)
     with session_scope(config.zenoh) as session:

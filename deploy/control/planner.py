@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import threading
 import time
 
@@ -20,12 +19,14 @@ import zenoh
 
 from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
-from common.config import Config, with_robot_endpoint
+from common.config import Config
 from common.geometry import point_to_world_frame
+from common.transport import install_signal_handlers, session_scope
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.clock import ClockFollower
 from deploy.bridge.wire import RosWire
+from deploy.cli import robot_config, robot_parser, setup_logging
 from deploy.control.controller import Controller, Sensed, compose
 from deploy.control.model import ModelController
 from deploy.control.node import ControlInstants, run_paced
@@ -212,33 +213,17 @@ class PlannerNode:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from common.cli import add_common_arguments
-
-    parser = argparse.ArgumentParser(prog="python -m deploy.planner", conflict_handler="resolve",
-                                     description="A classic planner (dwa or nav) driving the deploy bridge (or a "
-                                                 "Turtlebot3 behind zenoh-bridge-ros2dds) over the agent's topics.")
+    parser = robot_parser("python -m deploy.planner",
+                          "A classic planner (dwa or nav) driving the deploy bridge (or a Turtlebot3 behind "
+                          "zenoh-bridge-ros2dds) over the agent's topics.")
     parser.add_argument("--kind", choices=CLASSIC_KINDS, required=True, help="dwa: DWA alone; nav: A* + DWA")
-    add_common_arguments(parser)
-    parser.add_argument("--namespace", dest="robot_namespace", metavar="NS", default=None,
-                        help="robot namespace (bridge.robot_namespace)")
-    parser.add_argument("--log-level", default="INFO", help="Python log level")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    import dataclasses
-
-    from common.cli import config_from_args
-    from common.transport import install_signal_handlers, session_scope
-
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    config = config_from_args(args)
-    if args.robot_namespace is not None:
-        config = dataclasses.replace(config, bridge=dataclasses.replace(config.bridge,
-                                                                        robot_namespace=args.robot_namespace))
-    config = with_robot_endpoint(config, listen=False)
+    setup_logging(args.log_level)
+    config = robot_config(args, listen=False)
     stop = threading.Event()
     install_signal_handlers(stop)
     with session_scope(config.zenoh) as session:

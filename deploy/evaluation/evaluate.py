@@ -46,6 +46,7 @@ from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
 from common.config import NOISE_LEVELS, STAGES, Config
 from common.view import ViewError, add_view_arguments, view_from_args, view_requested
 from deploy.baselines.controllers import CLASSIC_KINDS
+from deploy.cli import setup_logging
 from deploy.evaluation.bridge_runner import BridgeRunner
 from deploy.evaluation.direct import DirectRunner
 from deploy.evaluation.metrics import Trajectory, run_metrics
@@ -174,8 +175,7 @@ def progress_printer(config: Config, total: int):
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    setup_logging("INFO")
     # SIGTERM unwinds like Ctrl-C, so the bridge and planner children are stopped on the way out
     signal.signal(signal.SIGTERM, _raise_interrupt)
     record_dir = Path(args.record) if args.record else None

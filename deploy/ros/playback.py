@@ -28,6 +28,7 @@ import numpy as np
 from common.config import Config
 from common.geometry import point_to_world_frame
 from common.view import ArenaView, ViewError, choose_mode, start_view
+from deploy.cli import setup_logging
 from deploy.ros.messages import yaw_of_quaternion
 from deploy.ros.recording import RecordingError, read_recording
 
@@ -103,8 +104,7 @@ def _odometry_snapshot(odom: tuple[float, float, float], goal: tuple[float, floa
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    setup_logging(args.log_level)
     if not Path(args.recording).is_file():
         print(f"error: no recording at {args.recording}", file=sys.stderr)
         return 2

@@ -1,0 +1,19 @@
+"""The robot processes' shared command line (deploy/cli.py): flags over the config, the robot endpoint."""
+
+from deploy.bridge.__main__ import build_parser as bridge_parser
+from deploy.cli import robot_config
+from deploy.control.agent import build_parser as agent_parser
+from deploy.control.planner import build_parser as planner_parser
+
+
+def test_the_robot_flags_override_the_config_and_the_bridge_listens_where_the_others_connect():
+    robot_flags = ["--namespace", "tb3_0", "--cmd-vel-type", "TwistStamped", "--set", "bridge.robot_namespace=x"]
+    for parser, own in ((planner_parser(), ["--kind", "dwa"]), (agent_parser(), ["--policy", "scripted"])):
+        config = robot_config(parser.parse_args([*own, *robot_flags]), listen=False)
+        assert (config.bridge.robot_namespace, config.bridge.cmd_vel_type) == ("tb3_0", "TwistStamped")
+        assert config.zenoh.connect == [config.bridge.endpoint]
+    args = bridge_parser().parse_args(["--stage", "dynamic", "--time-factor", "0", "--set", "arena.noise=\"high\""])
+    config = robot_config(args, listen=True, arena={"stage": args.stage, "noise": args.noise},
+                          bridge={"time_factor": args.time_factor})
+    assert (config.arena.stage, config.arena.noise, config.bridge.time_factor) == ("dynamic", "high", 0.0)
+    assert config.bridge.robot_namespace == "" and config.zenoh.listen == [config.bridge.endpoint]
