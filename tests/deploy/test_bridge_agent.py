@@ -120,6 +120,15 @@ class Probe:
             time.sleep(0.01)
         raise AssertionError(f"timed out waiting for {what}; last state: {self.state()}")
 
+    def drives_on_command(self, v: float = 0.1) -> bool:
+        """Send (v, 0) until the robot moves (at most 20 s); whether it then drives at exactly v."""
+        command = ros.encode_cmd_vel(v, 0.0, "Twist", 0)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not self.state()["velocity"][0] > v / 2:
+            self.cmd_vel.put(command)
+            time.sleep(0.02)
+        return self.state()["velocity"][0] == pytest.approx(v)
+
     def reset(self, request: dict) -> dict:
         replies = list(self.session.get(TOPICS.sim_reset, payload=json.dumps(request), timeout=10.0))
         assert len(replies) == 1, replies
@@ -161,6 +170,18 @@ def agent(endpoint: str, *args: str) -> subprocess.Popen:
     return spawn("deploy.agent", "--connect", endpoint, "--namespace", NAMESPACE, *args)
 
 
+def scripted_agent_driving(endpoint: str, probe: Probe) -> subprocess.Popen:
+    """The scripted agent started on a long diagonal of an empty world, once it drives."""
+    probe.reset({"scenario": empty_world(goal=(1.6, 1.6), pose=(-1.6, -1.6, 0.0))})
+    proc = agent(endpoint, "--policy", "scripted")
+    try:
+        probe.wait_state(lambda s: s["velocity"][0] > 0.1, timeout=30.0, what="the agent driving")
+    except AssertionError:
+        finish(proc)
+        raise
+    return proc
+
+
 def test_scripted_agent_reaches_the_goal_in_an_empty_arena(bridge):
     endpoint, probe = bridge
     probe.reset({"scenario": empty_world(goal=(1.0, 0.6))})
@@ -200,10 +221,8 @@ def test_commands_outside_the_limits_are_clamped(bridge):
 
 def test_watchdog_stops_the_robot_when_the_agent_dies(bridge):
     endpoint, probe = bridge
-    probe.reset({"scenario": empty_world(goal=(1.6, 1.6), pose=(-1.6, -1.6, 0.0))})
-    proc = agent(endpoint, "--policy", "scripted")
+    proc = scripted_agent_driving(endpoint, probe)
     try:
-        probe.wait_state(lambda s: s["velocity"][0] > 0.1, timeout=30.0, what="the agent driving")
         stops_before = probe.state()["watchdog_stops"]
         proc.kill()  # SIGKILL: no goodbye command
         proc.wait(timeout=10.0)
@@ -212,13 +231,7 @@ def test_watchdog_stops_the_robot_when_the_agent_dies(bridge):
         assert s["watchdog_stops"] == stops_before + 1
     finally:
         finish(proc)
-    # commands resume driving
-    resume = ros.encode_cmd_vel(0.1, 0.0, "Twist", 0)
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and not probe.state()["velocity"][0] > 0.05:
-        probe.cmd_vel.put(resume)
-        time.sleep(0.02)
-    assert probe.state()["velocity"][0] == pytest.approx(0.1)
+    assert probe.drives_on_command(0.1)  # commands resume driving
 
 
 def test_scan_decodes_independently_to_the_simulated_ranges(bridge):
@@ -265,13 +278,7 @@ def test_garbage_on_cmd_vel_does_not_crash_the_bridge(bridge):
         probe.cmd_vel.put(payload)
     s = probe.wait_state(lambda s: s["malformed_cmd_vel"] >= before + 7, timeout=20.0, what="the rejects counted")
     assert s["velocity"] == [0.0, 0.0]
-    # still alive and still obeying valid commands
-    good = ros.encode_cmd_vel(0.1, 0.0, "Twist", 0)
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and not probe.state()["velocity"][0] > 0.05:
-        probe.cmd_vel.put(good)
-        time.sleep(0.02)
-    assert probe.state()["velocity"][0] == pytest.approx(0.1)
+    assert probe.drives_on_command(0.1)  # still alive and still obeying valid commands
 
 
 def test_bad_reset_requests_are_refused(bridge):
@@ -309,10 +316,8 @@ def test_agent_loads_a_model_and_refuses_a_mismatched_layout(bridge, tmp_path):
 
 def test_agent_survives_garbage_on_its_inputs(bridge):
     endpoint, probe = bridge
-    probe.reset({"scenario": empty_world(goal=(1.6, 1.6), pose=(-1.6, -1.6, 0.0))})
-    proc = agent(endpoint, "--policy", "scripted")
+    proc = scripted_agent_driving(endpoint, probe)
     try:
-        probe.wait_state(lambda s: s["velocity"][0] > 0.1, timeout=30.0, what="the agent driving")
         rng = np.random.default_rng(3)
         bad = [b"", b"\x00\x01\x00\x00", ros.encode_scan(np.ones(90), 0, 0.12, 3.5, 0.2),
                ros.encode_odometry((math.nan, 0.0, 0.0), (0.0, 0.0), 0), ros.encode_point(math.inf, 0.0, 0),
