@@ -82,7 +82,7 @@ def test_detection_noise_has_the_configured_spread_around_the_truth():
     assert 0.04 < clearances.std() < 0.06  # radial noise = one axis's 0.05 m
 
 
-def test_detect_and_nearest_detection_on_batches():
+def test_detect_and_nearest_clearance_on_batches():
     poses = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, math.pi]])
     points = np.array([[[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]], [[0.0, 1.0], [2.0, 1.0], [0.6, 1.2]]])
     relative = to_robot_frame(poses, points)
