@@ -206,7 +206,9 @@ def test_commands_outside_the_limits_are_clamped(bridge):
         probe.cmd_vel.put(too_fast)
         s = probe.state()
         fastest = max(fastest, abs(s["velocity"][0]))
-        if s["episode"] == first["episode"] and s["velocity"][0] >= 0.22 - 1e-9 and s["clamped_commands"] >= 10:
+        # the turn rate takes ~0.9 s of simulated time to reach its limit, the speed 0.1 s
+        if (s["episode"] == first["episode"] and s["velocity"][0] >= 0.22 - 1e-9
+                and abs(s["velocity"][1]) >= 2.84 - 1e-9 and s["clamped_commands"] >= 10):
             break
         time.sleep(0.02)
     s = probe.state()
