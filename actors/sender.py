@@ -127,17 +127,6 @@ class ChunkSender:
             return SenderCounters(self._sent, self._acked, self._resent, self._rejected, self._unacked,
                                   self._duplicates, self._bad_acks)
 
-    def wait_idle(self, timeout: float) -> bool:
-        """Wait until every submitted chunk is acked or rejected; True if so within `timeout`."""
-        deadline = time.monotonic() + timeout
-        with self._space:
-            while self._unacked:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._space.wait(min(left, 0.1))
-        return True
-
     def close(self, flush_timeout: float = 2.0) -> int:
         """Try for up to `flush_timeout` s to get the remaining chunks acked, then stop the worker.
 

@@ -73,11 +73,6 @@ class WeightsFollower:
         with self._lock:
             return sum(self.rejected.values())
 
-    @property
-    def newest_version(self) -> int:
-        with self._lock:
-            return self._newest_version
-
     def poll(self) -> wire.Weights | None:
         """The newest accepted weights since the last call, or None. Never blocks on the network."""
         if self._ready is None:  # cheap unlocked check on the hot path; confirmed under the lock

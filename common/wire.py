@@ -548,9 +548,6 @@ class Phase:
     seed: Annotated[int, Int()]
 
 
-MESSAGE_TYPES: tuple[type, ...] = tuple(KIND_OF)
-
-
 # ---- encoding and decoding --------------------------------------------------------------------
 
 _encoder = msgspec.msgpack.Encoder()

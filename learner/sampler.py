@@ -34,8 +34,8 @@ log = logging.getLogger(__name__)
 class BatchPrefetcher:
     """A background thread that fills a bounded queue of `TensorBatch`es from replay/sample.
 
-    `start()` it, `get(timeout)` batches, `stop()` it (joins the thread). Counters: `requests`,
-    `batches`, `waits`, `no_reply`, `rejected`; `state` is a short human-readable status.
+    `start()` it, `get(timeout)` batches, `stop()` it (joins the thread). `rejected` counts the
+    replies dropped; `state` is a short human-readable status.
     """
 
     def __init__(
@@ -63,13 +63,8 @@ class BatchPrefetcher:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="batch-prefetcher", daemon=True)
         self._request_id = 0
-        self.requests = 0
-        self.batches = 0
-        self.waits = 0
-        self.no_reply = 0
         self.rejected = 0
         self.state = "starting"
-        self.wait_reason = ""
         self._last_reply = time.monotonic()
 
     # ---- learner side ---------------------------------------------------------------------
@@ -121,7 +116,6 @@ class BatchPrefetcher:
             batch_size=self.batch_size, num_batches=self.batches_per_request, request_id=self._request_id
         )
         payload = wire.encode(request, self.run)
-        self.requests += 1
         replies = self.session.get(self.keys.replay_sample, payload=payload, timeout=self.query_timeout_s)
         got_reply = False
         outcome = "no_reply"
@@ -143,21 +137,17 @@ class BatchPrefetcher:
                 log.warning("dropped a reply to request %s (expected %s)", message.request_id, request.request_id)
                 continue
             if message.status == "wait":
-                self.waits += 1
-                self.wait_reason = message.reason
                 self.state = f"replay says wait ({message.reason})" if message.reason else "replay says wait"
                 outcome = "wait"
                 continue
             for batch in message.batches:
                 if not self._enqueue(TensorBatch.from_arrays(batch, pin=self.device.type == "cuda")):
                     return "stopped"
-                self.batches += 1
             self.state = "ok"
             outcome = "ok"
         if got_reply:
             self._last_reply = time.monotonic()
         else:
-            self.no_reply += 1
             self.state = "waiting for replay"
         return outcome
 

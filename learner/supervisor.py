@@ -100,14 +100,14 @@ class Supervisor:
             "--config", self.config_path,
         ]  # fmt: skip
 
-    def add_replay(self, extra: list[str] | None = None) -> None:
+    def add_replay(self) -> None:
         def argv(restarts: int) -> list[str]:
-            return [self.python, "-m", "replay", "--run-dir", str(self.run_dir), *self._common_args(), *(extra or [])]
+            return [self.python, "-m", "replay", "--run-dir", str(self.run_dir), *self._common_args()]
 
         self._add(Child(name="replay", role="replay", ident="0", argv_fn=argv))
 
-    def add_actors(self, num_actors: int, stage: str, seed: int, extra: list[str] | None = None,
-                   niceness: int = 0, first_actor_extra: list[str] | None = None) -> None:
+    def add_actors(self, num_actors: int, stage: str, seed: int, niceness: int = 0,
+                   first_actor_extra: list[str] | None = None) -> None:
         """N actors; `first_actor_extra` goes to actor 0 only (the view flags: it shows its env 0)."""
         for index in range(num_actors):
 
@@ -118,7 +118,7 @@ class Supervisor:
                     self.python, "-m", "actors",
                     "--actor-index", str(index), "--num-actors", str(num_actors),
                     "--stage", stage, "--seed", str(actor_seed),
-                    *self._common_args(), *(extra or []),
+                    *self._common_args(),
                     *((first_actor_extra or []) if index == 0 else []),
                 ]  # fmt: skip
 

@@ -286,10 +286,6 @@ class ReplayBuffer:
             rows = self._files.chunks[_ring_slots(h.c_start, h.c_end - h.c_start, g.chunk_capacity)]
             return [(names[int(a)], int(s)) for a, s in zip(rows["actor"], rows["seq"], strict=True)]
 
-    def stored_seqs(self, actor: str) -> list[int]:
-        """Seqs of `actor` now in the buffer, in insertion order."""
-        return [seq for name, seq in self.live_chunks() if name == actor]
-
     def live_transitions(self) -> dict[str, np.ndarray]:
         """Copies of every live transition (obs and next_obs gathered); for tests and tools."""
         with self._lock:

@@ -35,10 +35,3 @@ class SampleToInsertLimiter:
                                f"{self.samples_per_insert:g} x {inserted} inserted + {self.tolerance:g}")
         return True, ""
 
-    def samples_available(self, *, size: int, inserted: int, sampled: int) -> float:
-        """How many more transitions may be sampled right now (inf without a ratio limit)."""
-        if size < self.min_size:
-            return 0.0
-        if self.samples_per_insert <= 0:
-            return float("inf")
-        return max(0.0, self.samples_per_insert * inserted + self.tolerance - sampled)

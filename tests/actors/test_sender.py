@@ -13,6 +13,7 @@ from common import wire
 from common.config import ZenohConfig
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
+from tests.helpers import wait_idle
 
 RUN = "sendertest"
 ACTOR = "actor-0"
@@ -109,7 +110,7 @@ def test_acks_resends_duplicates_and_rejections(sessions):
         assert sender.submit(payload(value=-1), 7) == 0
         seqs = [sender.submit(payload(value=i), 7) for i in range(1, 10)]
         assert seqs == list(range(1, 10))
-        assert sender.wait_idle(20)
+        assert wait_idle(sender, 20)
         c = sender.counters()
         assert c.acked == 9 and c.rejected == 1 and c.unacked == 0
         assert c.resent >= 2 and c.sent == 10
@@ -140,10 +141,10 @@ def test_keeps_chunks_while_replay_is_down_and_blocks_at_max_unacked(sessions):
         assert sender.counters().unacked == 3
         # The replay comes (back) up: everything kept is delivered exactly once into its store.
         replay = FakeReplay(replay_session, key, lambda chunk, attempt: "stored")
-        assert sender.wait_idle(20)
+        assert wait_idle(sender, 20)
         assert sorted(replay.stored) == [0, 1, 2]
         assert sender.submit(payload(value=3), 0) == 3
-        assert sender.wait_idle(20)
+        assert wait_idle(sender, 20)
         assert sorted(replay.stored) == [0, 1, 2, 3]
     finally:
         assert sender.close(1.0) == 0

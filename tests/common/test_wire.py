@@ -281,7 +281,7 @@ def test_fuzz_only_wire_errors():
     small = all_messages(d=6)
     small[0] = make_chunk(k=4, d=6)
     valid = [(encode(m, RUN), type(m)) for m in small]
-    expected_all = tuple(wire.MESSAGE_TYPES)
+    expected_all = tuple(wire.KIND_OF)
     outcomes = {"ok": 0, "rejected": 0}
 
     def feed(payload, expected):

@@ -44,6 +44,7 @@ from tests.faults.harness import (
     test_chunk_payload,
     wait_for,
 )
+from tests.helpers import wait_idle
 
 RUN = "faults-fuzz"
 NS = "fz"
@@ -198,7 +199,7 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
             assert all(p.alive() for p in procs), [p.tail() for p in procs if not p.alive()]
             sender = ChunkSender(session, keys.replay_insert, RUN, "fuzz-valid.0", ack_timeout_s=2.0)
             sender.submit(test_chunk_payload(rng, obs_size), 0)
-            assert sender.wait_idle(20) and sender.counters().acked == 1
+            assert wait_idle(sender, 20) and sender.counters().acked == 1
             sender.close(0.0)
             ok = [wire.decode(r, wire.Batches, RUN) for r in
                   _query_all(session, keys.replay_sample, [wire.encode(wire.SampleRequest(8, 1, 99), RUN)])]

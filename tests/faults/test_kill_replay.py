@@ -34,6 +34,7 @@ from tests.faults.harness import (
     test_chunk_payload,
     wait_for,
 )
+from tests.helpers import stored_seqs, wait_idle
 
 RUN = "faults-kill-replay"
 
@@ -88,7 +89,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
                          f"learner updates after replay restart #{round_ + 1}", procs)
             stop_sending.set()
             feeder.join(10)
-            assert sender.wait_idle(30), sender.counters()
+            assert wait_idle(sender, 30), sender.counters()
             counters = sender.counters()
             final_actor = wait_for(lambda: actor_stats.get(keys.actor_stats("actor-0")), 10, "actor stats")
             last_replay = replay_stats.get(keys.replay_stats)
@@ -108,7 +109,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     with ReplayBuffer.open(run_dir / "replay") as buffer:
         stats = buffer.stats()
         live = buffer.live_chunks()
-        tester_seqs = buffer.stored_seqs(tester)
+        tester_seqs = stored_seqs(buffer, tester)
         actor_chunks = [c for c in live if c[0].startswith("actor-0.")]
     assert stats.size == stats.inserted, "something was evicted: raise replay.capacity"
     assert len(live) == len(set(live)), "a chunk is stored twice"

@@ -37,6 +37,7 @@ from tests.faults.harness import (
     test_chunk_payload,
     wait_for,
 )
+from tests.helpers import wait_idle
 
 HUB_IP, ACTOR_IP, PORT = "10.66.0.1", "10.66.0.2", 7461
 
@@ -120,7 +121,7 @@ def test_replay_over_tls_accepts_only_peers_of_its_ca(tmp_path):
             sender = ChunkSender(session, keys.replay_insert, run, "tls-tester.0", ack_timeout_s=1.0)
             for _ in range(5):
                 sender.submit(test_chunk_payload(rng, obs_size), 0)
-            assert sender.wait_idle(20), sender.counters()
+            assert wait_idle(sender, 20), sender.counters()
             assert sender.counters().acked == 5 and sender.counters().rejected == 0
             sender.close(0.0)
         with connected_session(tls_ep, **tls_settings(rogue)) as intruder:

@@ -20,6 +20,7 @@ import pytest
 
 from common.wire import Chunk, WireError, decode, encode
 from replay.buffer import ChunkRejected, Geometry, ReplayBuffer, ReplayStorageError
+from tests.helpers import stored_seqs
 
 D = 8
 ROWS_PER_SEQ = 1000
@@ -96,7 +97,7 @@ def test_dedup_out_of_order_resends_and_window(tmp_path):
     assert statuses == ["stored", "stored", "stored", "duplicate", "duplicate", "stored", "stored", "stored",
                         "duplicate"]
     assert buf.insert(make_chunk("a1", 0, k=2)) == "stored"  # seqs are per actor
-    assert buf.stored_seqs("a0") == [0, 2, 1, 5, 3, 4]
+    assert stored_seqs(buf, "a0") == [0, 2, 1, 5, 3, 4]
     assert buf.stats().duplicates == 3 and buf.stats().inserted_chunks == 7
     assert buf.contains("a0", 4) and not buf.contains("a0", 6) and not buf.contains("nobody", 0)
     # a seq far ahead slides the window: the gap is given up for good (and counted)
@@ -207,7 +208,7 @@ def test_insert_interrupted_before_its_commit_is_not_stored(tmp_path, crash_at_c
     assert again.live_chunks() == expected
     assert not again.contains("a0", 8)
     assert again.insert(make_chunk("a0", 8)) == "stored"
-    assert again.stored_seqs("a0").count(8) == 1
+    assert stored_seqs(again, "a0").count(8) == 1
     check_batch(again.sample(200, np.random.default_rng(1)), {s for _, s in again.live_chunks()})
 
 

@@ -1,6 +1,5 @@
 """SampleToInsertLimiter: min size, then sampled + n <= spi * inserted + tolerance."""
 
-import math
 
 import pytest
 
@@ -11,7 +10,6 @@ def test_nothing_before_min_size():
     limiter = SampleToInsertLimiter(samples_per_insert=8, min_size=64, tolerance=1000)
     ok, reason = limiter.can_sample(1, size=63, inserted=63, sampled=0)
     assert not ok and "64" in reason
-    assert limiter.samples_available(size=63, inserted=63, sampled=0) == 0
     assert limiter.can_sample(1, size=64, inserted=64, sampled=0) == (True, "")
 
 
@@ -21,7 +19,6 @@ def test_ratio_formula_boundary():
     assert limiter.can_sample(100, size=1000, inserted=1000, sampled=4000)[0]
     ok, reason = limiter.can_sample(101, size=1000, inserted=1000, sampled=4000)
     assert not ok and "sample-to-insert" in reason
-    assert limiter.samples_available(size=1000, inserted=1000, sampled=4000) == 100
     # inserts since then open the gate again (size may stay at capacity: FIFO eviction)
     assert limiter.can_sample(101, size=1000, inserted=1026, sampled=4000)[0]
 
@@ -30,7 +27,6 @@ def test_ratio_off_keeps_min_size():
     limiter = SampleToInsertLimiter(samples_per_insert=0, min_size=5, tolerance=0)
     assert limiter.can_sample(10**9, size=5, inserted=5, sampled=10**12)[0]
     assert not limiter.can_sample(1, size=4, inserted=4, sampled=0)[0]
-    assert math.isinf(limiter.samples_available(size=5, inserted=5, sampled=0))
 
 
 def test_invalid_settings():

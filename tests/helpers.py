@@ -1,0 +1,21 @@
+"""Small waits and look-ups several test files share (nothing in production needs them)."""
+
+from __future__ import annotations
+
+import time
+
+
+def wait_idle(sender, timeout: float) -> bool:
+    """Wait until every chunk `sender` (an `actors.sender.ChunkSender`) took is acked or rejected;
+    True if so within `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while sender.counters().unacked:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def stored_seqs(buffer, actor: str) -> list[int]:
+    """Seqs of `actor` now in `buffer` (a `replay.buffer.ReplayBuffer`), in insertion order."""
+    return [seq for name, seq in buffer.live_chunks() if name == actor]
