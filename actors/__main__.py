@@ -20,11 +20,10 @@ import sys
 import threading
 
 from actors.actor import actor_name, run_actor
-from common.cli import add_common_arguments, config_from_args
+from common.cli import add_common_arguments, add_view_arguments, config_from_args, view_requested
 from common.config import STAGES, ConfigError
 from common.keys import Keys
 from common.transport import install_signal_handlers
-from common.view import ViewError, add_view_arguments, view_from_args
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -75,11 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     install_signal_handlers(stop)
     actor_id = args.actor_id or actor_name(args.actor_index)
-    try:
-        view = view_from_args(args, config.view, default_path=f"{actor_id}.rrd", name=actor_id)
-    except ViewError as e:  # the view is an extra: train without it rather than not at all
-        logging.getLogger("actors").warning("no view: %s", e)
-        view = None
+    view = None
+    if view_requested(args):
+        from common.view import ViewError, view_from_args  # rerun is imported only when a view is asked for
+
+        try:
+            view = view_from_args(args, config.view, default_path=f"{actor_id}.rrd", name=actor_id)
+        except ViewError as e:  # the view is an extra: train without it rather than not at all
+            logging.getLogger("actors").warning("no view: %s", e)
     try:
         result = run_actor(config, args.actor_index, args.num_actors, seed=seed, stop=stop,
                            actor_id=args.actor_id, max_env_steps=args.max_env_steps,

@@ -27,6 +27,27 @@ from common.config import Config, ConfigError, load_config
 EXIT_CONFIG_ERROR = 2  # the conventional exit code for a usage error
 
 
+def add_view_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add --view, --save FILE.rrd, --web, --view-connect URL, --view-recording-id ID."""
+    g = parser.add_argument_group("live view (Rerun)")
+    g.add_argument("--view", action="store_true",
+                   help="show the world in Rerun: a native viewer where there is a desktop, else a .rrd file")
+    g.add_argument("--save", metavar="FILE.rrd", default=None, help="write the view to FILE.rrd (implies --view)")
+    g.add_argument("--web", action="store_true",
+                   help="serve Rerun's web viewer on 127.0.0.1:<view.web_port> (implies --view)")
+    g.add_argument("--view-connect", metavar="URL", default=None,
+                   help="log into a running viewer (rerun+http://127.0.0.1:PORT/proxy; set by the learner)")
+    g.add_argument("--view-recording-id", metavar="ID", default=None,
+                   help="recording id to log into (with --view-connect)")
+    return parser
+
+
+def view_requested(args: argparse.Namespace) -> bool:
+    """Whether `add_view_arguments` flags ask for a view (any of them); checked before rerun is imported."""
+    return bool(getattr(args, "view", False) or getattr(args, "save", None) or getattr(args, "web", False)
+                or getattr(args, "view_connect", None))
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add --config, --set, --connect, --listen, --namespace, --run-id to ``parser``."""
     group = parser.add_argument_group("configuration and transport")

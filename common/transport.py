@@ -36,7 +36,6 @@ from common.config import ConfigError, ZenohConfig
 
 log = logging.getLogger(__name__)
 
-MODES = ("peer", "client", "router")
 _IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")  # never reachable from another host
 _LOG_INIT = False
@@ -93,11 +92,10 @@ def zenoh_config(
 ) -> zenoh.Config:
     """The zenoh.Config of a session; ``listen``/``connect`` (when given) replace ``zcfg``'s lists.
 
-    Raises ConfigError for an unknown mode, a malformed endpoint, a non-loopback listen endpoint
-    without ``listen_beyond_loopback``, or an incomplete or missing TLS file.
+    ``zcfg`` is expected to be checked by `Config.validate` (its mode among the allowed ones).
+    Raises ConfigError for a malformed endpoint, a non-loopback listen endpoint without
+    ``listen_beyond_loopback``, an incomplete or missing TLS file, or a value zenoh rejects.
     """
-    if zcfg.mode not in MODES:
-        raise ConfigError(f"zenoh.mode {zcfg.mode!r} unknown; allowed: {', '.join(MODES)}")
     listen_eps = list(zcfg.listen if listen is None else listen)
     connect_eps = list(zcfg.connect if connect is None else connect)
     for ep in connect_eps:

@@ -45,6 +45,7 @@ import numpy as np
 import rerun as rr
 
 from common.arena.actions import ACTIONS
+from common.cli import add_view_arguments, view_requested  # noqa: F401 (deploy/ still imports them from here)
 from common.config import RewardConfig, ViewConfig
 from common.geometry import to_world_frame
 
@@ -69,10 +70,6 @@ COLORS = {
 }
 CIRCLE_SEGMENTS = 32
 TRAIL_LENGTH = 2000  # poses kept per episode
-
-# The dashboards' standard series (`training/<name>`); other finite numbers are logged too.
-DASHBOARD_METRICS = ("success_rate", "mean_return", "loss", "mean_q", "epsilon", "env_steps_per_s",
-                     "updates_per_s", "replay_size", "weight_version_lag")
 
 
 class ViewError(RuntimeError):
@@ -223,16 +220,20 @@ def open_recording(url: str | None = None, path: str | None = None, recording_id
 
 @dataclass
 class ViewSession:
-    """The recording stream of a process and the viewer it started (if any); close both at the end."""
+    """The recording stream of a process and the viewer it started (if any); close both at the end.
+
+    `url` is where other processes can log into the same recording: the started viewer's, or in
+    mode "connect" the running viewer this process logs into (`connected_url`)."""
 
     recording: rr.RecordingStream
     viewer: ViewerProcess | None = None
     mode: str = "save"
     path: str | None = None
+    connected_url: str | None = None
 
     @property
     def url(self) -> str | None:
-        return self.viewer.url if self.viewer else None
+        return self.viewer.url if self.viewer else self.connected_url
 
     @property
     def recording_id(self) -> str:
@@ -271,26 +272,6 @@ def start_view(mode: str, path: str | None = None, config: ViewConfig | None = N
     return ViewSession(rec, viewer, mode, path)
 
 
-def add_view_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add --view, --save FILE.rrd, --web, --view-connect URL, --view-recording-id ID."""
-    g = parser.add_argument_group("live view (Rerun)")
-    g.add_argument("--view", action="store_true",
-                   help="show the world in Rerun: a native viewer where there is a desktop, else a .rrd file")
-    g.add_argument("--save", metavar="FILE.rrd", default=None, help="write the view to FILE.rrd (implies --view)")
-    g.add_argument("--web", action="store_true",
-                   help="serve Rerun's web viewer on 127.0.0.1:<view.web_port> (implies --view)")
-    g.add_argument("--view-connect", metavar="URL", default=None,
-                   help="log into a running viewer (rerun+http://127.0.0.1:PORT/proxy; set by the learner)")
-    g.add_argument("--view-recording-id", metavar="ID", default=None,
-                   help="recording id to log into (with --view-connect)")
-    return parser
-
-
-def view_requested(args: argparse.Namespace) -> bool:
-    return bool(getattr(args, "view", False) or getattr(args, "save", None) or getattr(args, "web", False)
-                or getattr(args, "view_connect", None))
-
-
 def view_from_args(args: argparse.Namespace, config: ViewConfig, default_path: str, name: str | None = None,
                    shared: bool = False) -> ViewSession | None:
     """The process's `ViewSession` from `add_view_arguments` flags; None when no view was asked for."""
@@ -298,7 +279,7 @@ def view_from_args(args: argparse.Namespace, config: ViewConfig, default_path: s
         return None
     if getattr(args, "view_connect", None):
         rec = open_recording(url=args.view_connect, recording_id=args.view_recording_id, name=name)
-        return ViewSession(rec, None, "connect", None)
+        return ViewSession(rec, None, "connect", None, connected_url=args.view_connect)
     mode = choose_mode(args.save, args.web)
     path = args.save or default_path
     return start_view(mode, path, config, name=name, shared=shared)
@@ -549,7 +530,7 @@ def _action_label(action: int | tuple[float, float] | None) -> str | None:
 class TrainingDashboard:
     """Training time series as Rerun scalars under `training/<name>` (timeline `env_steps`).
 
-    Standard names (`DASHBOARD_METRICS`): success_rate, mean_return, loss, mean_q, epsilon,
+    Standard names: success_rate, mean_return, loss, mean_q, epsilon,
     env_steps_per_s, updates_per_s, replay_size, weight_version_lag. Rate-limited by
     `view.dashboard_rate_hz` (wall time); None and non-finite values are left out.
     """

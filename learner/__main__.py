@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from common.cli import ConfigFlag, add_common_arguments, add_config_flags
-from common.view import add_view_arguments
+from common.cli import ConfigFlag, add_common_arguments, add_config_flags, add_view_arguments
 
 EXAMPLES = """\
 examples:

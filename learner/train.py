@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 
+from common.cli import view_requested
 from common.config import ConfigError
 from common.transport import close_session, install_signal_handlers, open_session
 from learner.checkpoint import CheckpointError
@@ -89,14 +90,11 @@ def train(args: argparse.Namespace) -> int:
             view.close()  # after the children: actor 0 has stopped logging into the viewer
 
 
-def view_requested(args: argparse.Namespace) -> bool:
-    """Whether the command line asks for the Rerun view (without importing rerun when it does not)."""
-    return bool(getattr(args, "view", False) or getattr(args, "save", None) or getattr(args, "web", False))
-
-
 def _view_where(view) -> str:
     if view.mode == "web":
         return f"Rerun web viewer at {view.viewer.web_url}"
+    if view.mode == "connect":
+        return f"the running Rerun viewer at {view.url}"
     if view.mode == "save":
         return f"Rerun recording {view.path} (open it with `rerun {view.path}`)"
     return "a native Rerun viewer"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from common.config import ConfigError, ZenohConfig
+from common.config import Config, ConfigError, ZenohConfig
 from common.transport import (
     free_loopback_endpoint,
     install_signal_handlers,
@@ -59,8 +59,8 @@ def test_non_loopback_listen_needs_explicit_opt_in():
 
 
 def test_bad_settings_are_config_errors():
-    with pytest.raises(ConfigError, match="mode"):
-        zenoh_config(ZenohConfig(mode="hub"))
+    with pytest.raises(ConfigError, match="zenoh.mode"):
+        Config(zenoh=ZenohConfig(mode="hub")).validate()
     with pytest.raises(ConfigError, match="protocol/address"):
         zenoh_config(ZenohConfig(connect=["127.0.0.1:7447"]))
     with pytest.raises(ConfigError, match="port"):
