@@ -12,11 +12,10 @@ actor calls `poll()` between steps. Invalid messages are dropped and counted, ne
 from __future__ import annotations
 
 import logging
-import threading
-from collections import Counter
 
 import zenoh
 
+from actors.latest import LatestFollower
 from common import wire
 from common.keys import Keys
 
@@ -25,45 +24,19 @@ log = logging.getLogger(__name__)
 ASK_TIMEOUT_S = 2.0  # how long start-up waits for the learner's answer (none: play the config's phase)
 
 
-class PhaseFollower:
-    """The newest valid `wire.Phase` of one run; `poll()` hands each new one out once."""
+class PhaseFollower(LatestFollower[wire.Phase]):
+    """The newest valid `wire.Phase` of one run; `poll()` hands each new one out once. `reject()` is
+    also the actor's to call, for a phase it cannot play."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, run: str, ask_timeout_s: float = ASK_TIMEOUT_S):
+        super().__init__("phase message")
         self._run = run
-        self._lock = threading.Lock()
-        self._ready: wire.Phase | None = None
-        self.received = 0
-        self.rejected: Counter[str] = Counter()  # reason -> count
         self._subscriber = session.declare_subscriber(keys.phase, self._on_sample)
         self._ask(session, keys, ask_timeout_s)
 
-    @property
-    def rejected_total(self) -> int:
-        with self._lock:
-            return sum(self.rejected.values())
-
-    def poll(self) -> wire.Phase | None:
-        """The newest phase received since the last call, or None. Never blocks on the network."""
-        if self._ready is None:  # cheap unlocked check on the hot path; confirmed under the lock
-            return None
-        with self._lock:
-            phase, self._ready = self._ready, None
-        return phase
-
     def close(self) -> None:
         """Undeclare the subscriber (before the session is closed)."""
-        try:
-            self._subscriber.undeclare()
-        except Exception as e:  # already undeclared or the session is gone
-            log.debug("undeclaring the phase subscriber: %s", e)
-
-    def reject(self, reason: str, message: str) -> None:
-        """Count and log one phase that is dropped: invalid on the wire, or (the actor's call) unplayable."""
-        with self._lock:
-            self.rejected[reason] += 1
-            n = sum(self.rejected.values())
-        if n <= 10 or n % 1000 == 0:
-            log.warning("phase message rejected (%s), %d rejected so far: %s", reason, n, message[:300])
+        self._undeclare(self._subscriber)
 
     def _ask(self, session: zenoh.Session, keys: Keys, timeout_s: float) -> None:
         try:
@@ -83,7 +56,6 @@ class PhaseFollower:
             self.reject(e.reason, str(e))
             return
         with self._lock:
-            self.received += 1
             # an announcement is always the newest; a query's answer never overrides one already here
             if announced or self._ready is None:
                 self._ready = phase

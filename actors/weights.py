@@ -1,7 +1,7 @@
 """Follow the learner's weights broadcast without ever blocking the simulation.
 
 `WeightsFollower` subscribes to the run's `weights` key with a callback that only stores the latest
-payload bytes (latest-only: an older undecoded payload is overwritten, counted as skipped). A
+payload bytes (latest-only: an older undecoded payload is overwritten). A
 background thread decodes and validates them (run, schema, layout, hidden widths, array names and
 shapes; the wire decoder already checks dtypes and finiteness) and keeps the newest valid version.
 At start, and every few seconds until the first weights arrive, it also queries `weights/latest`
@@ -16,11 +16,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
 from collections.abc import Mapping
 
 import zenoh
 
+from actors.latest import LatestFollower
 from common import wire
 from common.arena.observation import ObservationLayout
 from common.keys import Keys
@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 LATEST_RETRY_S = 3.0  # ask weights/latest again this often until some weights arrived
 
 
-class WeightsFollower:
+class WeightsFollower(LatestFollower[wire.Weights]):
     """Receives `wire.Weights` for one run and hands the newest valid version to `poll()`.
 
     Args:
@@ -46,6 +46,7 @@ class WeightsFollower:
     def __init__(self, session: zenoh.Session, keys: Keys, run: str, layout: ObservationLayout | str,
                  expected_shapes: Mapping[str, tuple[int, ...]] | None = None, hidden: list[int] | None = None,
                  query_latest: bool = True):
+        super().__init__("weights")
         self._session = session
         self._keys = keys
         self._run = run
@@ -53,42 +54,20 @@ class WeightsFollower:
         self._shapes = {k: tuple(v) for k, v in expected_shapes.items()} if expected_shapes is not None else None
         self._hidden = [int(h) for h in hidden] if hidden is not None else None
         self._query_latest = query_latest
-        self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._raw: bytes | None = None  # latest undecoded payload from the subscriber
-        self._ready: wire.Weights | None = None  # newest accepted, not yet polled
         self._newest_version = -1  # newest version accepted (polled or not)
-        self.received = 0
-        self.accepted = 0
-        self.skipped = 0  # payloads overwritten by a newer one before decoding (latest-only)
         self.stale = 0  # valid, but not newer than what we already have
-        self.rejected: Counter[str] = Counter()  # reason -> count
         self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
         self._thread = threading.Thread(target=self._work, name="weights-follower", daemon=True)
         self._thread.start()
-
-    @property
-    def rejected_total(self) -> int:
-        with self._lock:
-            return sum(self.rejected.values())
-
-    def poll(self) -> wire.Weights | None:
-        """The newest accepted weights since the last call, or None. Never blocks on the network."""
-        if self._ready is None:  # cheap unlocked check on the hot path; confirmed under the lock
-            return None
-        with self._lock:
-            w, self._ready = self._ready, None
-        return w
 
     def close(self) -> None:
         """Undeclare the subscriber and stop the decoding thread (before the session is closed)."""
         self._stop.set()
         self._wake.set()
-        try:
-            self._subscriber.undeclare()
-        except Exception as e:  # already undeclared or the session is gone
-            log.debug("undeclaring the weights subscriber: %s", e)
+        self._undeclare(self._subscriber)
         self._thread.join(5.0)
 
     # ---- internals ----------------------------------------------------------------------
@@ -96,10 +75,7 @@ class WeightsFollower:
         # A zenoh callback: only store the bytes and wake the worker, nothing else.
         data = sample.payload.to_bytes()
         with self._lock:
-            if self._raw is not None:
-                self.skipped += 1
             self._raw = data
-            self.received += 1
         self._wake.set()
 
     def _work(self) -> None:
@@ -122,8 +98,6 @@ class WeightsFollower:
                 if self._stop.is_set():
                     break
                 if reply.ok is not None:
-                    with self._lock:
-                        self.received += 1
                     self.offer(reply.ok.payload.to_bytes())
         except Exception as e:  # session closing, transport error: the subscriber still works
             log.debug("weights/latest query failed: %s", e)
@@ -134,7 +108,7 @@ class WeightsFollower:
             w = wire.decode(data, wire.Weights, self._run)
             self._validate(w)
         except wire.WireError as e:
-            self._reject(e.reason, str(e))
+            self.reject(e.reason, str(e))
             return False
         with self._lock:
             if w.version <= self._newest_version:
@@ -142,7 +116,6 @@ class WeightsFollower:
                 return False
             self._newest_version = w.version
             self._ready = w
-            self.accepted += 1
         return True
 
     def _validate(self, w: wire.Weights) -> None:
@@ -158,10 +131,3 @@ class WeightsFollower:
             for name, shape in self._shapes.items():
                 if tuple(w.state[name].shape) != shape:
                     raise wire.WireError("shape", f"weights {name} has shape {w.state[name].shape}, expected {shape}")
-
-    def _reject(self, reason: str, message: str) -> None:
-        with self._lock:
-            self.rejected[reason] += 1
-            n = sum(self.rejected.values())
-        if n <= 10 or n % 1000 == 0:
-            log.warning("weights rejected (%s), %d rejected so far: %s", reason, n, message[:300])

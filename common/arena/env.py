@@ -6,17 +6,8 @@ static obstacles (`static`), plus moving round obstacles (`dynamic`), or plus hu
 (`semantic`). The stage is re-randomized every episode. Kästner, Marx, Lambrecht, CASE 2020.
 
 ## Action Space
-`Discrete(7)`, the paper's table (`common/arena/actions.py`), v [m/s], w [rad/s], w > 0 turns left:
-
-| index | name         | v     | w     |
-|-------|--------------|-------|-------|
-| 0     | Forward      |  0.15 |  0    |
-| 1     | Backwards    | -0.15 |  0    |
-| 2     | Stop         |  0    |  0    |
-| 3     | Left         |  0.15 | +0.75 |
-| 4     | Right        |  0.15 | -0.75 |
-| 5     | Strong Left  |  0.15 | +1.5  |
-| 6     | Strong Right |  0.15 | -1.5  |
+`Discrete(7)`: the paper's seven (v, w) commands, tabled once in `common/arena/actions.py`
+(index, name, v [m/s], w [rad/s]; w > 0 turns left).
 
 ## Observation Space
 `Box(float32)` of `layout.size` values (`common/arena/observation.py` owns the layout):
