@@ -53,6 +53,7 @@ from common.arena.observation import layout_for
 from common.config import Config, ConfigError
 from common.keys import Keys
 from common.policy import Policy, apex_epsilons
+from common.transport import close_session, open_session, undeclare
 
 log = logging.getLogger(__name__)
 
@@ -230,8 +231,6 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     `view_recording` (a Rerun stream, `common.view.ViewSession.recording`) shows env 0 live; the caller
     owns and closes it.
     """
-    from common.transport import close_session, open_session
-
     torch.set_num_threads(max(1, config.actor.torch_threads))
     keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
     actor_id = actor_id or actor_name(actor_index)
@@ -416,9 +415,4 @@ class ActorShell:
         if self.follower is not None:
             self.follower.close()
         self.phases.close()
-        for thing in (self.control_sub, self.episodes_pub, self.token):
-            if thing is not None:
-                try:
-                    thing.undeclare()
-                except Exception as e:  # already gone with a closing session
-                    log.debug("undeclare: %s", e)
+        undeclare(self.control_sub, self.episodes_pub, self.token)

@@ -13,8 +13,6 @@ import threading
 from collections import Counter
 from typing import Generic, TypeVar
 
-import zenoh
-
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
@@ -53,9 +51,3 @@ class LatestFollower(Generic[T]):
             n = sum(self.rejected.values())
         if n <= 10 or n % 1000 == 0:
             log.warning("%s rejected (%s), %d rejected so far: %s", self._what, reason, n, message[:300])
-
-    def _undeclare(self, subscriber: zenoh.Subscriber) -> None:
-        try:
-            subscriber.undeclare()
-        except Exception as e:  # already undeclared or the session is gone
-            log.debug("undeclaring the %s subscriber: %s", self._what, e)

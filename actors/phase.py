@@ -18,6 +18,7 @@ import zenoh
 from actors.latest import LatestFollower
 from common import wire
 from common.keys import Keys
+from common.transport import undeclare
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ class PhaseFollower(LatestFollower[wire.Phase]):
 
     def close(self) -> None:
         """Undeclare the subscriber (before the session is closed)."""
-        self._undeclare(self._subscriber)
+        undeclare(self._subscriber)
 
     def _ask(self, session: zenoh.Session, keys: Keys, timeout_s: float) -> None:
         try:

@@ -24,6 +24,7 @@ from actors.latest import LatestFollower
 from common import wire
 from common.arena.observation import ObservationLayout
 from common.keys import Keys
+from common.transport import undeclare
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ class WeightsFollower(LatestFollower[wire.Weights]):
         """Undeclare the subscriber and stop the decoding thread (before the session is closed)."""
         self._stop.set()
         self._wake.set()
-        self._undeclare(self._subscriber)
+        undeclare(self._subscriber)
         self._thread.join(5.0)
 
     # ---- internals ----------------------------------------------------------------------

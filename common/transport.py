@@ -201,6 +201,18 @@ def close_session(session: zenoh.Session | None) -> None:
         log.debug("closing zenoh session: %s", e)
 
 
+def undeclare(*entities) -> None:
+    """Undeclare each zenoh subscriber, publisher, queryable or liveliness token given, before the
+    session closes; None is skipped, and one already gone with a closing session is not an error."""
+    for entity in entities:
+        if entity is None:
+            continue
+        try:
+            entity.undeclare()
+        except Exception as e:  # already undeclared or the session is gone
+            log.debug("undeclaring %s: %s", type(entity).__name__, e)
+
+
 def install_signal_handlers(stop_event: threading.Event) -> None:
     """SIGINT and SIGTERM set ``stop_event`` so the main loop ends and closes its sessions.
 

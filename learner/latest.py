@@ -15,6 +15,8 @@ import threading
 
 import zenoh
 
+from common.transport import undeclare
+
 log = logging.getLogger(__name__)
 
 
@@ -67,8 +69,4 @@ class LatestPublisher:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
-        for entity in (self._queryable, self._publisher):
-            try:
-                entity.undeclare()
-            except Exception as e:  # already gone with the session
-                log.debug("undeclare failed: %s", e)
+        undeclare(self._queryable, self._publisher)

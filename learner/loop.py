@@ -32,6 +32,7 @@ from common.arena.observation import layout_for
 from common.keys import Keys
 from common.network import build_q_network, save_model
 from common.policy import linear_epsilon
+from common.transport import undeclare
 from learner.broadcast import WeightsBroadcaster
 from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, git_commit
 from learner.dqn import DQNLearner, default_torch_threads
@@ -282,11 +283,7 @@ class Training:
 
     def close(self) -> None:
         self.prefetcher.stop()
-        for sub in (self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub):
-            try:
-                sub.undeclare()
-            except Exception as e:
-                log.debug("undeclare failed: %s", e)
+        undeclare(self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub)
         self.phase_publisher.close()
         self.broadcaster.close()
         self.progress.close()

@@ -30,6 +30,7 @@ from pathlib import Path
 import zenoh
 
 from common import processes, wire
+from common.transport import undeclare
 
 log = logging.getLogger(__name__)
 
@@ -259,7 +260,4 @@ class Supervisor:
         with self._lock:
             for child in list(self.children.values()):
                 self._forget(child)
-        try:
-            self._liveliness.undeclare()
-        except Exception as e:
-            log.debug("liveliness subscriber undeclare failed: %s", e)
+        undeclare(self._liveliness)
