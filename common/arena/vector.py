@@ -124,7 +124,7 @@ class VectorArena(gym.vector.VectorEnv):
         return obs, {"human_clearance": human, "robot_clearance": robot}
 
     def load_scenario(self, i: int, scenario: Scenario) -> np.ndarray:
-        """Start env i's next episode in a given world (tests, evaluation); returns its first observation.
+        """Start env i's next episode in a given world (a set-up a test needs); returns its first observation.
         When that episode ends, env i goes back to its stage's random scenarios."""
         if self._needs_reset:
             raise RuntimeError("call reset() before load_scenario()")
