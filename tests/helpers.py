@@ -5,6 +5,16 @@ from __future__ import annotations
 import time
 
 
+def wait_for(cond, timeout: float = 20.0) -> bool:
+    """Poll `cond()` until it is true; True if so within `timeout` s (one last look after it)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
 def wait_idle(sender, timeout: float) -> bool:
     """Wait until every chunk `sender` (an `actors.sender.ChunkSender`) took is acked or rejected;
     True if so within `timeout` s."""

@@ -7,12 +7,10 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import msgpack
 import numpy as np
-import pytest
 
 from actors.weights import WeightsFollower
 from common import wire
@@ -21,20 +19,12 @@ from common.config import NetworkConfig, ZenohConfig
 from common.keys import Keys
 from common.network import state_to_arrays
 from common.policy import Policy
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, open_session
+from tests.helpers import wait_for
 
 RUN = "actortest"
 ROOT = Path(__file__).resolve().parents[2]
 HIDDEN = [16, 16]
-
-
-def wait_for(cond, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
 
 
 def weights_message(version: int, epsilon: float = 0.5, layout=None, hidden=None, run: str = RUN) -> bytes:
@@ -43,16 +33,6 @@ def weights_message(version: int, epsilon: float = 0.5, layout=None, hidden=None
     policy = Policy(layout, NetworkConfig(hidden=hidden))
     w = wire.Weights(version, epsilon, 1000 * version, layout.name, hidden, state_to_arrays(policy.net))
     return wire.encode(w, run)
-
-
-@pytest.fixture
-def hub():
-    endpoint = free_loopback_endpoint()
-    session = open_session(ZenohConfig(), listen=[endpoint])
-    try:
-        yield endpoint, session
-    finally:
-        close_session(session)
 
 
 def test_weights_follower_takes_newer_versions_and_rejects_garbage(hub):

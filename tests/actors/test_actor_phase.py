@@ -8,10 +8,11 @@ import pytest
 
 from actors.actor import ActorShell, env_seed
 from common import wire
-from common.config import Config, ZenohConfig
+from common.config import Config
 from common.keys import Keys
-from common.transport import close_session, free_loopback_endpoint, open_session
-from tests.actors.test_actor import RUN, ReplayAndLearnerStandIn, wait_for
+from common.transport import close_session, open_session
+from tests.actors.test_actor import RUN, ReplayAndLearnerStandIn
+from tests.helpers import wait_for
 
 SEED = 5  # the run's seed (learner.seed)
 ACTOR_INDEX = 1
@@ -34,16 +35,6 @@ def _config(endpoint: str) -> Config:
 def _supervised_seed(run_seed: int, stage_index: int, restarts: int = 0) -> int:
     """The seed the learner's supervisor gave an actor it restarted for curriculum stage `stage_index`."""
     return run_seed + 17 * stage_index + 1000 * ACTOR_INDEX + 100_000 * restarts
-
-
-@pytest.fixture
-def hub():
-    endpoint = free_loopback_endpoint()
-    session = open_session(ZenohConfig(), listen=[endpoint])
-    try:
-        yield endpoint, session
-    finally:
-        close_session(session)
 
 
 @pytest.fixture

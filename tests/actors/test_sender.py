@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from common import wire
 from common.config import ZenohConfig
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
-from tests.helpers import wait_idle
+from tests.helpers import wait_for, wait_idle
 
 RUN = "sendertest"
 ACTOR = "actor-0"
@@ -24,15 +23,6 @@ def payload(k: int = 4, d: int = 5, value: float = 0.0) -> wire.Chunk:
                       obs_index=np.arange(k, dtype=np.int32), next_obs_index=np.arange(1, k + 1, dtype=np.int32),
                       action=np.zeros(k, np.int64), reward=np.ones(k, np.float32),
                       discount=np.full(k, 0.99, np.float32))
-
-
-def wait_for(cond, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 class FakeReplay:
