@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import subprocess
 import sys
@@ -11,8 +12,9 @@ import pytest
 from rerun.chunk import RrdReader
 
 from common.arena.vector import VectorArena
+from common.cli import add_view_arguments, view_requested
 from common.config import Config, ViewConfig
-from common.view import ArenaView, RateLimiter, TrainingDashboard, open_recording
+from common.view import ArenaView, RateLimiter, TrainingDashboard, ViewSession, open_recording
 from deploy.ros import messages as ros
 from deploy.ros.playback import playback
 from deploy.ros.recording import McapRecorder
@@ -116,6 +118,21 @@ def test_playback_of_a_recording_into_rrd(tmp_path):
 
 
 @pytest.mark.timeout(120)
+def test_view_connect_alone_asks_for_a_view_and_its_viewer_is_passed_on(tmp_path):
+    """`--view-connect URL` is a view request like --view (the learner's too), and a session logging into
+    that viewer hands its URL on (`ViewSession.url`), so the learner's actor 0 joins the same viewer."""
+    parser = add_view_arguments(argparse.ArgumentParser())
+    assert not view_requested(parser.parse_args([]))
+    args = parser.parse_args(["--view-connect", "rerun+http://127.0.0.1:9876/proxy"])
+    assert view_requested(args)
+    session = ViewSession(open_recording(path=str(tmp_path / "v.rrd")), None, "connect", None,
+                          connected_url=args.view_connect)
+    try:
+        assert session.url == args.view_connect
+    finally:
+        session.close()
+
+
 def test_learner_view_saves_actor_arena_and_dashboards_in_one_recording(tmp_path):
     """`python -m learner --view --save X.rrd`: actor 0's env 0 and the learner's dashboards, one recording."""
     rrd = tmp_path / "train.rrd"
