@@ -72,6 +72,14 @@ CIRCLE_SEGMENTS = 32
 TRAIL_LENGTH = 2000  # poses kept per episode
 
 
+def _count_failure(errors: int, what: str, e: Exception) -> int:
+    """One more `what` that could not be logged: warn on the first and every thousandth; the new count."""
+    errors += 1
+    if errors == 1 or errors % 1000 == 0:
+        log.warning("%s not logged (%d so far): %s: %s", what, errors, type(e).__name__, e)
+    return errors
+
+
 class ViewError(RuntimeError):
     """The view cannot be opened as asked (no `rerun` executable, no free port, ...); says why."""
 
@@ -380,9 +388,7 @@ class ArenaView:
             snap = snapshot() if callable(snapshot) else snapshot
             self._log_frame(snap, step, ranges, action, reward, text)
         except Exception as e:  # a malformed snapshot or a closed viewer must not stop training
-            self.errors += 1
-            if self.errors == 1 or self.errors % 1000 == 0:
-                log.warning("view: frame not logged (%d so far): %s: %s", self.errors, type(e).__name__, e)
+            self.errors = _count_failure(self.errors, "view: frame", e)
             return False
         self.frames += 1
         return True
@@ -559,10 +565,8 @@ class TrainingDashboard:
                 value = float(value)
                 if math.isfinite(value):
                     self.rec.log(f"{self.prefix}/{name}", rr.Scalars([value]))
-        except Exception as e:
-            self.errors += 1
-            if self.errors == 1 or self.errors % 1000 == 0:
-                log.warning("dashboard: not logged (%d so far): %s: %s", self.errors, type(e).__name__, e)
+        except Exception as e:  # a closed viewer must not stop training
+            self.errors = _count_failure(self.errors, "dashboard: point", e)
             return False
         self.frames += 1
         return True
