@@ -153,9 +153,9 @@ class ReplayService:
         self._stats_pub = self.session.declare_publisher(self.keys.replay_stats,
                                                          congestion_control=zenoh.CongestionControl.DROP)
         self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0"))
-        for name, queue, handler in (("replay-insert", insert_q, self._handle_insert),
-                                     ("replay-sample", sample_q, self._handle_sample)):
-            t = threading.Thread(target=self._serve, args=(queue, handler), name=name, daemon=True)
+        for name, queue, answer in (("replay-insert", insert_q, self.insert_payload),
+                                    ("replay-sample", sample_q, self.sample_payload)):
+            t = threading.Thread(target=self._serve, args=(queue, answer), name=name, daemon=True)
             t.start()
             self._threads.append(t)
 
@@ -183,7 +183,8 @@ class ReplayService:
             if t.is_alive():
                 log.error("replay worker %s did not stop within %.0f s", t.name, timeout)
 
-    def _serve(self, queue, handler) -> None:
+    def _serve(self, queue, answer) -> None:
+        """Answer each query of `queue` with `answer(its payload)`, encoded, until the session closes."""
         while True:
             try:
                 query = queue.recv()
@@ -191,15 +192,11 @@ class ReplayService:
                 return
             try:
                 with query:
-                    handler(query)
+                    query.reply(query.key_expr, encode(answer(_payload(query)), self.run_id))
             except Exception as e:  # a reply to a vanished querier, a closed session, a bug: keep serving
                 log.debug("replay query failed: %s", e)
 
     # ---- inserting ---------------------------------------------------------------------
-    def _handle_insert(self, query: zenoh.Query) -> None:
-        ack = self.insert_payload(_payload(query))
-        query.reply(query.key_expr, encode(ack, self.run_id))
-
     def insert_payload(self, payload: bytes | None) -> Ack:
         """Decode and store one chunk payload; the Ack to send back (never raises on bad input)."""
         if payload is None:
@@ -219,10 +216,6 @@ class ReplayService:
         return Ack(chunk.actor, chunk.seq, status)
 
     # ---- sampling ----------------------------------------------------------------------
-    def _handle_sample(self, query: zenoh.Query) -> None:
-        reply = self.sample_payload(_payload(query))
-        query.reply(query.key_expr, encode(reply, self.run_id))
-
     def sample_payload(self, payload: bytes | None) -> Batches:
         """Decode one sample request; "ok" with the batches, or "wait" with a reason."""
         if payload is None:
