@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from common.network import load_model
+from learner.progress import read_jsonl
 
 
 def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", evaluation: dict | None = None,
@@ -25,8 +26,7 @@ def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", eva
     out_dir.mkdir(parents=True, exist_ok=True)
     model_path = out_dir / f"{name}.pt"
     shutil.copyfile(source, model_path)
-    greedy_log = run_dir / "greedy.jsonl"
-    greedy = [json.loads(line) for line in greedy_log.read_text().splitlines()] if greedy_log.is_file() else []
+    greedy = read_jsonl(run_dir / "greedy.jsonl")
     info = {
         "name": name,
         "file": model_path.name,

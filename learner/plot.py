@@ -8,22 +8,11 @@ evaluations the learner ran in-process (`greedy.jsonl`).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
-
-def read_jsonl(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # a line cut short by a killed run
-    return rows
+from learner.progress import read_jsonl
 
 
 def training_success(metrics: list[dict]) -> list[float]:

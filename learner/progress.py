@@ -233,3 +233,17 @@ def format_line(r: dict) -> str:
         f"ep {r['episodes']} succ {r['success_rate']:.2f} ret {ret} | eps {r['epsilon']:.3f} | "
         f"replay {replay_text} | w v{r['weights_version']} lag {lag}"
     )
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """The records of a run's JSON-lines file (metrics.jsonl, greedy.jsonl, ...); none if it is missing.
+    A line that does not parse (cut short by a killed run, or being written now) is left out."""
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows

@@ -11,7 +11,6 @@ Nothing here sleeps to hide a race: every wait polls a condition with a deadline
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import subprocess
@@ -29,6 +28,7 @@ from common import wire
 from common.config import ZenohConfig
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
+from learner.progress import read_jsonl
 
 PY = sys.executable
 # Small, fast settings every fault test shares (the observation layout stays the static stage's).
@@ -122,18 +122,6 @@ def wait_for(condition: Callable[[], object], timeout: float, what: str, procs: 
             logs = "\n".join(f"--- {p.name}:\n{p.tail(15)}" for p in procs)
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}\n{logs}")
         time.sleep(interval)
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except ValueError:  # a line being written right now
-            pass
-    return out
 
 
 def last_updates(run_dir: Path) -> int:

@@ -21,6 +21,7 @@ import torch
 from common import wire
 from common.keys import Keys
 from learner.checkpoint import latest_checkpoint, list_checkpoints
+from learner.progress import read_jsonl
 from tests.faults.harness import (
     SMALL,
     Proc,
@@ -30,7 +31,6 @@ from tests.faults.harness import (
     last_updates,
     module,
     pid_alive,
-    read_jsonl,
     stop_all,
     wait_for,
 )

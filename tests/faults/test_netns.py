@@ -24,6 +24,7 @@ from actors.sender import ChunkSender
 from common import wire
 from common.config import Config
 from common.keys import Keys
+from learner.progress import read_jsonl
 from replay.service import obs_size_for
 from tests.faults.harness import (
     SMALL,
@@ -32,7 +33,6 @@ from tests.faults.harness import (
     free_loopback_endpoint,
     make_certs,
     module,
-    read_jsonl,
     stop_all,
     test_chunk_payload,
     wait_for,
