@@ -1,6 +1,6 @@
 """The live view: an arena world and the training dashboards, logged to Rerun (rerun-sdk 0.41).
 
-Where the view goes (`--view`, `--save FILE.rrd`, `--web`, see `add_view_arguments`):
+Where the view goes (`--view`, `--save FILE.rrd`, `--web`, see `common.cli.add_view_arguments`):
 
 | mode    | what happens                                                                  | when                    |
 |---------|-------------------------------------------------------------------------------|-------------------------|
@@ -45,6 +45,7 @@ import numpy as np
 import rerun as rr
 
 from common.arena.actions import ACTIONS
+from common.cli import view_requested
 from common.config import RewardConfig, ViewConfig
 from common.geometry import to_world_frame
 
@@ -70,9 +71,13 @@ COLORS = {
 CIRCLE_SEGMENTS = 32
 TRAIL_LENGTH = 2000  # poses kept per episode
 
-# The dashboards' standard series (`training/<name>`); other finite numbers are logged too.
-DASHBOARD_METRICS = ("success_rate", "mean_return", "loss", "mean_q", "epsilon", "env_steps_per_s",
-                     "updates_per_s", "replay_size", "weight_version_lag")
+
+def _count_failure(errors: int, what: str, e: Exception) -> int:
+    """One more `what` that could not be logged: warn on the first and every thousandth; the new count."""
+    errors += 1
+    if errors == 1 or errors % 1000 == 0:
+        log.warning("%s not logged (%d so far): %s: %s", what, errors, type(e).__name__, e)
+    return errors
 
 
 class ViewError(RuntimeError):
@@ -223,16 +228,20 @@ def open_recording(url: str | None = None, path: str | None = None, recording_id
 
 @dataclass
 class ViewSession:
-    """The recording stream of a process and the viewer it started (if any); close both at the end."""
+    """The recording stream of a process and the viewer it started (if any); close both at the end.
+
+    `url` is where other processes can log into the same recording: the started viewer's, or in
+    mode "connect" the running viewer this process logs into (`connected_url`)."""
 
     recording: rr.RecordingStream
     viewer: ViewerProcess | None = None
     mode: str = "save"
     path: str | None = None
+    connected_url: str | None = None
 
     @property
     def url(self) -> str | None:
-        return self.viewer.url if self.viewer else None
+        return self.viewer.url if self.viewer else self.connected_url
 
     @property
     def recording_id(self) -> str:
@@ -271,26 +280,6 @@ def start_view(mode: str, path: str | None = None, config: ViewConfig | None = N
     return ViewSession(rec, viewer, mode, path)
 
 
-def add_view_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add --view, --save FILE.rrd, --web, --view-connect URL, --view-recording-id ID."""
-    g = parser.add_argument_group("live view (Rerun)")
-    g.add_argument("--view", action="store_true",
-                   help="show the world in Rerun: a native viewer where there is a desktop, else a .rrd file")
-    g.add_argument("--save", metavar="FILE.rrd", default=None, help="write the view to FILE.rrd (implies --view)")
-    g.add_argument("--web", action="store_true",
-                   help="serve Rerun's web viewer on 127.0.0.1:<view.web_port> (implies --view)")
-    g.add_argument("--view-connect", metavar="URL", default=None,
-                   help="log into a running viewer (rerun+http://127.0.0.1:PORT/proxy; set by the learner)")
-    g.add_argument("--view-recording-id", metavar="ID", default=None,
-                   help="recording id to log into (with --view-connect)")
-    return parser
-
-
-def view_requested(args: argparse.Namespace) -> bool:
-    return bool(getattr(args, "view", False) or getattr(args, "save", None) or getattr(args, "web", False)
-                or getattr(args, "view_connect", None))
-
-
 def view_from_args(args: argparse.Namespace, config: ViewConfig, default_path: str, name: str | None = None,
                    shared: bool = False) -> ViewSession | None:
     """The process's `ViewSession` from `add_view_arguments` flags; None when no view was asked for."""
@@ -298,7 +287,7 @@ def view_from_args(args: argparse.Namespace, config: ViewConfig, default_path: s
         return None
     if getattr(args, "view_connect", None):
         rec = open_recording(url=args.view_connect, recording_id=args.view_recording_id, name=name)
-        return ViewSession(rec, None, "connect", None)
+        return ViewSession(rec, None, "connect", None, connected_url=args.view_connect)
     mode = choose_mode(args.save, args.web)
     path = args.save or default_path
     return start_view(mode, path, config, name=name, shared=shared)
@@ -399,9 +388,7 @@ class ArenaView:
             snap = snapshot() if callable(snapshot) else snapshot
             self._log_frame(snap, step, ranges, action, reward, text)
         except Exception as e:  # a malformed snapshot or a closed viewer must not stop training
-            self.errors += 1
-            if self.errors == 1 or self.errors % 1000 == 0:
-                log.warning("view: frame not logged (%d so far): %s: %s", self.errors, type(e).__name__, e)
+            self.errors = _count_failure(self.errors, "view: frame", e)
             return False
         self.frames += 1
         return True
@@ -549,7 +536,7 @@ def _action_label(action: int | tuple[float, float] | None) -> str | None:
 class TrainingDashboard:
     """Training time series as Rerun scalars under `training/<name>` (timeline `env_steps`).
 
-    Standard names (`DASHBOARD_METRICS`): success_rate, mean_return, loss, mean_q, epsilon,
+    Standard names: success_rate, mean_return, loss, mean_q, epsilon,
     env_steps_per_s, updates_per_s, replay_size, weight_version_lag. Rate-limited by
     `view.dashboard_rate_hz` (wall time); None and non-finite values are left out.
     """
@@ -578,10 +565,8 @@ class TrainingDashboard:
                 value = float(value)
                 if math.isfinite(value):
                     self.rec.log(f"{self.prefix}/{name}", rr.Scalars([value]))
-        except Exception as e:
-            self.errors += 1
-            if self.errors == 1 or self.errors % 1000 == 0:
-                log.warning("dashboard: not logged (%d so far): %s: %s", self.errors, type(e).__name__, e)
+        except Exception as e:  # a closed viewer must not stop training
+            self.errors = _count_failure(self.errors, "dashboard: point", e)
             return False
         self.frames += 1
         return True

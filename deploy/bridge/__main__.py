@@ -12,10 +12,10 @@ import time
 import numpy as np
 
 from common.arena.scenario import Scenario
-from common.cli import EXIT_CONFIG_ERROR
+from common.cli import EXIT_CONFIG_ERROR, add_view_arguments
 from common.config import NOISE_LEVELS, STAGES
 from common.transport import install_signal_handlers, session_scope
-from common.view import ArenaView, add_view_arguments, view_from_args
+from common.view import ArenaView, view_from_args
 from deploy.bridge.sim import Bridge
 from deploy.cli import robot_config, robot_parser, setup_logging
 from deploy.ros import messages as ros

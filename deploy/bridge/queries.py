@@ -16,6 +16,8 @@ from collections.abc import Callable
 
 import zenoh
 
+from common.transport import undeclare
+
 log = logging.getLogger("deploy.bridge")
 
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -86,8 +88,4 @@ class BridgeQueries:
         self._stop.set()
         for th in self._threads:
             th.join(timeout=2.0)
-        for queryable, _ in self._queryables:
-            try:
-                queryable.undeclare()
-            except Exception as e:
-                log.debug("undeclare: %s", e)
+        undeclare(*(queryable for queryable, _ in self._queryables))

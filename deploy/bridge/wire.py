@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import zenoh
 
+from common.transport import undeclare
+
 log = logging.getLogger(__name__)
 
 
@@ -71,9 +73,5 @@ class RosWire:
                     self.taps.remove(tap)
 
     def close(self) -> None:
-        for pub, _ in self._publishers.values():
-            try:
-                pub.undeclare()
-            except Exception as e:  # the session may be closed already
-                log.debug("undeclare: %s", e)
+        undeclare(*(pub for pub, _ in self._publishers.values()))
         self._publishers.clear()

@@ -33,7 +33,7 @@ from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, layout_for
 from common.cli import EXIT_CONFIG_ERROR
 from common.config import STAGES, Config
-from common.transport import install_signal_handlers, session_scope
+from common.transport import install_signal_handlers, session_scope, undeclare
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
 from deploy.bridge.latency import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
@@ -184,11 +184,7 @@ class Agent:
                 f"{math.degrees(a):.0f} deg, action {ACTIONS[action].name}, rejected {sum(self.rejected.values())}")
 
     def close(self) -> None:
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception as e:
-                log.debug("undeclare: %s", e)
+        undeclare(*self._subs)
         self.follower.close()
         self.wire.close()
 

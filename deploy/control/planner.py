@@ -21,7 +21,7 @@ from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import point_to_world_frame
-from common.transport import install_signal_handlers, session_scope
+from common.transport import install_signal_handlers, session_scope, undeclare
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.clock import ClockFollower
@@ -202,14 +202,10 @@ class PlannerNode:
         run_paced(self.follower, ControlInstants(self.period_ns), step, stop, self.topics.clock)
 
     def close(self) -> None:
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception as e:  # already gone at shutdown
-                log.debug("undeclare: %s", e)
+        undeclare(*self._subs)
         self.follower.close()
         self.wire.close()
-        self.status_pub.undeclare()
+        undeclare(self.status_pub)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -213,12 +213,8 @@ class BridgeRunner:
             outcome=outcome, theta=[float(r["pose"][2]) for r in rows])
 
     def close(self) -> None:
-        from common.transport import close_session
+        from common.transport import close_session, undeclare
 
-        for sub in (self.states, self.statuses):
-            try:
-                sub.undeclare()
-            except Exception as e:  # already closed
-                log.debug("undeclare: %s", e)
+        undeclare(self.states, self.statuses)
         close_session(self.session)
         _finish(self.bridge)

@@ -42,9 +42,9 @@ import sys
 import time
 from pathlib import Path
 
-from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, config_from_args
+from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, add_view_arguments, config_from_args, view_requested
 from common.config import NOISE_LEVELS, STAGES, Config
-from common.view import ViewError, add_view_arguments, view_from_args, view_requested
+from common.view import ViewError, view_from_args
 from deploy.baselines.controllers import CLASSIC_KINDS
 from deploy.cli import setup_logging
 from deploy.evaluation.bridge_runner import BridgeRunner
