@@ -11,7 +11,7 @@ clearance to the nearest human and robot) plus the outcome. Definitions:
 | path_length [m]         | sum of the distances between consecutive recorded positions |
 | obstacles_hit           | separate contacts: rising edges of the contact flag |
 | min_human_clearance [m] | min over the run (centre distance minus both radii); NaN when no human |
-| human_violation_steps   | steps with human clearance < human_safety_distance (0.7 m) |
+| human_violation_steps   | steps with human clearance < rewards.human_safety_distance (0.7 m) |
 | human_violation_events  | separate violations: rising edges of that condition |
 | robot_* (0.2 m)         | the same for other robots |
 
@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from common.config import RewardConfig
 from common.geometry import NO_DETECTION_DISTANCE
 from common.stats import wilson_interval
 
@@ -91,9 +92,11 @@ def _present(clearance: np.ndarray, no_detection: float) -> np.ndarray:
     return np.isfinite(clearance) & (clearance < no_detection)
 
 
-def run_metrics(traj: Trajectory, human_safety_distance: float = 0.7, robot_safety_distance: float = 0.2,
+def run_metrics(traj: Trajectory, human_safety_distance: float = RewardConfig.human_safety_distance,
+                robot_safety_distance: float = RewardConfig.robot_safety_distance,
                 no_detection: float = NO_DETECTION_DISTANCE) -> RunMetrics:
-    """The metrics of one recorded run (see the module table)."""
+    """The metrics of one recorded run (see the module table); the safety distances default to the
+    reward config's."""
     n = len(traj.t)
     steps = np.diff(traj.xy, axis=0) if n > 1 else np.zeros((0, 2))
     length = float(np.hypot(steps[:, 0], steps[:, 1]).sum())
