@@ -6,22 +6,16 @@ So when the training bound is met, the greedy policy (epsilon 0) must also reach
 (`schedule.greedy_bound_<stage>`, 0 = no gate) on `schedule.greedy_episodes` seeded episodes, in
 `schedule.greedy_passes` consecutive checks at least `schedule.greedy_recheck_s` apart (`GreedyGate`).
 
-The shipped weights. On `semantic` the human-zone time swings most from one version to the next:
-measured on three runs' last checkpoints (1000 greedy episodes each, 0.5 M env steps apart), 7.9 /
-12.9 / 13.0, 7.5 / 14.5 / 11.0 and 9.5 / 14.6 / 8.7 steps per episode within 0.7 m of the human, at
-93-95 % success throughout. So during the safety phase the learner evaluates its weights every
-`schedule.safety_select_every_s` and keeps the version with the fewest human-violation steps per
-episode among those whose success reaches the stage's greedy bound (`SafetySelection`, keeping its
-candidate in `SafestWeights`): a validation set, as an early-stopping learner keeps its best epoch.
-The figures the README reports come from other seeds.
-
-The count is heavy-tailed (an episode stuck beside the human adds hundreds of steps; over 2000
-episodes its standard deviation is 26-38 steps), so 500 episodes judge a version to about +-1.5
-steps, and the best of twenty such screens is mostly luck: one version chosen at 7.4 had 10.2 on
-4000 other episodes. A version is therefore first screened on `schedule.safety_select_episodes`
-(`schedule.greedy_seed`) and, only when the screen beats the kept candidate, confirmed on
-`schedule.safety_confirm_episodes` more (`schedule.greedy_seed + 1`); the kept candidate is judged by
-both together (`combine_results`).
+The shipped weights. On `semantic` the greedy policy's time near humans swings a lot from one weight
+version to the next at about the same success, so during the safety phase the learner evaluates its
+weights every `schedule.safety_select_every_s` and keeps the version with the fewest human-violation
+steps per episode among those whose success reaches the stage's greedy bound (`SafetySelection`,
+keeping its candidate in `SafestWeights`): a validation set, as an early-stopping learner keeps its
+best epoch. The count is heavy-tailed, so the best of many short screens is mostly luck: a version is
+first screened on `schedule.safety_select_episodes` (`schedule.greedy_seed`) and, only when the
+screen beats the kept candidate, confirmed on `schedule.safety_confirm_episodes` more
+(`schedule.greedy_seed + 1`); the kept candidate is judged by both together (`combine_results`).
+The measurements behind this: docs/experiments.md.
 """
 
 from __future__ import annotations
