@@ -48,12 +48,17 @@ def view_requested(args: argparse.Namespace) -> bool:
                 or getattr(args, "view_connect", None))
 
 
-def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add --config, --set, --connect, --listen, --namespace, --run-id to ``parser``."""
-    group = parser.add_argument_group("configuration and transport")
+def add_config_arguments(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """Add --config and --set (what a process without a zenoh session needs, e.g. deploy.playback)."""
     group.add_argument("--config", metavar="PATH", default=None, help="TOML file with config sections")
     group.add_argument("--set", metavar="SECTION.FIELD=VALUE", action="append", default=[], dest="overrides",
                        help="override one config value, e.g. --set learner.batch_size=128 (repeatable)")
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add --config, --set, --connect, --listen, --namespace, --run-id to ``parser``."""
+    group = parser.add_argument_group("configuration and transport")
+    add_config_arguments(group)
     group.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
                        help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
     group.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
@@ -66,17 +71,32 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
 
 @dataclass(frozen=True)
 class ConfigFlag:
-    """A command-line flag that sets one config field (`field`: "section.name")."""
+    """A command-line flag that sets one config field (`field`: "section.name").
+
+    The flag's allowed values are the field's: a field declared with `setting(choices=...)` gives the
+    flag those choices (shown by --help in place of `metavar` when that is None). `dest` names the
+    attribute of the parsed arguments (default: the flag's name), for a flag whose name another
+    option's attribute already has (a robot's --namespace is not the key namespace)."""
 
     flag: str  # e.g. "--max-minutes"
     field: str  # e.g. "learner.max_minutes"
     type: type  # int, float or str
-    metavar: str
+    metavar: str | None
     help: str
+    dest: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.dest:
+            object.__setattr__(self, "dest", self.flag.lstrip("-").replace("-", "_"))
 
     @property
-    def dest(self) -> str:
-        return self.flag.lstrip("-").replace("-", "_")
+    def choices(self) -> tuple | None:
+        """The values the field allows, where it declares them (`setting(choices=...)`)."""
+        section, name = self.field.split(".")
+        fields = {f.name: f for f in dataclasses.fields(_section_type(section))}
+        if name not in fields:
+            raise ValueError(f"config flag {self.flag}: config section {section!r} has no field {name!r}")
+        return fields[name].metadata.get("choices")
 
     def override(self, value) -> str:
         """The `--set` string the flag's value stands for."""
@@ -84,13 +104,20 @@ class ConfigFlag:
         return f"{self.field}={text}"
 
 
+def _section_type(section: str) -> type:
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    if section not in fields:
+        raise ValueError(f"no config section {section!r}")
+    return fields[section].default_factory
+
+
 def add_config_flags(parser: argparse.ArgumentParser, flags: Sequence[ConfigFlag],
                      group: argparse._ArgumentGroup | None = None) -> None:
     """Add each flag to `group` (default: `parser`), unset by default so the config decides;
-    `config_from_args` applies the ones given."""
+    `config_from_args` applies the ones given. Its help ends with the field it sets."""
     for f in flags:
         (group or parser).add_argument(f.flag, type=f.type, default=None, metavar=f.metavar, dest=f.dest,
-                                       help=f"{f.help} ({f.field})")
+                                       choices=f.choices, help=f"{f.help} ({f.field})")
     parser.set_defaults(config_flags=(*(parser.get_default("config_flags") or ()), *flags))
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+import pytest
+
 from common.cli import ConfigFlag, add_common_arguments, add_config_flags, config_from_args
 from learner.__main__ import CONFIG_FLAGS, build_parser
 
@@ -33,3 +35,15 @@ def test_every_learner_flag_names_a_real_field_and_the_readme_commands_parse():
     assert (lc.max_minutes, lc.num_actors, lc.max_env_steps, lc.run_dir) == (30.0, 2, 100, "runs/x")
     assert (lc.init_model, lc.actors_per_core, lc.device) == ("m.pt", 3, "cpu")
     assert len({f.field for f in CONFIG_FLAGS}) == len(CONFIG_FLAGS)
+
+
+def test_a_config_flag_takes_its_fields_choices_and_refuses_an_unknown_field():
+    parser = argparse.ArgumentParser()
+    add_config_flags(parser, (ConfigFlag("--noise", "arena.noise", str, None, "laser noise"),))
+    assert parser.parse_args(["--noise", "low"]).noise == "low"
+    assert "{none,low,medium,high}" in parser.format_help()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--noise", "loud"])
+    with pytest.raises(ValueError, match="no field 'nosie'"):
+        add_config_flags(argparse.ArgumentParser(), (ConfigFlag("--noise", "arena.nosie", str, None, "x"),))
+
