@@ -14,16 +14,26 @@ env 0 is logged into the learner's viewer, in the same recording as the training
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 import threading
 
 from actors.actor import actor_name, run_actor
-from common.cli import add_common_arguments, add_view_arguments, config_from_args, view_requested
-from common.config import STAGES, ConfigError
+from common.cli import (
+    ConfigFlag,
+    add_common_arguments,
+    add_config_flags,
+    add_view_arguments,
+    config_from_args,
+    view_requested,
+)
+from common.config import ConfigError
 from common.keys import Keys
 from common.transport import install_signal_handlers
+
+# `--stage dynamic` is `--set arena.stage="dynamic"`
+STAGE_FLAG = ConfigFlag("--stage", "arena.stage", str, None,
+                        "arena stage while the learner announces no phase of its run")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -35,8 +45,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--actor-index", type=int, default=0, help="this actor's index, 0..num-actors-1")
     parser.add_argument("--num-actors", type=int, default=1, help="actors in the run (for the Ape-X epsilon)")
-    parser.add_argument("--stage", choices=STAGES, default=None,
-                        help="arena stage (default: arena.stage) while the learner announces no phase of its run")
+    add_config_flags(parser, (STAGE_FLAG,))
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the env batch and exploration (default: fresh entropy)")
     parser.add_argument("--actor-id", default=None, help="id for keys and liveliness (default actor-<index>)")
@@ -52,8 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     config = config_from_args(args)
-    if args.stage:
-        config = dataclasses.replace(config, arena=dataclasses.replace(config.arena, stage=args.stage))
     if not config.zenoh.run_id:
         print("error: a run id is needed (--run-id or zenoh.run_id)", file=sys.stderr)
         return 2

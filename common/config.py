@@ -325,6 +325,9 @@ class EvaluationConfig:
     start_theta: float = setting(0.785, ge=-math.pi, le=math.pi)  # [rad] start heading
     seeded_scenarios: int = setting(100, ge=1)  # scenarios per stage in the seeded protocol
     seed: int = setting(0, ge=0)  # protocol seed: every scenario (layout, goals, mover seeds) derives from it
+    # simulated seconds per wall second of the evaluation's bridge (bridge mode; > 0: the bridge has no
+    # lock-step mode, so the fastest factor the planners keep up with)
+    time_factor: float = setting(4.0, gt=0)
     out_dir: str = ""  # output folder; empty = runs/eval-<timestamp>
 
 

@@ -5,25 +5,32 @@
     parser.add_argument(...)                               # the process's own options
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    config = robot_config(args, listen=False, arena={"stage": args.stage})
+    config = robot_config(args, listen=False)
 
 The robot options: the common ones (`common.cli`: --config, --set, --connect, --listen, --run-id),
-`--namespace` as the robot namespace (bridge.robot_namespace; it replaces common.cli's key namespace),
-`--cmd-vel-type` (bridge.cmd_vel_type) and `--log-level`.
+the config flags `ROBOT_FLAGS` - `--namespace` as the robot namespace (bridge.robot_namespace; it
+replaces common.cli's key namespace) and `--cmd-vel-type` (bridge.cmd_vel_type) - and `--log-level`.
+A process adds its own config flags with `common.cli.add_config_flags`; `robot_config` applies them all.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 
-from common.cli import add_common_arguments, config_from_args
+from common.cli import ConfigFlag, add_common_arguments, add_config_flags, config_from_args
 from common.config import Config, with_robot_endpoint
-from deploy.ros.messages import CMD_VEL_TYPES
 
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+
+# Shorthands for config fields: `--namespace tb3_0` is `--set bridge.robot_namespace="tb3_0"`.
+ROBOT_FLAGS = (
+    ConfigFlag("--namespace", "bridge.robot_namespace", str, "NS", "robot namespace: keys NS/scan, NS/cmd_vel, ...",
+               dest="robot_namespace"),
+    ConfigFlag("--cmd-vel-type", "bridge.cmd_vel_type", str, None,
+               "velocity command type (Jazzy's bring-up uses TwistStamped)"),
+)
 
 
 def setup_logging(level: str) -> None:
@@ -35,24 +42,13 @@ def robot_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """A parser with the robot options (see the module docstring); the process adds its own after."""
     parser = argparse.ArgumentParser(prog=prog, description=description, conflict_handler="resolve")
     add_common_arguments(parser)
-    robot = parser.add_argument_group("the robot")
-    robot.add_argument("--namespace", dest="robot_namespace", metavar="NS", default=None,
-                       help="robot namespace: keys NS/scan, NS/cmd_vel, ... (bridge.robot_namespace; default none)")
-    robot.add_argument("--cmd-vel-type", choices=tuple(CMD_VEL_TYPES), default=None,
-                       help="velocity command type (bridge.cmd_vel_type; Jazzy's bring-up uses TwistStamped)")
+    add_config_flags(parser, ROBOT_FLAGS, parser.add_argument_group("the robot"))
     parser.add_argument("--log-level", default="INFO", help="Python log level")
     return parser
 
 
-def robot_config(args: argparse.Namespace, *, listen: bool, arena: dict | None = None,
-                 bridge: dict | None = None) -> Config:
-    """The process's Config: the common options, then its own `arena` and `bridge` changes (field ->
-    value; None leaves the field as configured), the robot flags, and the robot's endpoint (the bridge
-    listens, the others connect: `common.config.with_robot_endpoint`). A bad config exits with code 2."""
-    config = config_from_args(args)
-    bridge = {**(bridge or {}), "robot_namespace": args.robot_namespace, "cmd_vel_type": args.cmd_vel_type}
-    arena_changes = {k: v for k, v in (arena or {}).items() if v is not None}
-    bridge_changes = {k: v for k, v in bridge.items() if v is not None}
-    config = dataclasses.replace(config, arena=dataclasses.replace(config.arena, **arena_changes),
-                                 bridge=dataclasses.replace(config.bridge, **bridge_changes))
-    return with_robot_endpoint(config, listen=listen)
+def robot_config(args: argparse.Namespace, *, listen: bool) -> Config:
+    """The process's Config (`common.cli.config_from_args`: the common options and every config flag)
+    with the robot's endpoint (the bridge listens, the others connect: `common.config.with_robot_endpoint`).
+    A bad config exits with code 2."""
+    return with_robot_endpoint(config_from_args(args), listen=listen)

@@ -12,8 +12,7 @@ import time
 import numpy as np
 
 from common.arena.scenario import Scenario
-from common.cli import EXIT_CONFIG_ERROR, add_view_arguments
-from common.config import NOISE_LEVELS, STAGES
+from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags, add_view_arguments
 from common.transport import install_signal_handlers, session_scope
 from common.view import ArenaView, view_from_args
 from deploy.bridge.sim import Bridge
@@ -23,6 +22,14 @@ from deploy.ros.recording import McapRecorder, topic_of_key
 
 log = logging.getLogger("deploy.bridge")
 
+# Shorthands for config fields: `--time-factor 0` is `--set bridge.time_factor=0.0`.
+STAGE_FLAG = ConfigFlag("--stage", "arena.stage", str, None, "generate worlds of this stage")
+WORLD_FLAGS = (
+    ConfigFlag("--time-factor", "bridge.time_factor", float, "F",
+               "simulated seconds per wall second; 0 = as fast as possible"),
+    ConfigFlag("--noise", "arena.noise", str, None, "laser noise level"),
+)
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = robot_parser("python -m deploy.bridge",
@@ -31,11 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "[ns/]sim/state; subscribes [ns/]cmd_vel (Twist or TwistStamped); serves [ns/]sim/reset "
                           "and [ns/]sim/snapshot. Keys follow zenoh-bridge-ros2dds. See docs/deploy.md.")
     world = parser.add_mutually_exclusive_group()
-    world.add_argument("--stage", choices=STAGES, default=None, help="generate worlds of this stage (arena.stage)")
+    add_config_flags(parser, (STAGE_FLAG,), world)
     world.add_argument("--scenario", metavar="FILE.json", default=None, help="the world to load (a Scenario as JSON)")
-    parser.add_argument("--time-factor", type=float, default=None, metavar="F",
-                        help="simulated seconds per wall second (bridge.time_factor; 0 = as fast as possible)")
-    parser.add_argument("--noise", choices=NOISE_LEVELS, default=None, help="laser noise level (arena.noise)")
+    add_config_flags(parser, WORLD_FLAGS)
     parser.add_argument("--seed", type=int, default=0, help="seed of worlds, sensor noise, drift and dropouts")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     parser.add_argument("--progress-every", type=float, default=5.0, metavar="S", help="progress line period (wall s)")
@@ -78,11 +83,7 @@ def load_scenario(path: str) -> Scenario:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
-    config = robot_config(args, listen=True, arena={"stage": args.stage, "noise": args.noise},
-                          bridge={"time_factor": args.time_factor})
-    if config.bridge.time_factor < 0:
-        print("error: --time-factor must be >= 0", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
+    config = robot_config(args, listen=True)
     scenario = load_scenario(args.scenario) if args.scenario else None
     stop = threading.Event()
     install_signal_handlers(stop)

@@ -31,8 +31,8 @@ import zenoh
 
 from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, layout_for
-from common.cli import EXIT_CONFIG_ERROR
-from common.config import STAGES, Config
+from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags
+from common.config import Config
 from common.transport import install_signal_handlers, session_scope, undeclare
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
 from deploy.bridge.latency import CONTROL_ATTACHMENT
@@ -45,6 +45,10 @@ from deploy.ros import messages as ros
 log = logging.getLogger("deploy.agent")
 
 STOP_ACTION = 2  # ACTIONS[2] is (0, 0)
+# `--stage semantic` is `--set arena.stage="semantic"`, and also says not to ask the bridge for its layout
+STAGE_FLAG = ConfigFlag("--stage", "arena.stage", str, None,
+                        "the stage whose observation layout the model must have (default: ask the bridge, "
+                        "else the config's stage)")
 
 
 class ScriptedPolicy:
@@ -214,8 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", metavar="PATH", help="model file saved by the learner (common.network.save_model)")
     source.add_argument("--policy", choices=("scripted",), help="a scripted go-to-goal controller instead of a model")
-    parser.add_argument("--stage", choices=STAGES, default=None,
-                        help="the stage whose observation layout the model must have (default: ask the bridge)")
+    add_config_flags(parser, (STAGE_FLAG,))
     parser.add_argument("--goal-tolerance", type=float, default=None, metavar="M",
                         help="marker distance that counts as reached (default arena.goal_reached_distance)")
     parser.add_argument("--exit-on-goal", action="store_true", help="exit once the goal is reached")
@@ -228,13 +231,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
-    config = robot_config(args, listen=False, arena={"stage": args.stage})
+    config = robot_config(args, listen=False)
     stop = threading.Event()
     install_signal_handlers(stop)
     with session_scope(config.zenoh) as session:
         a = config.arena
         expected = layout_for(a.stage, a.num_beams, a.semantic_observation)
-        if not args.stage:
+        if args.stage is None:  # not on the command line: the bridge's layout, else arena.stage's
             announced = announced_layout(session, ros.topics(config.bridge.robot_namespace).sim_state, args.layout_wait)
             if announced is not None:
                 expected = announced

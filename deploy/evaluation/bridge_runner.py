@@ -60,7 +60,7 @@ def model_stage(path: str) -> str:
 class BridgeRunner:
     """Runs through `python -m deploy.bridge` and planner processes over zenoh on loopback."""
 
-    def __init__(self, config: Config, out_dir: Path, time_factor: float, overrides: list[str],
+    def __init__(self, config: Config, out_dir: Path, overrides: list[str],
                  robot_namespace: str = "eval", bridge_args: list[str] | None = None, view=None):
         import zenoh
 
@@ -70,11 +70,11 @@ class BridgeRunner:
         self.zenoh = zenoh
         self.config = config
         self.out_dir = out_dir
-        self.time_factor = time_factor
+        self.time_factor = config.evaluation.time_factor
         self.overrides = overrides
         self.ns = robot_namespace
         self.topics = ros.topics(robot_namespace)
-        self.mode = f"bridge (zenoh, deploy.bridge at time factor {time_factor:g}, odometry localization)"
+        self.mode = f"bridge (zenoh, deploy.bridge at time factor {self.time_factor:g}, odometry localization)"
         self.endpoint = free_loopback_endpoint()
         common = [a for o in overrides for a in ("--set", o)]
         self.common_args = common
@@ -84,7 +84,7 @@ class BridgeRunner:
         if view is not None and view.url:
             extra += ["--view-connect", view.url, "--view-recording-id", view.recording_id]
         self.bridge = _spawn(["-m", "deploy.bridge", "--listen", self.endpoint, "--namespace", self.ns,
-                              "--time-factor", str(time_factor), "--noise", config.arena.noise,
+                              "--time-factor", str(self.time_factor), "--noise", config.arena.noise,
                               "--stage", "semantic", "--progress-every", "30", *common, *extra],
                              out_dir / "bridge.log")
         zcfg = dataclasses.replace(config.zenoh, connect=[self.endpoint], listen=["tcp/127.0.0.1:0"])

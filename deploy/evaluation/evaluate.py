@@ -11,9 +11,10 @@ Every planner faces the same list of scenarios (`deploy.evaluation.protocol`, bu
 dwa|nav` or `python -m deploy.agent --model PATH` - that stays up for all its runs. Each run:
 `sim/reset` with the scenario, then the bridge's `sim/state` (the truth, 10 Hz) is recorded until the
 goal is reached, `evaluation.time_limit_s` of simulated time pass, the robot leaves the arena, or the
-planner reports "no path" on `planner/status`. The bridge's clock runs at `--time-factor` simulated
-seconds per wall second (the bridge's pacing has no lock-step mode: 0 would leave every follower
-behind, so pick the fastest factor the planners keep up with; the bridge counts late commands).
+planner reports "no path" on `planner/status`. The bridge's clock runs at `evaluation.time_factor`
+(`--time-factor`) simulated seconds per wall second (the bridge's pacing has no lock-step mode: 0
+would leave every follower behind, so pick the fastest factor the planners keep up with; the bridge
+counts late commands).
 
 `--direct` is the fallback without zenoh: the same controllers drive the bridge's simulated robot
 (drive limits, odometry drift, laser noise) in-process (`deploy.evaluation.direct`); models then see
@@ -42,8 +43,16 @@ import sys
 import time
 from pathlib import Path
 
-from common.cli import EXIT_CONFIG_ERROR, add_common_arguments, add_view_arguments, config_from_args, view_requested
-from common.config import NOISE_LEVELS, STAGES, Config
+from common.cli import (
+    EXIT_CONFIG_ERROR,
+    ConfigFlag,
+    add_common_arguments,
+    add_config_flags,
+    add_view_arguments,
+    config_from_args,
+    view_requested,
+)
+from common.config import STAGES, Config
 from common.view import ViewError, view_from_args
 from deploy.baselines.controllers import CLASSIC_KINDS
 from deploy.cli import setup_logging
@@ -55,6 +64,14 @@ from deploy.evaluation.report import planner_label, write_results
 
 log = logging.getLogger("deploy.evaluate")
 BRIDGE_RECORDING = "bridge.mcap"  # in --record DIR while the evaluation runs; split into one file per run
+
+# Shorthands for config fields: `--seed 3` is `--set evaluation.seed=3`.
+CONFIG_FLAGS = (
+    ConfigFlag("--scenarios", "evaluation.seeded_scenarios", int, "N", "seeded protocol: scenarios per stage"),
+    ConfigFlag("--noise", "arena.noise", str, None, "laser noise level"),
+    ConfigFlag("--seed", "evaluation.seed", int, "N", "protocol seed"),
+    ConfigFlag("--time-factor", "evaluation.time_factor", float, "F", "bridge mode: simulated seconds per wall second"),
+)
 
 
 class UsageError(Exception):
@@ -73,14 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--protocol", choices=PROTOCOLS, default="paper")
     parser.add_argument("--stage", nargs="+", choices=STAGES, default=None,
                         help="seeded protocol: the stages (default all three)")
-    parser.add_argument("--scenarios", type=int, default=None, metavar="N",
-                        help="seeded protocol: scenarios per stage (default evaluation.seeded_scenarios)")
-    parser.add_argument("--noise", choices=NOISE_LEVELS, default=None, help="laser noise level (arena.noise)")
-    parser.add_argument("--seed", type=int, default=None, help="protocol seed (evaluation.seed)")
+    add_config_flags(parser, CONFIG_FLAGS)
     parser.add_argument("--direct", action="store_true",
                         help="fallback without zenoh: step the bridge's simulated robot in-process instead")
-    parser.add_argument("--time-factor", type=float, default=4.0, metavar="F",
-                        help="bridge mode: simulated seconds per wall second (default 4)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default runs/eval-<timestamp>)")
     parser.add_argument("--max-plots", type=int, default=12, help="at most this many path-overlay images")
     parser.add_argument("--record", metavar="DIR", default=None,
@@ -109,17 +121,11 @@ def _safe(name: str) -> str:
 def configure(args: argparse.Namespace) -> tuple[Config, list[EvalCase], Path]:
     """The config, the scenarios and the output folder (with scenarios.json); UsageError on bad input."""
     config = config_from_args(args)
-    if args.noise:
-        config.arena.noise = args.noise
-    if args.seed is not None:
-        config.evaluation.seed = args.seed
-    if args.time_factor <= 0 and not args.direct:
-        raise UsageError("--time-factor must be > 0 (the bridge has no lock-step mode)")
     for p in args.planners:
         if p not in CLASSIC_KINDS and not Path(p).is_file():
             raise UsageError(f"planner {p!r} is neither {' nor '.join(CLASSIC_KINDS)} nor a model file")
     try:
-        cases = build_cases(config, args.protocol, args.stage, args.scenarios)
+        cases = build_cases(config, args.protocol, args.stage)
     except ValueError as e:
         raise UsageError(str(e)) from None
     out_dir = Path(args.out or config.evaluation.out_dir or f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -146,7 +152,7 @@ def make_runner(args: argparse.Namespace, config: Config, out_dir: Path, record_
         record_dir.mkdir(parents=True, exist_ok=True)
         bridge_args = ["--record", str(record_dir / BRIDGE_RECORDING)]
     try:
-        return BridgeRunner(config, out_dir, args.time_factor, list(args.overrides), bridge_args=bridge_args,
+        return BridgeRunner(config, out_dir, list(args.overrides), bridge_args=bridge_args,
                             view=view), view
     except BaseException:
         if view is not None:

@@ -177,14 +177,10 @@ def seeded_protocol(config: Config, stages: list[str], num_scenarios: int) -> li
     return cases
 
 
-def build_cases(config: Config, protocol: str, stages: list[str] | None = None,
-                num_scenarios: int | None = None) -> list[EvalCase]:
-    """The protocol's cases; `stages`/`num_scenarios` only matter for `seeded`."""
+def build_cases(config: Config, protocol: str, stages: list[str] | None = None) -> list[EvalCase]:
+    """The protocol's cases; `stages` (default all) and `evaluation.seeded_scenarios` only matter for `seeded`."""
     if protocol == "paper":
         return paper_protocol(config)
     if protocol == "seeded":
-        n = config.evaluation.seeded_scenarios if num_scenarios is None else int(num_scenarios)
-        if n < 1:
-            raise ValueError(f"--scenarios must be >= 1, got {n}")
-        return seeded_protocol(config, list(stages or STAGES), n)
+        return seeded_protocol(config, list(stages or STAGES), config.evaluation.seeded_scenarios)
     raise ValueError(f"unknown protocol {protocol!r}; allowed: {', '.join(PROTOCOLS)}")

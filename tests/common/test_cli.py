@@ -47,3 +47,95 @@ def test_a_config_flag_takes_its_fields_choices_and_refuses_an_unknown_field():
     with pytest.raises(ValueError, match="no field 'nosie'"):
         add_config_flags(argparse.ArgumentParser(), (ConfigFlag("--noise", "arena.nosie", str, None, "x"),))
 
+
+def _bridge(*argv):
+    from deploy.bridge.__main__ import build_parser
+    return build_parser().parse_args(argv)
+
+
+def _agent(*argv):
+    from deploy.control.agent import build_parser
+    return build_parser().parse_args(["--policy", "scripted", *argv])
+
+
+def _planner(*argv):
+    from deploy.control.planner import build_parser
+    return build_parser().parse_args(["--kind", "dwa", *argv])
+
+
+def _evaluate(*argv):
+    from deploy.evaluation.evaluate import build_parser
+    return build_parser().parse_args(["--planners", "dwa", *argv])
+
+
+def _actor(*argv):
+    from actors.__main__ import parse_args
+    return parse_args(list(argv))
+
+
+# (command, flag, its value on the command line, the field, the field's value then, another value as TOML)
+CONVERTED = [
+    (_bridge, "--namespace", "tb3_0", "bridge.robot_namespace", "tb3_0", '"tb3_1"'),
+    (_bridge, "--cmd-vel-type", "TwistStamped", "bridge.cmd_vel_type", "TwistStamped", '"Twist"'),
+    (_bridge, "--stage", "dynamic", "arena.stage", "dynamic", '"semantic"'),
+    (_bridge, "--time-factor", "0", "bridge.time_factor", 0.0, "2.5"),
+    (_bridge, "--noise", "high", "arena.noise", "high", '"low"'),
+    (_agent, "--namespace", "tb3_0", "bridge.robot_namespace", "tb3_0", '"tb3_1"'),
+    (_agent, "--cmd-vel-type", "TwistStamped", "bridge.cmd_vel_type", "TwistStamped", '"Twist"'),
+    (_agent, "--stage", "semantic", "arena.stage", "semantic", '"dynamic"'),
+    (_planner, "--namespace", "tb3_0", "bridge.robot_namespace", "tb3_0", '"tb3_1"'),
+    (_planner, "--cmd-vel-type", "TwistStamped", "bridge.cmd_vel_type", "TwistStamped", '"Twist"'),
+    (_evaluate, "--scenarios", "7", "evaluation.seeded_scenarios", 7, "3"),
+    (_evaluate, "--noise", "medium", "arena.noise", "medium", '"low"'),
+    (_evaluate, "--seed", "5", "evaluation.seed", 5, "9"),
+    (_evaluate, "--time-factor", "2", "evaluation.time_factor", 2.0, "8.0"),
+    (_actor, "--stage", "dynamic", "arena.stage", "dynamic", '"semantic"'),
+]
+COMMANDS = (_bridge, _agent, _planner, _evaluate, _actor)
+
+
+def _field(config, field: str):
+    section, name = field.split(".")
+    return getattr(getattr(config, section), name)
+
+
+@pytest.mark.parametrize(("command", "flag", "text", "field", "value", "other"), CONVERTED,
+                         ids=[f"{c.__name__[1:]}{f}" for c, f, *_ in CONVERTED])
+def test_each_commands_flag_sets_its_field_and_without_it_the_config_decides(command, flag, text, field, value,
+                                                                               other, tmp_path):
+    assert _field(config_from_args(command(flag, text, "--set", f"{field}={other}")), field) == value
+    assert _field(config_from_args(command("--set", f"{field}={other}")), field) == _field(
+        config_from_args(_parse("--set", f"{field}={other}")), field)
+    section, name = field.split(".")
+    toml = tmp_path / "run.toml"
+    toml.write_text(f"[{section}]\n{name} = {other}\n")
+    from_file = config_from_args(command("--config", str(toml)))
+    assert _field(from_file, field) == _field(config_from_args(_parse("--config", str(toml))), field)
+    assert _field(from_file, field) != value
+
+
+def test_without_flags_every_command_keeps_the_configs_defaults():
+    defaults = config_from_args(_parse())
+    for command in COMMANDS:
+        config = config_from_args(command())
+        for _, _, _, field, _, _ in CONVERTED:
+            assert _field(config, field) == _field(defaults, field), (command.__name__, field)
+    assert defaults.evaluation.time_factor == 4.0  # the evaluation's own factor, not the bridge's 1.0
+
+
+def test_the_robot_namespace_flag_is_not_the_key_namespace():
+    config = config_from_args(_bridge("--namespace", "tb3_0"))
+    assert config.bridge.robot_namespace == "tb3_0"
+    assert config.zenoh.namespace == config_from_args(_parse()).zenoh.namespace
+    assert config_from_args(_evaluate("--namespace", "lab")).zenoh.namespace == "lab"  # no robot flags there
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_commands_help_names_the_field_each_config_flag_sets(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        command("--help")
+    assert exit_info.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for c, flag, _, field, _, _ in CONVERTED:
+        if c is command:
+            assert f"({field})" in out, (flag, field)

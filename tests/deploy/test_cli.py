@@ -13,7 +13,6 @@ def test_the_robot_flags_override_the_config_and_the_bridge_listens_where_the_ot
         assert (config.bridge.robot_namespace, config.bridge.cmd_vel_type) == ("tb3_0", "TwistStamped")
         assert config.zenoh.connect == [config.bridge.endpoint]
     args = bridge_parser().parse_args(["--stage", "dynamic", "--time-factor", "0", "--set", "arena.noise=\"high\""])
-    config = robot_config(args, listen=True, arena={"stage": args.stage, "noise": args.noise},
-                          bridge={"time_factor": args.time_factor})
+    config = robot_config(args, listen=True)
     assert (config.arena.stage, config.arena.noise, config.bridge.time_factor) == ("dynamic", "high", 0.0)
     assert config.bridge.robot_namespace == "" and config.zenoh.listen == [config.bridge.endpoint]

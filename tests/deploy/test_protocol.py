@@ -4,7 +4,7 @@ import json
 import math
 
 from common.config import Config
-from deploy.evaluation.protocol import build_cases
+from deploy.evaluation.protocol import build_cases, seeded_protocol
 
 
 def _dump(cases) -> str:
@@ -27,19 +27,26 @@ def test_paper_protocol_shape():
     assert len(seeds) == 30  # every run has its own mover motion
 
 
+def test_the_seeded_protocol_has_evaluation_seeded_scenarios_per_stage():
+    config = Config()
+    config.evaluation.seeded_scenarios = 3
+    cases = build_cases(config, "seeded", ["static", "dynamic"])
+    assert _dump(cases) == _dump(seeded_protocol(config, ["static", "dynamic"], 3))
+
+
 def test_two_planners_get_identical_scenarios():
     # Each planner's evaluation builds its list from the same config: the lists are identical.
-    first = build_cases(Config(), "paper") + build_cases(Config(), "seeded", ["static", "semantic"], 5)
-    second = build_cases(Config(), "paper") + build_cases(Config(), "seeded", ["static", "semantic"], 5)
+    first = build_cases(Config(), "paper") + seeded_protocol(Config(), ["static", "semantic"], 5)
+    second = build_cases(Config(), "paper") + seeded_protocol(Config(), ["static", "semantic"], 5)
     assert _dump(first) == _dump(second)
     other = Config()
     other.evaluation.seed = 1
-    assert _dump(build_cases(other, "seeded", ["static"], 5)) != _dump(build_cases(Config(), "seeded", ["static"], 5))
+    assert _dump(seeded_protocol(other, ["static"], 5)) != _dump(seeded_protocol(Config(), ["static"], 5))
 
 
 def test_seeded_protocol_goal_distances():
     config = Config()
-    cases = build_cases(config, "seeded", ["dynamic"], 20)
+    cases = seeded_protocol(config, ["dynamic"], 20)
     assert len(cases) == 20 and len({c.case_id for c in cases}) == 20
     ev = config.evaluation
     for c in cases:
