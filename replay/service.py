@@ -62,11 +62,11 @@ def obs_size_for(config: Config) -> int:
     return layout.size
 
 
-def storage_dir_for(config: Config, run_dir: str | Path | None) -> Path:
-    """`replay.storage_dir`, else `<run_dir>/replay` (run_dir: the argument, else learner.run_dir)."""
+def storage_dir_for(config: Config) -> Path:
+    """`replay.storage_dir`, else `<learner.run_dir>/replay`."""
     if config.replay.storage_dir:
         return Path(config.replay.storage_dir)
-    run_dir = run_dir or config.learner.run_dir
+    run_dir = config.learner.run_dir
     if not run_dir:
         raise ConfigError("the replay service needs --run-dir (or replay.storage_dir) for its storage")
     return Path(run_dir) / "replay"

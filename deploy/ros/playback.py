@@ -11,6 +11,8 @@ timeline `sim_time`, so the viewer can scrub through the run:
 
 Without `--save` or `--web` a native viewer opens where there is a desktop; otherwise the view is
 written to FILE.rrd next to the recording.
+`--web-port` (view.web_port) and `--namespace` (bridge.robot_namespace, the recorded robot's) are
+shorthands for `--set`; `--config`/`--set` set any other view field.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import Config
+from common.cli import ConfigFlag, add_config_arguments, add_config_flags, config_from_args
 from common.geometry import point_to_world_frame
 from common.view import ArenaView, ViewError, choose_mode, start_view
 from deploy.cli import setup_logging
@@ -33,6 +35,13 @@ from deploy.ros.messages import yaw_of_quaternion
 from deploy.ros.recording import RecordingError, read_recording
 
 log = logging.getLogger("deploy.playback")
+
+# Shorthands for config fields: `--web-port 9091` is `--set view.web_port=9091`.
+CONFIG_FLAGS = (
+    ConfigFlag("--web-port", "view.web_port", int, "PORT", "web viewer port"),
+    ConfigFlag("--namespace", "bridge.robot_namespace", str, "NS", "robot namespace of the recorded topics",
+               dest="robot_namespace"),
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--save", metavar="OUT.rrd", default=None, help="write the view to OUT.rrd")
     out.add_argument("--web", action="store_true", help="serve Rerun's web viewer on 127.0.0.1 (keeps running "
                                                         "until Ctrl-C)")
-    parser.add_argument("--web-port", type=int, default=None, help="web viewer port (default view.web_port)")
-    parser.add_argument("--namespace", default="", help="robot namespace of the recorded topics")
+    add_config_flags(parser, CONFIG_FLAGS)
+    add_config_arguments(parser.add_argument_group("configuration"))
     parser.add_argument("--log-level", default="INFO")
     return parser
 
@@ -108,10 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.recording).is_file():
         print(f"error: no recording at {args.recording}", file=sys.stderr)
         return 2
-    config = Config()
+    config = config_from_args(args)  # a bad flag value exits with code 2
     view_config = dataclasses.replace(config.view, max_rate_hz=0.0)  # every recorded frame, not a wall-time rate
-    if args.web_port is not None:
-        view_config = dataclasses.replace(view_config, web_port=args.web_port)
     mode = choose_mode(args.save, args.web)
     out = args.save or str(Path(args.recording).with_suffix(".rrd"))
     try:
@@ -121,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         view = ArenaView(session.recording, view_config, config.rewards, range_max=config.arena.range_max)
-        frames = playback(args.recording, view, args.namespace)
+        frames = playback(args.recording, view, config.bridge.robot_namespace)
         print(f"played {frames} frames of {args.recording}" + (f" into {out}" if mode == "save" else ""), flush=True)
         if mode == "web":
             print(f"web viewer: {session.viewer.web_url} (Ctrl-C to stop)", flush=True)

@@ -73,6 +73,16 @@ def _actor(*argv):
     return parse_args(list(argv))
 
 
+def _replay(*argv):
+    from replay.__main__ import build_parser
+    return build_parser().parse_args(argv)
+
+
+def _playback(*argv):
+    from deploy.ros.playback import build_parser
+    return build_parser().parse_args(["run.mcap", *argv])
+
+
 # (command, flag, its value on the command line, the field, the field's value then, another value as TOML)
 CONVERTED = [
     (_bridge, "--namespace", "tb3_0", "bridge.robot_namespace", "tb3_0", '"tb3_1"'),
@@ -90,8 +100,11 @@ CONVERTED = [
     (_evaluate, "--seed", "5", "evaluation.seed", 5, "9"),
     (_evaluate, "--time-factor", "2", "evaluation.time_factor", 2.0, "8.0"),
     (_actor, "--stage", "dynamic", "arena.stage", "dynamic", '"semantic"'),
+    (_replay, "--run-dir", "runs/a", "learner.run_dir", "runs/a", '"runs/b"'),
+    (_playback, "--web-port", "9191", "view.web_port", 9191, "9292"),
+    (_playback, "--namespace", "tb3_0", "bridge.robot_namespace", "tb3_0", '"tb3_1"'),
 ]
-COMMANDS = (_bridge, _agent, _planner, _evaluate, _actor)
+COMMANDS = (_bridge, _agent, _planner, _evaluate, _actor, _replay, _playback)
 
 
 def _field(config, field: str):
