@@ -3,9 +3,7 @@
 
     parser = robot_parser("python -m deploy.agent", "Drive a Turtlebot3 ...")
     parser.add_argument(...)                               # the process's own options
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    config = robot_config(args, listen=False)
+    args, config, stop = start_robot_process(parser, argv, listen=False)   # the bridge listens
 
 The robot options: the common ones (`common.cli`: --config, --set, --connect, --listen, --run-id),
 the config flags `ROBOT_FLAGS` - `--namespace` as the robot namespace (bridge.robot_namespace; it
@@ -18,9 +16,11 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
 
 from common.cli import ConfigFlag, add_common_arguments, add_config_flags, config_from_args
 from common.config import Config, with_robot_endpoint
+from common.transport import install_signal_handlers
 
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 
@@ -52,3 +52,15 @@ def robot_config(args: argparse.Namespace, *, listen: bool) -> Config:
     with the robot's endpoint (the bridge listens, the others connect: `common.config.with_robot_endpoint`).
     A bad config exits with code 2."""
     return with_robot_endpoint(config_from_args(args), listen=listen)
+
+
+def start_robot_process(parser: argparse.ArgumentParser, argv: list[str] | None, *, listen: bool
+                        ) -> tuple[argparse.Namespace, Config, threading.Event]:
+    """A robot process's start: its arguments parsed, its log lines set up, its Config (`robot_config`;
+    a bad one exits with code 2) and the event SIGINT/SIGTERM set to stop it."""
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    config = robot_config(args, listen=listen)
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    return args, config, stop

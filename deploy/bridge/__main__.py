@@ -6,17 +6,16 @@ import argparse
 import json
 import logging
 import sys
-import threading
 import time
 
 import numpy as np
 
 from common.arena.scenario import Scenario
 from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags, add_view_arguments
-from common.transport import install_signal_handlers, session_scope
+from common.transport import session_scope
 from common.view import ArenaView, view_from_args
 from deploy.bridge.sim import Bridge
-from deploy.cli import robot_config, robot_parser, setup_logging
+from deploy.cli import robot_parser, start_robot_process
 from deploy.ros import messages as ros
 from deploy.ros.recording import McapRecorder, topic_of_key
 
@@ -81,12 +80,8 @@ def load_scenario(path: str) -> Scenario:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    setup_logging(args.log_level)
-    config = robot_config(args, listen=True)
+    args, config, stop = start_robot_process(build_parser(), argv, listen=True)
     scenario = load_scenario(args.scenario) if args.scenario else None
-    stop = threading.Event()
-    install_signal_handlers(stop)
     view_session = view_from_args(args, config.view, default_path="bridge.rrd", name="bridge")
     recorder = McapRecorder(args.record) if args.record else None
     with session_scope(config.zenoh) as session:

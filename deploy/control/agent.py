@@ -33,11 +33,11 @@ from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, layout_for
 from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags
 from common.config import Config
-from common.transport import install_signal_handlers, session_scope, undeclare
+from common.transport import session_scope, undeclare
 from deploy.bridge.clock import ClockFollower, seconds_to_ns
 from deploy.bridge.latency import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
-from deploy.cli import robot_config, robot_parser, setup_logging
+from deploy.cli import robot_parser, start_robot_process
 from deploy.control.node import ControlInstants, run_paced
 from deploy.control.packer import ObservationPacker, PackerError
 from deploy.ros import messages as ros
@@ -229,11 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    setup_logging(args.log_level)
-    config = robot_config(args, listen=False)
-    stop = threading.Event()
-    install_signal_handlers(stop)
+    args, config, stop = start_robot_process(build_parser(), argv, listen=False)
     with session_scope(config.zenoh) as session:
         a = config.arena
         expected = layout_for(a.stage, a.num_beams, a.semantic_observation)

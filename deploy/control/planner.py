@@ -21,12 +21,12 @@ from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import point_to_world_frame
-from common.transport import install_signal_handlers, session_scope, undeclare
+from common.transport import session_scope, undeclare
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.clock import ClockFollower
 from deploy.bridge.wire import RosWire
-from deploy.cli import robot_config, robot_parser, setup_logging
+from deploy.cli import robot_parser, start_robot_process
 from deploy.control.controller import Controller, Sensed, compose
 from deploy.control.model import ModelController
 from deploy.control.node import ControlInstants, run_paced
@@ -217,11 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    setup_logging(args.log_level)
-    config = robot_config(args, listen=False)
-    stop = threading.Event()
-    install_signal_handlers(stop)
+    args, config, stop = start_robot_process(build_parser(), argv, listen=False)
     with session_scope(config.zenoh) as session:
         node = PlannerNode(config, session, make_controller(args.kind, config))
         try:
