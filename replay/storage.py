@@ -15,7 +15,7 @@ import math
 import os
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -111,9 +111,7 @@ class Header:
     window_slides: int = 0
 
     def pack(self) -> bytes:
-        body = _HEADER.pack(_HEADER_MAGIC, self.gen, self.t_start, self.t_end, self.obs_end, self.c_start,
-                            self.c_end, self.num_actors, self.inserted_chunks, self.inserted, self.sampled,
-                            self.duplicates, self.rejected, self.window_slides)
+        body = _HEADER.pack(_HEADER_MAGIC, *astuple(self))  # the fields in declaration order
         return body + struct.pack("<I", zlib.crc32(body))
 
     @classmethod
