@@ -271,6 +271,12 @@ class BridgeConfig:
     marker_dropout: float = setting(0.1, ge=0, le=1)  # probability a marker detection is missed
     camera_rate_hz: float = setting(10.0, gt=0)  # [Hz] camera detections per simulated second
     time_factor: float = setting(1.0, ge=0)  # simulated seconds per wall second; 0 = as fast as possible
+    # What sim/reset and sim/snapshot accept (deploy/bridge/requests.py); more is refused with a reason
+    max_request_bytes: int = setting(262_144, gt=0)  # a request's payload (a 64-obstacle scenario is ~20 kB)
+    max_scenario_size: float = setting(20.0, gt=0)  # [m] side of a requested arena
+    max_scenario_things: int = setting(256, ge=0)  # obstacles plus movers in a requested scenario
+    max_polygon_vertices: int = setting(64, ge=3)  # vertices of one requested polygon obstacle
+    max_mover_speed: float = setting(2.0, ge=0)  # [m/s] a requested mover's speed
 
 
 @dataclass

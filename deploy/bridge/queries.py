@@ -29,11 +29,19 @@ Handler = Callable[[str, bytes], tuple[bool, dict]]
 
 
 class BridgeQueries:
-    """The reset and snapshot queryables and their worker threads."""
+    """The reset and snapshot queryables and their worker threads.
 
-    def __init__(self, session: zenoh.Session, reset_key: str, snapshot_key: str):
+    A payload over `max_request_bytes` is refused by the worker (counted in `oversized`) without
+    being copied or queued. A handler that raises is answered with an error and logged with its
+    traceback (counted in `handler_errors`): no request can stop the main loop or a worker.
+    """
+
+    def __init__(self, session: zenoh.Session, reset_key: str, snapshot_key: str, max_request_bytes: int):
         self._requests: queue.Queue = queue.Queue(maxsize=PENDING_QUERIES)
         self._stop = threading.Event()
+        self.max_request_bytes = max_request_bytes
+        self.oversized = 0
+        self.handler_errors = 0
         self._queryables = [(session.declare_queryable(reset_key), "reset"),
                             (session.declare_queryable(snapshot_key), "snapshot")]
         self._threads = [threading.Thread(target=self._serve, args=(q, kind), name=f"bridge-{kind}", daemon=True)
@@ -48,7 +56,13 @@ class BridgeQueries:
                 kind, payload, slot, done = self._requests.get_nowait()
             except queue.Empty:
                 return
-            slot["reply"] = handler(kind, payload)
+            try:
+                slot["reply"] = handler(kind, payload)
+            except Exception as e:
+                self.handler_errors += 1
+                log.exception("sim/%s request failed (%d so far)", kind, self.handler_errors)
+                slot["reply"] = (False, {"ok": False, "error": f"the bridge failed on this request: "
+                                                              f"{type(e).__name__}: {e}"})
             done.set()
 
     def _serve(self, queryable: zenoh.Queryable, kind: str) -> None:
@@ -62,22 +76,34 @@ class BridgeQueries:
                 self._stop.wait(0.01)
                 continue
             with query:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                done = threading.Event()
-                slot: dict = {}
                 try:
-                    self._requests.put_nowait((kind, payload, slot, done))
-                except queue.Full:
-                    query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
-                    continue
-                if not done.wait(ANSWER_TIMEOUT_S) or "reply" not in slot:
-                    query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
-                    continue
-                ok, body = slot["reply"]
-                if ok:
-                    query.reply(query.key_expr, json.dumps(body), encoding=JSON)
-                else:
-                    query.reply_err(json.dumps(body))
+                    self._answer(query, kind)
+                except Exception as e:  # a reply that zenoh refuses must not end the worker
+                    log.error("sim/%s: could not answer a query: %s: %s", kind, type(e).__name__, e)
+
+    def _answer(self, query: zenoh.Query, kind: str) -> None:
+        size = len(query.payload) if query.payload is not None else 0
+        if size > self.max_request_bytes:
+            self.oversized += 1
+            query.reply_err(json.dumps({"ok": False, "error": f"a request is at most {self.max_request_bytes} "
+                                                              f"bytes, got {size}"}))
+            return
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        done = threading.Event()
+        slot: dict = {}
+        try:
+            self._requests.put_nowait((kind, payload, slot, done))
+        except queue.Full:
+            query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
+            return
+        if not done.wait(ANSWER_TIMEOUT_S) or "reply" not in slot:
+            query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
+            return
+        ok, body = slot["reply"]
+        if ok:
+            query.reply(query.key_expr, json.dumps(body), encoding=JSON)
+        else:
+            query.reply_err(json.dumps(body))
 
     def stop(self) -> None:
         """Stop taking queries (the main loop is ending)."""

@@ -34,6 +34,7 @@ from common.config import Config
 from deploy.bridge.clock import NS_PER_S, SimClock, seconds_to_ns
 from deploy.bridge.latency import CommandLatency
 from deploy.bridge.queries import JSON, BridgeQueries
+from deploy.bridge.requests import RequestError, RequestLimits, parse_reset, parse_snapshot
 from deploy.bridge.robot import SimulatedRobot
 from deploy.bridge.wire import RosWire
 from deploy.ros import messages as ros
@@ -49,7 +50,7 @@ class BridgeCounters:
     commands: int = 0
     commands_dropped_backlog: int = 0  # superseded in the inbox before a tick read them
     malformed_cmd_vel: int = 0
-    malformed_queries: int = 0
+    malformed_queries: int = 0  # sim/* requests refused (deploy.bridge.requests)
     collisions: int = 0  # collision events (not-colliding -> colliding), this episode
     episode: int = 0
 
@@ -98,7 +99,8 @@ class Bridge:
             self.wire.advertise(key, msgtype)
         self.wire.advertise(t.sim_state, "json", JSON)
         self._cmd_sub = session.declare_subscriber(t.cmd_vel, self._on_cmd_vel)
-        self.queries = BridgeQueries(session, t.sim_reset, t.sim_snapshot)
+        self.request_limits = RequestLimits.from_config(b)
+        self.queries = BridgeQueries(session, t.sim_reset, t.sim_snapshot, b.max_request_bytes)
 
     # ---- world ------------------------------------------------------------------------------
     def _generate(self, seed: int | None) -> Scenario:
@@ -128,24 +130,18 @@ class Bridge:
             self._inbox.append((sample.payload.to_bytes(), attachment, time.monotonic()))
 
     def _handle_request(self, kind: str, payload: bytes) -> tuple[bool, dict]:
-        if kind == "snapshot":
-            return True, self.world.snapshot()
-        # reset: {"scenario": {...}} | {"seed": int} | {} (the stage's next random world)
+        """Answer one checked sim/* request (deploy.bridge.requests); a refused one leaves the world unchanged."""
         try:
-            request = json.loads(payload.decode("utf-8")) if payload.strip() else {}
-            if not isinstance(request, dict):
-                raise ValueError("the request must be a JSON object")
-            if "scenario" in request:
-                scenario = Scenario.from_dict(request["scenario"])
-            elif "seed" in request:
-                scenario = self._generate(int(request["seed"]))
-            else:
-                scenario = self._generate(None)
-        except (ValueError, TypeError, KeyError, UnicodeDecodeError) as e:
+            if kind == "snapshot":
+                parse_snapshot(payload, self.request_limits)
+                return True, self.world.snapshot()
+            request = parse_reset(payload, self.request_limits)
+        except RequestError as e:
             self.counters.malformed_queries += 1
-            log.warning("sim/reset rejected (%d so far): %s: %s", self.counters.malformed_queries,
-                        type(e).__name__, e)
-            return False, {"ok": False, "error": f"{type(e).__name__}: {e}"}
+            if self.counters.malformed_queries <= 10 or self.counters.malformed_queries % 1000 == 0:
+                log.warning("sim/%s refused (%d so far): %s", kind, self.counters.malformed_queries, e)
+            return False, {"ok": False, "error": str(e)}
+        scenario = request.scenario if request.scenario is not None else self._generate(request.seed)
         self._load(scenario)
         return True, {"ok": True, "episode": self.counters.episode, "time_ns": self.clock.now_ns,
                       "scenario": scenario.to_dict()}
@@ -271,6 +267,8 @@ class Bridge:
             "commands": c.commands,
             "clamped_commands": self.drive.clamped,
             "malformed_cmd_vel": c.malformed_cmd_vel,
+            "malformed_queries": c.malformed_queries + self.queries.oversized,
+            "failed_queries": self.queries.handler_errors,
             "cmd_vel_backlog_dropped": c.commands_dropped_backlog,
             "watchdog_stops": self.drive.watchdog_stops,
             "stopped_by_watchdog": self.drive.stopped_by_watchdog,
