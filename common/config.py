@@ -265,6 +265,15 @@ class BridgeConfig:
     max_linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2]
     max_angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2]
     watchdog_s: float = setting(0.5, gt=0)  # [s] the robot stops when no command came for this long
+    # The watchdog's stop is the base's full braking, not the planners' acceleration limits: the Burger's
+    # firmware zeroes the wheel velocities after 500 ms without cmd_vel (CONTROL_MOTOR_TIMEOUT in
+    # OpenCR's turtlebot3_core) with no acceleration profile (turtlebot3_bringup burger.yaml:
+    # motors.profile_acceleration 0.0, infinite in the XL430's control table), so the wheels brake as
+    # hard as torque and grip allow. 2.5 m/s^2 at the wheel rims is the braking the Burger's own nav2
+    # configuration declares (turtlebot3_navigation2 burger.yaml: decel_lim_x -2.5), a lower bound of
+    # the real braking; the faster wheel decelerates at it and the robot stops along its arc.
+    brake_deceleration: float = setting(2.5, gt=0)  # [m/s^2] of the faster wheel's rim while braking
+    wheel_separation: float = setting(0.160, gt=0)  # [m] Burger (turtlebot3_bringup burger.yaml wheels.separation)
     odom_drift_linear: float = setting(0.01, ge=0)  # relative std of the odometry's distance error
     odom_drift_angular: float = setting(0.02, ge=0)  # relative std of the odometry's heading error
     marker_noise: float = setting(0.02, ge=0)  # [m] std of the camera's goal-position estimate

@@ -3,7 +3,10 @@
 `DiffDrive` turns velocity commands into the velocities the base actually executes: every command
 is clamped to the velocity limits (never executed out of range), the executed velocity approaches
 the command no faster than the acceleration limits allow, and without a command for `watchdog_s`
-of simulated time the base stops (and says so once; a new command resumes driving).
+of simulated time the base brakes to a stop at its full braking (says so once; a new command
+resumes driving): the faster wheel's rim decelerates at `brake_deceleration` and the other in
+proportion, so the robot stops along the arc it was driving, from any velocity in
+max(|v - w s/2|, |v + w s/2|) / brake_deceleration (s the wheel separation).
 `WheelOdometry` integrates the executed velocities with multiplicative noise, so the odometry
 pose drifts away from the true pose as a real robot's does. The world moves the true pose.
 `SimulatedRobot` is the three together with the laser: the one simulator that both the bridge (over
@@ -33,11 +36,19 @@ class DriveLimits:
     max_angular_velocity: float = MAX_ANGULAR_VELOCITY  # [rad/s]
     max_linear_acceleration: float = 2.5  # [m/s^2]
     max_angular_acceleration: float = 3.2  # [rad/s^2]
+    brake_deceleration: float = 2.5  # [m/s^2] of the faster wheel's rim, in the watchdog's stop
+    wheel_separation: float = 0.160  # [m]
 
     @classmethod
     def from_config(cls, bridge: BridgeConfig) -> DriveLimits:
         return cls(bridge.max_linear_velocity, bridge.max_angular_velocity,
-                   bridge.max_linear_acceleration, bridge.max_angular_acceleration)
+                   bridge.max_linear_acceleration, bridge.max_angular_acceleration,
+                   bridge.brake_deceleration, bridge.wheel_separation)
+
+    def braking_time(self, v: float, w: float) -> float:
+        """[s] the watchdog's stop takes from (v, w): the faster wheel's rim speed over the braking deceleration."""
+        rim = abs(w) * self.wheel_separation / 2
+        return max(abs(v - rim), abs(v + rim)) / self.brake_deceleration
 
 
 class DiffDrive:
@@ -83,8 +94,14 @@ class DiffDrive:
         return True
 
     def step(self, dt: float) -> tuple[float, float]:
-        """Advance the executed velocities towards the target within the acceleration limits."""
+        """Advance the executed velocities towards the target within the acceleration limits, or brake
+        (the watchdog's stop): both velocities shrink in proportion, to zero after `braking_time`."""
         lim = self.limits
+        if self.stopped_by_watchdog:
+            remaining = lim.braking_time(self.v, self.w)
+            keep = max(0.0, 1.0 - dt / remaining) if remaining > 0 else 0.0
+            self.v, self.w = self.v * keep, self.w * keep
+            return self.v, self.w
         self.v = _approach(self.v, self.target_v, lim.max_linear_acceleration * dt)
         self.w = _approach(self.w, self.target_w, lim.max_angular_acceleration * dt)
         return self.v, self.w

@@ -270,6 +270,8 @@ class Bridge:
             "malformed_queries": c.malformed_queries + self.queries.oversized,
             "failed_queries": self.queries.handler_errors,
             "cmd_vel_backlog_dropped": c.commands_dropped_backlog,
+            "last_command_time_ns": (None if self.drive.last_command_s is None
+                                     else seconds_to_ns(self.drive.last_command_s)),
             "watchdog_stops": self.drive.watchdog_stops,
             "stopped_by_watchdog": self.drive.stopped_by_watchdog,
             "late_commands": self.latency.late_commands,

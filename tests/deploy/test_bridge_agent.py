@@ -27,7 +27,9 @@ from common.arena.laser import cast_scan
 from common.arena.scenario import Obstacle, Scenario
 from common.arena.world import ArenaWorld
 from common.config import Config, ZenohConfig
+from common.geometry import wrap_angle
 from common.transport import close_session, free_loopback_endpoint, open_session
+from deploy.bridge.robot import DriveLimits
 from deploy.ros import messages as ros
 from tests.deploy.test_ros import LASER_SCAN_MSG
 
@@ -234,6 +236,42 @@ def test_watchdog_stops_the_robot_when_the_agent_dies(bridge):
     finally:
         finish(proc)
     assert probe.drives_on_command(0.1)  # commands resume driving
+
+
+@pytest.mark.parametrize("v0, w0, pose", [(0.22, 0.0, (-1.4, 0.0, 0.0)), (0.0, 2.84, (0.0, 0.0, 0.0))])
+def test_the_watchdog_stop_from_full_speed_is_the_burgers_full_braking(bridge, v0, w0, pose):
+    """Measured on the bridge's truth: the robot stands within the watchdog plus the braking time the
+    braking deceleration allows, and has gone no farther (turned no more) than that allows."""
+    endpoint, probe = bridge
+    first = probe.reset({"scenario": empty_world(goal=(1.5, 1.5), pose=pose)})
+    command = ros.encode_cmd_vel(v0, w0, "Twist", 0)
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:  # drive at full speed, then fall silent
+        probe.cmd_vel.put(command)
+        s = probe.state()
+        if s["episode"] == first["episode"] and s["velocity"] == pytest.approx([v0, w0]) and s["commands"] >= 5:
+            break
+        time.sleep(0.02)
+    standing = probe.wait_state(lambda s: s["stopped_by_watchdog"] and s["velocity"] == [0.0, 0.0],
+                                what="the watchdog stop")
+    last_command_ns = standing["last_command_time_ns"]
+    with probe.lock:
+        before = [s for s in probe.states if s["episode"] == first["episode"] and s["time_ns"] <= last_command_ns]
+    assert before[-1]["velocity"] == pytest.approx([v0, w0])  # at full speed when the commands stop
+    config = Config().bridge
+    braking_s = DriveLimits.from_config(config).braking_time(v0, w0)
+    state_period_s, tick_s = 1.0 / config.camera_rate_hz, 1.0 / config.odom_rate_hz
+    stop_s = (standing["time_ns"] - last_command_ns) / 1e9
+    start = before[-1]  # at most one state period before the last command
+    distance = math.dist(start["pose"][:2], standing["pose"][:2])
+    turned = abs(wrap_angle(standing["pose"][2] - start["pose"][2]))
+    print(f"from ({v0}, {w0}): stands {stop_s:.2f} s after the last command, {distance:.3f} m and {turned:.2f} rad "
+          f"farther (braking {braking_s:.3f} s)")
+    coasting_s = config.watchdog_s + tick_s + state_period_s  # until braking starts, from `start`
+    assert stop_s <= config.watchdog_s + braking_s + tick_s + state_period_s + 1e-9
+    assert distance <= v0 * (coasting_s + braking_s / 2) + 1e-6
+    assert turned <= w0 * (coasting_s + braking_s / 2) + 1e-6
+    assert standing["collisions"] == 0
 
 
 def test_scan_decodes_independently_to_the_simulated_ranges(bridge):

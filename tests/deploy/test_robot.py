@@ -69,3 +69,29 @@ def test_odometry_is_exact_without_drift_and_drifts_with_it():
     still = WheelOdometry(0.05, 0.05, np.random.default_rng(0))
     still.update(0.0, 0.0, 0.05)
     assert still.pose == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("v0, w0", [(0.22, 0.0), (0.0, 2.84), (0.22, 2.84), (-0.1, 1.0)])
+def test_the_watchdog_brakes_at_full_braking_along_the_arc(v0, w0):
+    limits = DriveLimits.from_config(BridgeConfig())
+    drive = DiffDrive(limits, watchdog_s=0.5)
+    for _ in range(40):
+        drive.command(v0, w0, now_s=0.0)
+        drive.step(0.05)
+    assert (drive.v, drive.w) == pytest.approx((v0, w0))
+    braking_s = limits.braking_time(v0, w0)
+    rim = abs(w0) * limits.wheel_separation / 2
+    assert braking_s == pytest.approx(max(abs(v0 - rim), abs(v0 + rim)) / limits.brake_deceleration)
+    assert drive.watchdog_expired(0.5)
+    t = travelled = turned = 0.0
+    while (drive.v, drive.w) != (0.0, 0.0):
+        previous = drive.v, drive.w
+        v, w = drive.step(0.05)
+        t += 0.05
+        travelled += abs(v) * 0.05
+        turned += abs(w) * 0.05
+        assert abs(v) <= abs(previous[0]) and abs(w) <= abs(previous[1])  # never speeds up
+        if v0 and w0 and v:
+            assert w / v == pytest.approx(w0 / v0)  # stays on its arc
+    assert t <= braking_s + 0.05 + 1e-9  # stands within the braking time (in whole ticks)
+    assert travelled <= abs(v0) * braking_s / 2 + 1e-9 and turned <= abs(w0) * braking_s / 2 + 1e-9
