@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import time
 
 import numpy as np
 import pytest
@@ -132,3 +133,56 @@ def test_every_sim_queryable_survives_fuzzing(bridge):
     state = probe.wait_state(lambda s: s["malformed_queries"] >= before + refused, what="the refusals counted")
     assert state["malformed_queries"] == before + refused and state["failed_queries"] == 0
     assert_serving(proc, probe)
+
+
+def test_a_flood_of_concurrent_requests_is_answered_every_one(bridge):
+    """200 bad queries in flight at once on both queryables: each is answered exactly once."""
+    proc, probe = bridge
+    bad = b'{"seed": 1e400}'
+    receivers = [probe.session.get(key, payload=bad, timeout=10.0)
+                 for _ in range(100) for key in (TOPICS.sim_reset, TOPICS.sim_snapshot)]
+    errors = []
+    for receiver in receivers:
+        replies = list(receiver)
+        assert len(replies) == 1 and replies[0].err is not None
+        errors.append(json.loads(replies[0].err.payload.to_bytes())["error"])
+    print(f"flood: {len(receivers)} sent, {len(errors)} answered, {sum('busy' in e for e in errors)} of them busy")
+    assert all("busy" in e or "out of range" in e for e in errors)
+    assert_serving(proc, probe)
+
+
+def test_a_handler_that_raises_is_answered_and_the_queries_keep_serving():
+    """The last line of defence, over a real zenoh session: an exception becomes an error reply."""
+    from common.config import ZenohConfig
+    from common.transport import close_session, open_session
+    from deploy.bridge.queries import BridgeQueries
+
+    endpoint = free_loopback_endpoint()
+    server = open_session(ZenohConfig(listen=[endpoint]))
+    client = open_session(ZenohConfig(connect=[endpoint]))
+    queries = BridgeQueries(server, "t/sim/reset", "t/sim/snapshot", max_request_bytes=100)
+
+    def handler(kind: str, payload: bytes) -> tuple[bool, dict]:
+        if payload == b"boom":
+            raise OverflowError("cannot convert float infinity to integer")
+        return True, {"kind": kind}
+
+    try:
+        for payload, expected in ((b"boom", "OverflowError"), (b"x" * 101, "at most 100 bytes"), (b"", None)):
+            receiver = client.get("t/sim/reset", payload=payload, timeout=10.0)
+            deadline = time.monotonic() + 10.0
+            reply = None
+            while reply is None:
+                assert time.monotonic() < deadline, f"no answer to {payload[:20]!r}"
+                queries.serve_pending(handler)  # what the bridge's main loop does every tick
+                reply = receiver.try_recv()
+                time.sleep(0.005)
+            if expected is None:
+                assert json.loads(reply.ok.payload.to_bytes()) == {"kind": "reset"}
+            else:
+                assert expected in json.loads(reply.err.payload.to_bytes())["error"]
+        assert queries.handler_errors == 1 and queries.oversized == 1
+    finally:
+        queries.close()
+        close_session(client)
+        close_session(server)
