@@ -1,9 +1,10 @@
 """The bridge's queryables (`[ns/]sim/reset`, `[ns/]sim/snapshot`), served without touching the world.
 
-A worker thread per queryable takes each query off zenoh, hands it to the bridge's main loop (a
-bounded queue: a full queue answers "bridge busy") and waits up to 10 s for the answer, which it
-sends back as JSON (`reply`) or as an error (`reply_err`). The main loop answers in `serve_pending`,
-so the world is only ever touched on its own thread.
+A worker thread per queryable takes each query off zenoh, refuses a payload over the size bound at
+once, hands the rest to the bridge's main loop (a bounded queue: a full queue answers "bridge busy")
+and waits up to 10 s for the answer, which it sends back as JSON (`reply`) or as an error
+(`reply_err`). The main loop answers in `serve_pending`, so the world is only ever touched on its own
+thread; what a request may hold is checked there (`deploy.bridge.requests`).
 """
 
 from __future__ import annotations
