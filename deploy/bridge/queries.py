@@ -1,10 +1,10 @@
 """The bridge's queryables (`[ns/]sim/reset`, `[ns/]sim/snapshot`), served without touching the world.
 
 A worker thread per queryable takes each query off zenoh, refuses a payload over the size bound at
-once, hands the rest to the bridge's main loop (a bounded queue: a full queue answers "bridge busy")
-and waits up to 10 s for the answer, which it sends back as JSON (`reply`) or as an error
-(`reply_err`). The main loop answers in `serve_pending`, so the world is only ever touched on its own
-thread; what a request may hold is checked there (`deploy.bridge.requests`).
+once, hands the rest to the bridge's main loop and waits up to 10 s for the answer, which it sends
+back as JSON (`reply`) or as an error (`reply_err`). The main loop answers in `serve_pending`, so
+the world is only ever touched on its own thread; what a request may hold is checked there
+(`deploy.bridge.requests`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from common.transport import undeclare
 log = logging.getLogger("deploy.bridge")
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-PENDING_QUERIES = 16  # queries waiting for the main loop; more are answered "bridge busy"
 ANSWER_TIMEOUT_S = 10.0
 
 # (kind, payload) -> (ok, JSON-able body); kind is "reset" or "snapshot"
@@ -38,7 +37,8 @@ class BridgeQueries:
     """
 
     def __init__(self, session: zenoh.Session, reset_key: str, snapshot_key: str, max_request_bytes: int):
-        self._requests: queue.Queue = queue.Queue(maxsize=PENDING_QUERIES)
+        # each worker waits for its answer before taking the next query: at most one request per worker
+        self._requests: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self.max_request_bytes = max_request_bytes
         self.oversized = 0
@@ -92,11 +92,7 @@ class BridgeQueries:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         done = threading.Event()
         slot: dict = {}
-        try:
-            self._requests.put_nowait((kind, payload, slot, done))
-        except queue.Full:
-            query.reply_err(json.dumps({"ok": False, "error": "bridge busy, try again"}))
-            return
+        self._requests.put((kind, payload, slot, done))
         if not done.wait(ANSWER_TIMEOUT_S) or "reply" not in slot:
             query.reply_err(json.dumps({"ok": False, "error": "bridge did not answer in time"}))
             return

@@ -146,8 +146,8 @@ def test_a_flood_of_concurrent_requests_is_answered_every_one(bridge):
         replies = list(receiver)
         assert len(replies) == 1 and replies[0].err is not None
         errors.append(json.loads(replies[0].err.payload.to_bytes())["error"])
-    print(f"flood: {len(receivers)} sent, {len(errors)} answered, {sum('busy' in e for e in errors)} of them busy")
-    assert all("busy" in e or "out of range" in e for e in errors)
+    print(f"flood: {len(receivers)} sent, {len(errors)} answered")
+    assert all("out of range" in e for e in errors), errors
     assert_serving(proc, probe)
 
 
