@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         seed = args.seed
     try:
-        Keys(config.zenoh.namespace, config.zenoh.run_id).alive("actor", args.actor_id or actor_name(args.actor_index))
+        keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
+        keys.alive_of("actor", args.actor_id or actor_name(args.actor_index))  # a valid key chunk, or exit 2
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

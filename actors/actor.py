@@ -9,7 +9,8 @@ run: chunks go to `ChunkSender` (acked, resent, backpressure), weights come from
 
 - `episodes/<actor_id>`: `Episodes`, batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results (BLOCK);
 - `actors/<actor_id>/stats`: `ActorStats` about once a second;
-- liveliness token `alive/actor/<actor_id>` (the learner restarts an actor whose token disappears),
+- liveliness token `alive/actor/<actor_id>/<zid>` (the learner restarts an actor whose token disappears;
+  the replay takes chunks only from the incarnations such tokens announce),
 
 and stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefly, close the session.
 
@@ -25,16 +26,15 @@ a learner restart); before the first weights it is `actor.epsilon_start`. With `
 the actor uses its fixed Ape-X epsilon `apex_epsilons(num_actors)[index]` instead.
 
 Identity: `actor_id` (`actor-<index>`) names the keys and the liveliness token and stays the same
-across restarts; chunks carry `<actor_id>.<incarnation>` (random per process start) so that the
-replay's (actor, seq) dedup never mistakes a restarted actor's new chunks, whose seq starts at 0 again,
-for duplicates of its previous life's.
+across restarts; the incarnation is the session's zenoh id, named by the token and by every chunk,
+so that the replay's (actor, incarnation, seq) dedup never mistakes a restarted actor's new chunks,
+whose seq starts at 0 again, for duplicates of its previous life's.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-import secrets
 import threading
 import time
 from collections import deque
@@ -282,16 +282,16 @@ class ActorShell:
                          if a.apex_epsilon else None)
         if self.apex_eps is not None:
             self.loop.epsilon = self.apex_eps
-        chunk_actor = f"{actor_id}.{secrets.token_hex(4)}"
-        log.info("actor %s (chunks as %s): %d envs, layout %s, seed %d, epsilon %s", actor_id, chunk_actor,
+        incarnation = str(session.zid())
+        log.info("actor %s (incarnation %s): %d envs, layout %s, seed %d, epsilon %s", actor_id, incarnation,
                  a.num_envs, self.loop.env.layout.name, seed,
                  f"{self.apex_eps:.4f} (Ape-X)" if self.apex_eps is not None else "from the learner")
         self._log_phase(played)
         self.control_sub = session.declare_subscriber(keys.control, self._on_control)
-        self.token = session.liveliness().declare_token(keys.alive("actor", actor_id))
+        self.token = session.liveliness().declare_token(keys.alive("actor", actor_id, incarnation))
         self.episodes_pub = session.declare_publisher(keys.episodes(actor_id),
                                                       congestion_control=zenoh.CongestionControl.BLOCK)
-        self.sender = ChunkSender(session, keys.replay_insert, run, chunk_actor, a.ack_timeout_s,
+        self.sender = ChunkSender(session, keys.replay_insert, run, actor_id, a.ack_timeout_s,
                                   a.max_unacked_chunks)
         shapes = {name: tuple(t.shape) for name, t in self.loop.policy.net.state_dict().items()}
         self.follower = WeightsFollower(session, keys, run, self.loop.env.layout, expected_shapes=shapes,

@@ -11,8 +11,10 @@ a query that ends without an ack (no replay service, a time-out, an error reply,
 retried after a backoff that doubles up to `ack_timeout_s`, forever: the replay service may be
 restarting. "rejected" means the replay will never take it: the chunk is dropped, counted, logged.
 
-Sequence numbers start at 0 per actor and follow submission order; with `actor` they are the
-replay's dedup key, so a resend of a chunk that was stored but whose ack was lost is harmless.
+Sequence numbers start at 0 per sender and follow submission order. Every chunk names its
+incarnation, the session's zenoh id (which the actor's liveliness token announces); (actor,
+incarnation, seq) is the replay's dedup key, so a resend of a chunk that was stored but whose ack
+was lost is harmless, and a restarted actor (a new session) starts a new sequence.
 Zenoh callbacks only put events on a queue; every zenoh call happens on the worker thread.
 """
 
@@ -81,6 +83,7 @@ class ChunkSender:
         self._key = key
         self._run = run
         self._actor = actor_id
+        self._incarnation = str(session.zid())
         self._ack_timeout = float(ack_timeout_s)
         self._max_unacked = max_unacked
         self._max_inflight = max_inflight
@@ -102,7 +105,7 @@ class ChunkSender:
 
     # ---- producer side ------------------------------------------------------------------
     def submit(self, chunk: wire.Chunk, weights_version: int, abort: threading.Event | None = None) -> int | None:
-        """Stamp `chunk` with this actor's id, the next seq and `weights_version`, and queue it.
+        """Stamp `chunk` with this actor's id and incarnation, the next seq and `weights_version`; queue it.
 
         Returns its seq. Blocks while `max_unacked` chunks wait for acks; returns None (the chunk is
         not taken) when `abort` is set or the sender closes while waiting. The sender owns the chunk
@@ -119,6 +122,7 @@ class ChunkSender:
             self._next_seq += 1
             self._unacked += 1
         chunk.actor, chunk.seq, chunk.weights_version = self._actor, seq, int(weights_version)
+        chunk.incarnation = self._incarnation
         self._events.put(("new", _Entry(seq, chunk)))
         return seq
 

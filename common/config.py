@@ -143,7 +143,7 @@ class ActorConfig:
     apex_alpha: float = setting(7.0, ge=0)
     apex_base: float = setting(0.4, gt=0, le=1)
     ack_timeout_s: float = setting(2.0, gt=0)  # [s] resend an unacknowledged chunk after this long
-    max_unacked_chunks: int = setting(64, ge=1)  # chunks in flight; beyond it the actor waits (backpressure)
+    max_unacked_chunks: int = setting(64, ge=1, le=512)  # chunks in flight, then the actor waits; <= dedup window
     torch_threads: int = setting(1, ge=1)  # torch threads of an actor process
 
 
@@ -159,7 +159,7 @@ class ReplayConfig:
     storage_dir: str = ""  # folder of the memory-mapped storage; empty = <run_dir>/replay
     stats_period_s: float = setting(1.0, gt=0)  # [s] between published stats
     obs_capacity_factor: float = setting(1.1, ge=1)  # observation slots per transition slot
-    max_actors: int = setting(4096, ge=1)  # distinct actor ids the dedup table holds
+    max_actors: int = setting(4096, ge=1)  # actor incarnations the dedup table holds (replay/dedup.py)
     fsync: bool = False  # msync data and header on every insert: survives power loss, much slower
     insert_queue: int = setting(256, ge=1)  # pending insert queries; when full, the actors are held back
     sample_queue: int = setting(64, ge=1)  # pending sample queries

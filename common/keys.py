@@ -12,15 +12,17 @@ network never see each other's messages:
 | `weights/latest`          | learner queryable, for late joiners                    | `weights`             |
 | `episodes/<actor_id>`     | actors publish (BLOCK)                                 | `episodes`            |
 | `actors/<actor_id>/stats` | actors publish, 1 Hz                                   | `actor_stats`         |
-| `alive/<role>/<id>`       | every process holds a liveliness token                 | -                     |
+| `alive/<role>/<id>/<zid>` | every process holds a liveliness token (zid: its session's zenoh id) | -       |
 | `control/stop`            | the learner publishes                                  | `control`             |
 | `control/phase`           | the learner publishes (BLOCK) and answers queries      | `phase`               |
 
 The messages themselves are declared in `common/wire.py`.
 
 >>> k = Keys("arenaz", "run1")
->>> k.replay_insert, k.episodes("a0"), k.alive("actor", "a0")
-('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0')
+>>> k.replay_insert, k.episodes("a0"), k.alive("actor", "a0", "1f2e")
+('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0/1f2e')
+>>> k.alive_of("actor"), k.parse_alive("arenaz/run1/alive/actor/a0/1f2e")
+('arenaz/run1/alive/actor/*/*', ('actor', 'a0', '1f2e'))
 """
 
 from __future__ import annotations
@@ -110,8 +112,24 @@ class Keys:
         return f"{self.prefix}/actors/*/stats"
 
     # ---- liveliness ----
-    def alive(self, role: str, ident: str) -> str:
-        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{_check_chunk(ident, 'ident')}"
+    def alive(self, role: str, ident: str, zid: str) -> str:
+        """The token of process `ident` of `role` whose zenoh session is `zid` (`str(session.zid())`):
+        the zid tells one incarnation of an ident from the next (a restarted actor keeps its ident)."""
+        role, ident, zid = _check_chunk(role, "role"), _check_chunk(ident, "ident"), _check_chunk(zid, "zid")
+        return f"{self.prefix}/alive/{role}/{ident}/{zid}"
+
+    def alive_of(self, role: str, ident: str | None = None) -> str:
+        """The pattern of every incarnation's token of (`role`, `ident`), or of every ident of `role`."""
+        ident_part = "*" if ident is None else _check_chunk(ident, "ident")
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{ident_part}/*"
+
+    def parse_alive(self, key: str) -> tuple[str, str, str] | None:
+        """(role, ident, zid) of a token key of this run, None for any other key."""
+        head = f"{self.prefix}/alive/"
+        if not key.startswith(head):
+            return None
+        parts = key[len(head):].split("/")
+        return (parts[0], parts[1], parts[2]) if len(parts) == 3 and all(parts) else None
 
     @property
     def alive_all(self) -> str:

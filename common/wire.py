@@ -14,8 +14,8 @@ episode end inside the chunk: the finished episode's final observation and the n
 
 | field            | dtype   | shape  | meaning                                                     |
 |------------------|---------|--------|-------------------------------------------------------------|
-| `actor`          | str     |        | the sending actor's id (with `seq`, the replay's dedup key)  |
-| `seq`            | int     |        | the actor's chunk counter, from 0                            |
+| `actor`          | str     |        | the sending actor's id                                       |
+| `seq`            | int     |        | the incarnation's chunk counter, from 0                      |
 | `weights_version`| int     |        | the weights the actor acted with (-1: initial random ones)   |
 | `obs`            | float32 | (M, D) | every observation the transitions reference                  |
 | `obs_index`      | int32   | (K,)   | row of each transition's observation s_t in `obs`            |
@@ -23,6 +23,8 @@ episode end inside the chunk: the finished episode's final observation and the n
 | `action`         | int64   | (K,)   | the action taken in s_t, in [0, NUM_ACTIONS)                 |
 | `reward`         | float32 | (K,)   | sum_{j<k} gamma^j r_{t+j}, k = min(n, steps to the end)      |
 | `discount`       | float32 | (K,)   | gamma^k, or 0 where the episode terminated within k steps    |
+| `incarnation`    | str     |        | the actor session's zenoh id, as its liveliness token names it; |
+|                  |         |        | (actor, incarnation, seq) is the replay's dedup key         |
 
 ``decode`` trusts nothing: it checks the payload size before unpacking, then the schema version, the
 kind, the run id, the exact key set, every field's type and range, every array's dtype, shape, byte
@@ -64,7 +66,7 @@ import numpy as np
 from common.arena.actions import NUM_ACTIONS
 from common.config import STAGES, RewardConfig
 
-SCHEMA_VERSION = 2  # raised whenever a message changes: peers speaking another version are refused
+SCHEMA_VERSION = 3  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
 
 MAX_ID_CHARS = 128  # actor ids, run ids, layout names, stages
@@ -83,6 +85,8 @@ MAX_HIDDEN_WIDTH = 65536
 MAX_REWARD_OVERRIDES = 32
 MAX_ARRAY_NDIM = 8
 MAX_INT = 2**63 - 1
+MAX_ZID_CHARS = 32  # a zenoh id (`str(session.zid())`): up to 16 bytes in lowercase hex
+_ZID = re.compile(r"[0-9a-f]{1,32}")
 
 # Array dtypes that may appear on the wire at all (allow-list); each field narrows it further.
 ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "uint8", "bool")
@@ -397,8 +401,8 @@ def message(cls: type) -> type:
 class Chunk:
     """One env's contiguous segment of n-step transitions (the chunk table in the module doc).
 
-    `actors.nstep.NStepBuilder` builds it with ``actor=""``, ``seq=0``, ``weights_version=-1``;
-    `actors.sender.ChunkSender.submit` stamps those three.
+    `actors.nstep.NStepBuilder` builds it with ``actor=""``, ``seq=0``, ``weights_version=-1``,
+    ``incarnation=""``; `actors.sender.ChunkSender.submit` stamps those four.
     """
 
     actor: Annotated[str, Str(nonempty=True)]
@@ -410,11 +414,14 @@ class Chunk:
     action: Annotated[np.ndarray, Array("int64", (K,), lo=0, hi=NUM_ACTIONS - 1)]
     reward: Annotated[np.ndarray, Array("float32", (K,))]
     discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0)]
+    incarnation: Annotated[str, Str(MAX_ZID_CHARS)] = ""
 
     def check(self) -> None:
         m, k = self.obs.shape[0], self.obs_index.shape[0]
         if m > k + MAX_CHUNK_EXTRA_OBS:
             raise WireError("size", f"chunk has {m} observations for {k} transitions")
+        if not _ZID.fullmatch(self.incarnation):
+            raise WireError("field", f"incarnation {self.incarnation[:40]!r} is not a zenoh id (1-32 hex digits)")
 
 
 @message

@@ -7,7 +7,7 @@ to `<run_dir>/logs/<name>.log` (appended across restarts).
 
 A watcher thread restarts a child within about a second when
   - its process exited (crash, SIGKILL), or
-  - its liveliness token `alive/<role>/<id>` disappeared and did not come back within
+  - its liveliness token `alive/<role>/<id>/<zid>` disappeared and did not come back within
     `token_grace_s` (a hung or partitioned process: it is killed, then restarted).
 A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
 not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
@@ -89,7 +89,7 @@ class Supervisor:
         self._liveliness = session.liveliness().declare_subscriber(
             keys.alive_all, zenoh.handlers.FifoChannel(1024), history=True
         )
-        self._token_keys: dict[str, str] = {}  # liveliness key -> child name
+        self._token_idents: dict[tuple[str, str], str] = {}  # (role, ident) of a liveliness token -> child name
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
     # ---- children ---------------------------------------------------------------------------
@@ -129,7 +129,7 @@ class Supervisor:
     def _add(self, child: Child) -> None:
         with self._lock:
             self.children[child.name] = child
-            self._token_keys[str(self.keys.alive(child.role, child.ident))] = child.name
+            self._token_idents[(child.role, child.ident)] = child.name
 
     def start(self) -> Supervisor:
         with self._lock:
@@ -182,7 +182,8 @@ class Supervisor:
                 return
             if sample is None:
                 return
-            name = self._token_keys.get(str(sample.key_expr))
+            token = self.keys.parse_alive(str(sample.key_expr))
+            name = self._token_idents.get(token[:2]) if token is not None else None
             if name is None:
                 continue
             with self._lock:

@@ -37,8 +37,10 @@ process dies). It does not survive a power loss or kernel crash unless `fsync=Tr
 and header on every insert, much slower).
 
 Chunks reach the buffer decoded by `common.wire.decode`, which validated their shapes, ranges and
-finiteness; the buffer only checks what is about storage (the chunk fits the rings and the dedup
-table, its observations have the stored width and fit the storage dtype).
+finiteness; the buffer checks what is about storage and dedup (`replay.dedup`): the chunk's
+incarnation is announced (`announce`, from the actor's liveliness token; `retire` when it vanishes),
+its seq is plausible for that incarnation's window, it fits the rings and the dedup table, its
+observations have the stored width and fit the storage dtype.
 """
 
 from __future__ import annotations
@@ -50,18 +52,21 @@ from pathlib import Path
 import numpy as np
 
 from common.wire import Batch, Chunk
-from replay.dedup import ACTOR_NAME_BYTES, ActorDedup, DedupTable
+from replay.dedup import ACTOR_NAME_BYTES, DEDUP_WINDOW, DedupTable, Identity, IncarnationDedup
 from replay.storage import Geometry, Header, ReplayStorageError, StorageFiles
 
 __all__ = ["BufferStats", "ChunkRejected", "Geometry", "ReplayBuffer", "ReplayStorageError"]
 
 
 class ChunkRejected(ValueError):
-    """A chunk that cannot be stored; `reason` says why (counted in `rejected`)."""
+    """A chunk that is not stored (counted in `rejected`): `reason` is one word, "unannounced" (no
+    live token names its incarnation), "seq" (implausible for the incarnation's window), "full" (no
+    dedup row free) or "fit" (does not fit this storage); `detail` says more."""
 
-    def __init__(self, reason: str):
-        super().__init__(reason)
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
         self.reason = reason
+        self.detail = detail
 
 
 @dataclass
@@ -75,23 +80,31 @@ class BufferStats:
     inserted_chunks: int
     sampled: int  # transitions sampled
     duplicates: int  # chunks refused as already stored
-    rejected: int  # chunks refused as invalid
-    actors: int
-    window_slides: int
+    rejected: int  # chunks refused (any reason)
+    unannounced: int  # of those, chunks of an incarnation without a live token
+    implausible: int  # of those, chunks whose seq lies outside their incarnation's window
+    actors: int  # dedup rows in use (incarnations)
+    live_incarnations: int  # incarnations announced now
 
 
 class ReplayBuffer:
     """FIFO replay of n-step transitions in memory-mapped files; thread-safe.
 
     Create with `ReplayBuffer.create(dir, geometry)` or `ReplayBuffer.open_or_create(...)`,
-    reopen with `ReplayBuffer.open(dir)`. `insert(chunk)` returns "stored" or "duplicate" (raises
-    `ChunkRejected` for chunks that do not fit); `sample(batch_size, rng)` returns a
-    `common.wire.Batch` drawn uniformly over live transitions.
+    reopen with `ReplayBuffer.open(dir)`. `announce(actor, incarnation)` admits an incarnation's
+    chunks, `retire` ends that; `insert(chunk)` returns "stored" or "duplicate" (raises
+    `ChunkRejected` for chunks it refuses); `sample(batch_size, rng)` returns a `common.wire.Batch`
+    drawn uniformly over live transitions. `max_seq_ahead` is how far above an incarnation's highest
+    stored seq a chunk may be (the actors' `max_unacked_chunks`; at most the dedup window).
     """
 
-    def __init__(self, directory: Path, geometry: Geometry, *, fresh: bool, fsync: bool = False):
+    def __init__(self, directory: Path, geometry: Geometry, *, fresh: bool, fsync: bool = False,
+                 max_seq_ahead: int = DEDUP_WINDOW):
+        if not 1 <= max_seq_ahead <= DEDUP_WINDOW:
+            raise ReplayStorageError(f"max_seq_ahead must be in 1..{DEDUP_WINDOW}, got {max_seq_ahead}")
         self.directory = Path(directory)
         self.geometry = geometry
+        self.max_seq_ahead = max_seq_ahead
         self._lock = threading.Lock()
         self._files = f = StorageFiles(self.directory, geometry, fresh=fresh, fsync=fsync)
         if fresh:
@@ -100,7 +113,10 @@ class ReplayBuffer:
             f.write_header(self._h)  # both slots valid from the start
         else:
             self._h = f.read_header()
-        self._dedup = DedupTable(f.actors, self._h.num_actors, self._h.gen)
+        h, g = self._h, geometry
+        self._dedup = DedupTable(f.actors, h.num_actors, h.gen,
+                                 f.chunks[_ring_slots(h.c_start, h.c_end - h.c_start, g.chunk_capacity)]["actor"],
+                                 h.c_start)
         self._closed = False
 
     @property
@@ -156,45 +172,76 @@ class ReplayBuffer:
         self.close()
 
     # ---- inserting ---------------------------------------------------------------------
-    def insert(self, chunk: Chunk) -> str:
-        """Store a decoded chunk: "stored", or "duplicate" if (actor, seq) is already stored.
+    def announce(self, actor: str, incarnation: str) -> bool:
+        """A live token names this incarnation: take its chunks. False (ignored) when
+        `geometry.max_actors` incarnations are announced already."""
+        with self._lock:
+            return self._dedup.announce((actor, incarnation))
 
-        Raises `ChunkRejected` (and counts it) when the chunk does not fit this buffer.
+    def retire(self, actor: str, incarnation: str) -> None:
+        """The incarnation's token vanished: refuse its chunks from now on ("unannounced")."""
+        with self._lock:
+            self._dedup.retire((actor, incarnation))
+
+    def insert(self, chunk: Chunk) -> str:
+        """Store a decoded chunk: "stored", or "duplicate" if (actor, incarnation, seq) is already stored.
+
+        Raises `ChunkRejected` (and counts it) for a chunk it refuses (see there).
         Returns only after data and header are written, so the caller may acknowledge.
         """
         with self._lock:
             try:
-                self._check_fits(chunk)
-            except ChunkRejected:
+                dedup = self._admit(chunk)
+            except ChunkRejected as e:
                 self._h.rejected += 1
+                self._h.unannounced += e.reason == "unannounced"
+                self._h.implausible += e.reason == "seq"
                 raise
-            dedup = self._dedup.get(chunk.actor)
-            if dedup is not None and dedup.contains(chunk.seq):
+            if dedup is None:
                 self._h.duplicates += 1
                 return "duplicate"
-            if dedup is None:
-                if self._h.num_actors >= self.geometry.max_actors:
-                    self._h.rejected += 1
-                    raise ChunkRejected(f"dedup table full ({self.geometry.max_actors} actors)")
-                dedup = self._dedup.register(chunk.actor, self._h.num_actors)
-                self._h.num_actors += 1  # committed together with this actor's first chunk
             self._store(chunk, dedup)
             return "stored"
+
+    def _admit(self, chunk: Chunk) -> IncarnationDedup | None:
+        """The dedup state to store `chunk` under, None for a duplicate; raises `ChunkRejected`."""
+        identity: Identity = (chunk.actor, chunk.incarnation)
+        if not self._dedup.is_live(identity):
+            raise ChunkRejected("unannounced", f"no live token announces {chunk.actor} incarnation "
+                                               f"{chunk.incarnation[:40]!r}")
+        self._check_fits(chunk)
+        dedup = self._dedup.get(identity)
+        top = dedup.top if dedup is not None else -1
+        verdict = dedup.verdict(chunk.seq, self.max_seq_ahead) if dedup is not None else (
+            "new" if chunk.seq < self.max_seq_ahead else "ahead")
+        if verdict in ("ahead", "behind"):
+            where = "too far ahead of" if verdict == "ahead" else "below"
+            raise ChunkRejected("seq", f"{chunk.actor} seq {chunk.seq} is {where} its window "
+                                       f"(highest stored {top}, at most {self.max_seq_ahead} ahead)")
+        if verdict == "duplicate":
+            return None
+        if dedup is None:
+            dedup = self._dedup.register(identity, self._h.num_actors, self._h.c_start)
+            if dedup is None:
+                raise ChunkRejected("full", f"dedup table full ({self.geometry.max_actors} incarnations "
+                                            "live or with chunks in the buffer)")
+            self._h.num_actors = max(self._h.num_actors, dedup.index + 1)  # committed with this chunk
+        return dedup
 
     def _check_fits(self, chunk: Chunk) -> None:
         g = self.geometry
         m, d = chunk.obs.shape
         k = len(chunk.action)
         if len(chunk.actor.encode()) > ACTOR_NAME_BYTES:
-            raise ChunkRejected(f"actor id longer than {ACTOR_NAME_BYTES} bytes")
+            raise ChunkRejected("fit", f"actor id longer than {ACTOR_NAME_BYTES} bytes")
         if d != g.obs_size:
-            raise ChunkRejected(f"obs shape {chunk.obs.shape} does not match observation size {g.obs_size}")
+            raise ChunkRejected("fit", f"obs shape {chunk.obs.shape} does not match observation size {g.obs_size}")
         if k > g.capacity or m > g.obs_capacity:
-            raise ChunkRejected(f"chunk of {k} transitions / {m} observations exceeds the buffer")
+            raise ChunkRejected("fit", f"chunk of {k} transitions / {m} observations exceeds the buffer")
         if g.obs_dtype == "float16" and np.abs(chunk.obs).max() > np.finfo(np.float16).max:
-            raise ChunkRejected("observation values beyond the float16 storage range")
+            raise ChunkRejected("fit", "observation values beyond the float16 storage range")
 
-    def _store(self, chunk: Chunk, dedup: ActorDedup) -> None:
+    def _store(self, chunk: Chunk, dedup: IncarnationDedup) -> None:
         g, h, f = self.geometry, self._h, self._files
         m, k = chunk.obs.shape[0], len(chunk.action)
         # 1. evict whole chunks whose rows the new chunk would overwrite; commit that first
@@ -224,9 +271,8 @@ class ReplayBuffer:
         row["actor"], row["t_count"], row["o_count"] = dedup.index, k, m
         row["seq"], row["t_start"], row["o_start"] = chunk.seq, h.t_end, h.obs_end
         row["weights_version"] = chunk.weights_version
-        # 3. this actor's dedup record, stamped with the generation about to be committed
-        if self._dedup.record(dedup, chunk.seq, h.gen + 1):
-            h.window_slides += 1
+        # 3. this incarnation's dedup record, stamped with the generation about to be committed
+        self._dedup.record(dedup, chunk.seq, h.gen + 1, h.c_end)
         # 4. commit
         h.t_end += k
         h.obs_end += m
@@ -269,22 +315,22 @@ class ReplayBuffer:
         h = self._h
         return BufferStats(size=h.t_end - h.t_start, capacity=self.geometry.capacity, chunks=h.c_end - h.c_start,
                            inserted=h.inserted, inserted_chunks=h.inserted_chunks, sampled=h.sampled,
-                           duplicates=h.duplicates, rejected=h.rejected, actors=h.num_actors,
-                           window_slides=h.window_slides)
+                           duplicates=h.duplicates, rejected=h.rejected, unannounced=h.unannounced,
+                           implausible=h.implausible, actors=h.num_actors, live_incarnations=self._dedup.live_count)
 
-    def contains(self, actor: str, seq: int) -> bool:
-        """Whether (actor, seq) was ever stored (it may have been evicted since)."""
+    def contains(self, actor: str, incarnation: str, seq: int) -> bool:
+        """Whether (actor, incarnation, seq) is marked stored in its window (it may have been evicted since)."""
         with self._lock:
-            dedup = self._dedup.get(actor)
-            return dedup is not None and dedup.contains(seq)
+            dedup = self._dedup.get((actor, incarnation))
+            return dedup is not None and dedup.verdict(seq, 0) == "duplicate"
 
-    def live_chunks(self) -> list[tuple[str, int]]:
-        """(actor, seq) of every chunk now in the buffer, oldest first (duplicates would repeat)."""
+    def live_chunks(self) -> list[tuple[str, str, int]]:
+        """(actor, incarnation, seq) of every chunk now in the buffer, oldest first (duplicates would repeat)."""
         with self._lock:
-            names = self._dedup.names()
+            ids = self._dedup.identities()
             g, h = self.geometry, self._h
             rows = self._files.chunks[_ring_slots(h.c_start, h.c_end - h.c_start, g.chunk_capacity)]
-            return [(names[int(a)], int(s)) for a, s in zip(rows["actor"], rows["seq"], strict=True)]
+            return [(*ids[int(a)], int(s)) for a, s in zip(rows["actor"], rows["seq"], strict=True)]
 
     def live_transitions(self) -> dict[str, np.ndarray]:
         """Copies of every live transition (obs and next_obs gathered); for tests and tools."""

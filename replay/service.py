@@ -1,7 +1,9 @@
 """The replay service: a `ReplayBuffer` served over zenoh.
 
 It serves `replay/insert` and `replay/sample`, publishes `replay/stats`, ends on `control/stop` and
-holds `alive/replay/0` (the key table: `common/keys.py`).
+holds `alive/replay/0/<zid>` (the key table: `common/keys.py`). It watches the actors' liveliness
+tokens `alive/actor/<actor>/<zid>`: a token announces an incarnation to the buffer, which takes
+chunks only from announced incarnations; its disappearance retires it (`replay/dedup.py`).
 
 Threads and queues (every queue bounded):
 * insert queries wait in a zenoh `FifoChannel(replay.insert_queue)` served by one worker thread;
@@ -14,6 +16,9 @@ Threads and queues (every queue bounded):
 
 Every payload is decoded inside `try/except WireError`; bad input is answered (Ack "rejected",
 Batches "wait" with the reason), counted per reason and logged at most once per 10 s per reason.
+A chunk of an unannounced incarnation is answered with an error reply instead of an Ack: its sender
+retries it, so an actor whose token has not reached the replay yet loses nothing, and a stranger's
+chunk is never stored.
 The service stops on SIGINT/SIGTERM (the caller's stop event) or a control stop message: it closes
 the session (which ends the workers), joins them and closes the buffer (header written).
 """
@@ -77,7 +82,12 @@ def open_buffer(config: Config, storage_dir: str | Path) -> ReplayBuffer:
     rc = config.replay
     geometry = Geometry.for_capacity(rc.capacity, obs_size_for(config), rc.obs_dtype, rc.obs_capacity_factor,
                                      rc.max_actors)
-    return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync)
+    return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync,
+                                       max_seq_ahead=config.actor.max_unacked_chunks)
+
+
+class Unanswered(Exception):
+    """A query refused with an error reply (no Ack), so that its sender retries it later."""
 
 
 class RejectLog:
@@ -138,6 +148,7 @@ class ReplayService:
         self._control = None
         self._stats_pub = None
         self._token = None
+        self._actor_tokens = None
         self.stop_requested = threading.Event()
         stats = buffer.stats()
         self._window = _RateWindow(time.monotonic(), stats.inserted, stats.sampled)
@@ -147,12 +158,14 @@ class ReplayService:
     # ---- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
         rc = self.config.replay
+        self._actor_tokens = self.session.liveliness().declare_subscriber(
+            self.keys.alive_of("actor"), self._on_actor_token, history=True)  # before chunks are served
         insert_q = self.session.declare_queryable(self.keys.replay_insert, zenoh.handlers.FifoChannel(rc.insert_queue))
         sample_q = self.session.declare_queryable(self.keys.replay_sample, zenoh.handlers.FifoChannel(rc.sample_queue))
         self._control = self.session.declare_subscriber(self.keys.control, zenoh.handlers.RingChannel(4))
         self._stats_pub = self.session.declare_publisher(self.keys.replay_stats,
                                                          congestion_control=zenoh.CongestionControl.DROP)
-        self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0"))
+        self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0", str(self.session.zid())))
         for name, queue, answer in (("replay-insert", insert_q, self.insert_payload),
                                     ("replay-sample", sample_q, self.sample_payload)):
             t = threading.Thread(target=self._serve, args=(queue, answer), name=name, daemon=True)
@@ -192,13 +205,33 @@ class ReplayService:
                 return
             try:
                 with query:
-                    query.reply(query.key_expr, encode(answer(_payload(query)), self.run_id))
+                    try:
+                        message = answer(_payload(query))
+                    except Unanswered as e:
+                        query.reply_err(str(e).encode())
+                        continue
+                    query.reply(query.key_expr, encode(message, self.run_id))
             except Exception as e:  # a reply to a vanished querier, a closed session, a bug: keep serving
                 log.debug("replay query failed: %s", e)
 
     # ---- inserting ---------------------------------------------------------------------
+    def _on_actor_token(self, sample: zenoh.Sample) -> None:
+        """A liveliness callback: an actor token appeared (announce) or vanished (retire)."""
+        token = self.keys.parse_alive(str(sample.key_expr))
+        if token is None or token[0] != "actor":
+            return
+        _, actor, zid = token
+        if sample.kind != zenoh.SampleKind.PUT:
+            self.buffer.retire(actor, zid)
+        elif not self.buffer.announce(actor, zid):
+            self.rejects.reject("token", "full", f"{actor}/{zid}: {self.buffer.geometry.max_actors} "
+                                                 "incarnations are announced already")
+
     def insert_payload(self, payload: bytes | None) -> Ack:
-        """Decode and store one chunk payload; the Ack to send back (never raises on bad input)."""
+        """Decode and store one chunk payload; the Ack to send back (never raises on bad input).
+
+        Raises `Unanswered` for a chunk of an unannounced incarnation (its sender retries).
+        """
         if payload is None:
             self.rejects.reject("chunk", "empty", "query without payload")
             return Ack("?", 0, "rejected", "empty: query without payload")
@@ -211,8 +244,10 @@ class ReplayService:
         try:
             status = self.buffer.insert(chunk)
         except ChunkRejected as e:
-            self.rejects.reject("chunk", "buffer", f"{chunk.actor}#{chunk.seq}: {e.reason}")
-            return Ack(chunk.actor, chunk.seq, "rejected", e.reason)
+            self.rejects.reject("buffer", e.reason, f"{chunk.actor}#{chunk.seq}: {e.detail}")
+            if e.reason == "unannounced":
+                raise Unanswered(str(e)) from None
+            return Ack(chunk.actor, chunk.seq, "rejected", str(e)[:1000])
         return Ack(chunk.actor, chunk.seq, status)
 
     # ---- sampling ----------------------------------------------------------------------
@@ -255,7 +290,7 @@ class ReplayService:
 
     def total_rejected(self) -> int:
         """Chunks refused by the buffer plus every payload refused by decoding (any key)."""
-        decoded = sum(n for (_, reason), n in self.rejects.counts.items() if reason != "buffer")
+        decoded = sum(n for (what, _), n in self.rejects.counts.items() if what != "buffer")
         return self.buffer.stats().rejected + decoded
 
     def publish_stats(self) -> None:
@@ -266,10 +301,10 @@ class ReplayService:
 
     def log_progress(self) -> None:
         s = self.buffer.stats()
-        log.info("replay: size %d/%d, %.0f inserted/s, %.0f sampled/s, %d chunks from %d actors, "
-                 "%d duplicates, %d rejected, waits %s", s.size, s.capacity, self.insert_rate, self.sample_rate,
-                 s.inserted_chunks, s.actors, s.duplicates, self.total_rejected(),
-                 dict(self.waits) or "{}")
+        log.info("replay: size %d/%d, %.0f inserted/s, %.0f sampled/s, %d chunks from %d actor incarnations "
+                 "(%d live), %d duplicates, %d rejected (%d unannounced, %d implausible seq), waits %s", s.size,
+                 s.capacity, self.insert_rate, self.sample_rate, s.inserted_chunks, s.actors, s.live_incarnations,
+                 s.duplicates, self.total_rejected(), s.unannounced, s.implausible, dict(self.waits) or "{}")
 
     def _poll_control(self) -> bool:
         while True:

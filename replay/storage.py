@@ -22,13 +22,13 @@ import numpy as np
 
 from replay.dedup import ACTOR_DTYPE
 
-STORAGE_VERSION = 1
+STORAGE_VERSION = 2  # 2: dedup rows per actor incarnation
 OBS_DTYPES = {"float32": np.float32, "float16": np.float16}
 
 _HEADER_MAGIC = b"ARZRPLY1"
 # magic, generation, t_start, t_end, obs_end, c_start, c_end, num_actors,
-# inserted_chunks, inserted, sampled, duplicates, rejected, window_slides, then crc32
-_HEADER = struct.Struct("<8s13q")
+# inserted_chunks, inserted, sampled, duplicates, rejected, unannounced, implausible, then crc32
+_HEADER = struct.Struct("<8s14q")
 _HEADER_SLOT = 128
 
 CHUNK_DTYPE = np.dtype(
@@ -102,13 +102,14 @@ class Header:
     obs_end: int = 0
     c_start: int = 0
     c_end: int = 0
-    num_actors: int = 0
+    num_actors: int = 0  # rows of the actors table in use (actor incarnations)
     inserted_chunks: int = 0
     inserted: int = 0
     sampled: int = 0
     duplicates: int = 0
-    rejected: int = 0
-    window_slides: int = 0
+    rejected: int = 0  # every chunk refused by the buffer, including the two below
+    unannounced: int = 0  # chunks of an incarnation without a live liveliness token
+    implausible: int = 0  # chunks whose seq lies outside their incarnation's window
 
     def pack(self) -> bytes:
         body = _HEADER.pack(_HEADER_MAGIC, *astuple(self))  # the fields in declaration order

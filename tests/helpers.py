@@ -27,5 +27,5 @@ def wait_idle(sender, timeout: float) -> bool:
 
 
 def stored_seqs(buffer, actor: str) -> list[int]:
-    """Seqs of `actor` now in `buffer` (a `replay.buffer.ReplayBuffer`), in insertion order."""
-    return [seq for name, seq in buffer.live_chunks() if name == actor]
+    """Seqs of `actor` (any incarnation) now in `buffer` (a `replay.buffer.ReplayBuffer`), in insertion order."""
+    return [seq for name, _, seq in buffer.live_chunks() if name == actor]

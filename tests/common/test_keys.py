@@ -13,7 +13,7 @@ from tests.faults.harness import alive_role
 
 def all_concrete_keys(k: Keys) -> list[str]:
     return [k.replay_insert, k.replay_sample, k.replay_stats, k.weights, k.weights_latest, k.control,
-            k.episodes("a0"), k.actor_stats("a0"), k.alive("actor", "a0")]
+            k.episodes("a0"), k.actor_stats("a0"), k.alive("actor", "a0", "1f2e")]
 
 
 def all_patterns(k: Keys) -> list[str]:
@@ -31,16 +31,17 @@ def test_every_key_lives_under_namespace_and_run():
     assert k.actor_stats("a7") == "lab/arenaz/run1/actors/a7/stats"
     assert k.episodes_all == "lab/arenaz/run1/episodes/*"
     assert k.alive_all == "lab/arenaz/run1/alive/**"
-    assert alive_role(k, "replay") == "lab/arenaz/run1/alive/replay/*"
+    assert alive_role(k, "replay") == "lab/arenaz/run1/alive/replay/*/*"
+    assert k.alive_of("actor", "a0") == "lab/arenaz/run1/alive/actor/a0/*"
 
 
 def test_patterns_match_their_keys():
     k = Keys("arenaz", "r")
     assert zenoh.KeyExpr(k.episodes_all).intersects(zenoh.KeyExpr(k.episodes("a3")))
     assert zenoh.KeyExpr(k.actor_stats_all).intersects(zenoh.KeyExpr(k.actor_stats("a3")))
-    assert zenoh.KeyExpr(k.alive_all).intersects(zenoh.KeyExpr(k.alive("learner", "0")))
-    assert zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1")))
-    assert not zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1")))
+    assert zenoh.KeyExpr(k.alive_all).intersects(zenoh.KeyExpr(k.alive("learner", "0", "1f2e")))
+    assert zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1", "1f2e")))
+    assert not zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1", "1f2e")))
 
 
 def test_two_runs_never_overlap():
@@ -67,9 +68,19 @@ def test_invalid_actor_role_ident_rejected():
         with pytest.raises(ValueError):
             k.episodes(bad)
         with pytest.raises(ValueError):
-            k.alive("actor", bad)
+            k.alive("actor", bad, "1f2e")
+        with pytest.raises(ValueError):
+            k.alive("actor", "a0", bad)
         with pytest.raises(ValueError):
             alive_role(k, bad)
+
+
+def test_token_keys_parse_back():
+    k = Keys("lab/arenaz", "run1")
+    assert k.parse_alive(k.alive("actor", "actor-3", "1f2e")) == ("actor", "actor-3", "1f2e")
+    for other in (k.replay_insert, "lab/arenaz/run2/alive/actor/a0/1f2e", f"{k.prefix}/alive/actor/a0",
+                  f"{k.prefix}/alive/actor/a0/1f2e/x", f"{k.prefix}/alive/actor//1f2e"):
+        assert k.parse_alive(other) is None, other
 
 
 def test_new_run_id_is_unique_and_key_safe():

@@ -39,7 +39,7 @@ def make_chunk(k: int = 64, d: int = D, seed: int = 0) -> Chunk:
         obs=rng.random((m, d), dtype=np.float32),
         obs_index=np.arange(k, dtype=np.int32), next_obs_index=np.arange(2, k + 2, dtype=np.int32),
         action=rng.integers(0, 7, k).astype(np.int64), reward=rng.normal(size=k).astype(np.float32),
-        discount=np.full(k, 0.99**2, dtype=np.float32),
+        discount=np.full(k, 0.99**2, dtype=np.float32), incarnation="1f2e3d4c5b6a79880796a5b4c3d2e1f0",
     )
 
 

@@ -231,11 +231,11 @@ class LivelinessLog:
         with self._lock:
             self.events.append((time.monotonic(), str(sample.key_expr), kind))
 
-    def seen(self, key_suffix: str, kind: str, after: float = 0.0) -> float | None:
-        """Time of the first `kind` event on a key ending in `key_suffix` at or after `after`."""
+    def seen(self, ident: str, kind: str, after: float = 0.0) -> float | None:
+        """Time of the first `kind` event on a token of `ident` (`alive/<role>/<ident>/<zid>`) at or after `after`."""
         with self._lock:
             for t, key, k in self.events:
-                if k == kind and key.endswith(key_suffix) and t >= after:
+                if k == kind and key.rsplit("/", 2)[-2] == ident and t >= after:
                     return t
         return None
 
@@ -245,7 +245,7 @@ class LivelinessLog:
 
 def alive_role(keys: Keys, role: str) -> str:
     """The liveliness pattern of every process of `role` (only tests watch a single role)."""
-    return keys.alive(role, "_").removesuffix("/_") + "/*"
+    return keys.alive_of(role)
 
 
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:

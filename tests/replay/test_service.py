@@ -1,4 +1,8 @@
-"""The replay service over real zenoh on loopback: inserts, acks, samples, stats, bad input, stop, restart."""
+"""The replay service over real zenoh on loopback: inserts, acks, samples, stats, bad input, stop, restart.
+
+The client session announces its actors as an actor process does, with liveliness tokens
+`alive/actor/<actor>/<zid>`; its chunks name that zid as their incarnation.
+"""
 
 from __future__ import annotations
 
@@ -48,7 +52,7 @@ def wait_for_replay(session: zenoh.Session, keys: Keys, deadline_s: float = 20.0
     """Poll the liveliness token (declared after the queryables) until the service is up."""
     deadline = time.monotonic() + deadline_s
     while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)):
+        if any(r.ok is not None for r in session.liveliness().get(keys.alive_of("replay", "0"), timeout=1.0)):
             return
         time.sleep(0.05)
     raise AssertionError("the replay service did not come up")
@@ -59,16 +63,28 @@ def wait_for_replay_gone(session: zenoh.Session, keys: Keys, deadline_s: float =
     token seen before the session noticed the old process's end would pass `wait_for_replay` at once."""
     deadline = time.monotonic() + deadline_s
     while time.monotonic() < deadline:
-        if not any(r.ok is not None for r in session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)):
+        if not any(r.ok is not None for r in session.liveliness().get(keys.alive_of("replay", "0"), timeout=1.0)):
             return
         time.sleep(0.05)
     raise AssertionError("the stopped replay service's liveliness token did not go away")
 
 
-def insert(session, keys, chunk: Chunk) -> Ack:
-    raw = query(session, keys.replay_insert, encode(chunk, RUN))
-    assert raw is not None, "no ack"
-    return decode(raw, Ack, RUN)
+def announce(session: zenoh.Session, keys: Keys, *actors: str) -> tuple[str, list]:
+    """Declare `session`'s liveliness tokens for `actors`; its incarnation (zid) and the tokens."""
+    zid = str(session.zid())
+    return zid, [session.liveliness().declare_token(keys.alive("actor", a, zid)) for a in actors]
+
+
+def insert(session, keys, chunk: Chunk, deadline_s: float = 10.0) -> Ack:
+    """Insert `chunk` and return its Ack; an error reply (the service has not seen the token yet) is
+    retried until the deadline, as an actor's sender does."""
+    deadline = time.monotonic() + deadline_s
+    while True:
+        raw = query(session, keys.replay_insert, encode(chunk, RUN))
+        if raw is not None:
+            return decode(raw, Ack, RUN)
+        assert time.monotonic() < deadline, "no ack"
+        time.sleep(0.05)
 
 
 @pytest.fixture
@@ -86,7 +102,8 @@ def service(tmp_path):
     keys = Keys(config.zenoh.namespace, RUN)
     try:
         wait_for_replay(client, keys)
-        yield client, keys, thread, result
+        inc, _tokens = announce(client, keys, "a0", "a1")
+        yield client, keys, thread, result, inc
     finally:
         close_session(client)
         stop.set()
@@ -95,16 +112,16 @@ def service(tmp_path):
 
 
 def test_insert_sample_and_stats(service):
-    client, keys, _, _ = service
+    client, keys, _, _, inc = service
     stats_sub = client.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(16))
     for seq in range(2):
-        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS)) == Ack("a0", seq, "stored")
+        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS, incarnation=inc)) == Ack("a0", seq, "stored")
     request = encode(SampleRequest(batch_size=32, num_batches=4, request_id=7), RUN)
     reply = decode(query(client, keys.replay_sample, request), Batches, RUN, obs_size=OBS)
     assert reply.status == "wait" and reply.request_id == 7 and "64" in reply.reason and not reply.batches
     for seq in range(2, 10):
-        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS)).status == "stored"
-    assert insert(client, keys, make_chunk("a0", 3, k=16, d=OBS)) == Ack("a0", 3, "duplicate")
+        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS, incarnation=inc)).status == "stored"
+    assert insert(client, keys, make_chunk("a0", 3, k=16, d=OBS, incarnation=inc)) == Ack("a0", 3, "duplicate")
     reply = decode(query(client, keys.replay_sample, request), Batches, RUN, obs_size=OBS)
     assert reply.status == "ok" and len(reply.batches) == 4
     for batch in reply.batches:
@@ -129,8 +146,8 @@ def test_insert_sample_and_stats(service):
                                                                                                  2000)
 
 
-def _bad_chunk_payloads() -> dict[str, bytes | None]:
-    good = make_chunk("a0", 0, k=8, d=OBS)
+def _bad_chunk_payloads(inc: str) -> dict[str, bytes | None]:
+    good = make_chunk("a0", 0, k=8, d=OBS, incarnation=inc)
     body = msgpack.unpackb(encode(good, RUN))
     rng = np.random.default_rng(3)
     nan_obs = np.array(good.obs)
@@ -142,17 +159,17 @@ def _bad_chunk_payloads() -> dict[str, bytes | None]:
         "other run": encode(good, "someone-else"),
         "old schema": msgpack.packb({**body, "v": 0}),
         "wrong kind": encode(Control("stop"), RUN),
-        "wrong obs size": encode(make_chunk("a0", 0, k=8, d=OBS + 4), RUN),
+        "wrong obs size": encode(make_chunk("a0", 0, k=8, d=OBS + 4, incarnation=inc), RUN),
         "nan": encode(dataclasses.replace(good, obs=nan_obs), RUN),
         "wrong dtype": msgpack.packb({**body, "obs": {**body["obs"], "dtype": "float64"}}),
         "index out of range": encode(dataclasses.replace(good, next_obs_index=np.full(8, 99, np.int32)), RUN),
-        "oversize": encode(make_chunk("a0", 0, k=2001, d=OBS), RUN),  # more than the buffer holds
+        "oversize": encode(make_chunk("a0", 0, k=2001, d=OBS, incarnation=inc), RUN),  # more than the buffer holds
     }
 
 
 def test_bad_payloads_are_rejected_and_the_service_keeps_running(service):
-    client, keys, _, _ = service
-    bad = _bad_chunk_payloads()
+    client, keys, _, _, inc = service
+    bad = _bad_chunk_payloads(inc)
     for name, payload in bad.items():
         raw = query(client, keys.replay_insert, payload)
         assert raw is not None, name
@@ -167,7 +184,7 @@ def test_bad_payloads_are_rejected_and_the_service_keeps_running(service):
     # garbage on the control key is ignored, not obeyed
     client.put(keys.control, b"\x00garbage")
     for seq in range(5):
-        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS)).status == "stored"
+        assert insert(client, keys, make_chunk("a0", seq, k=16, d=OBS, incarnation=inc)).status == "stored"
     reply = decode(query(client, keys.replay_sample, encode(SampleRequest(16, 2, 2), RUN)), Batches, RUN)
     assert reply.status == "ok"
     for batch in reply.batches:
@@ -175,15 +192,15 @@ def test_bad_payloads_are_rejected_and_the_service_keeps_running(service):
 
 
 def test_control_stop_ends_the_service(service):
-    client, keys, thread, result = service
-    assert insert(client, keys, make_chunk("a0", 0, k=16, d=OBS)).status == "stored"
+    client, keys, thread, result, inc = service
+    assert insert(client, keys, make_chunk("a0", 0, k=16, d=OBS, incarnation=inc)).status == "stored"
     client.put(keys.control, encode(Control("stop"), RUN))
     thread.join(20)
     assert not thread.is_alive()
     assert result["inserted_chunks"] == 1
 
 
-def _start_replay_process(endpoint: str, run_dir: Path) -> subprocess.Popen:
+def start_replay_process(endpoint: str, run_dir: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "replay", "--run-id", RUN, "--run-dir", str(run_dir), "--listen", endpoint,
            "--set", "replay.capacity=5000", "--set", "replay.min_size=1", "--log-period", "1"]
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -195,23 +212,24 @@ def test_process_killed_with_sigkill_reopens_its_storage(tmp_path):
     endpoint = free_loopback_endpoint()
     keys = Keys("arenaz", RUN)
     client = open_session(ZenohConfig(), connect=[endpoint])
-    proc = _start_replay_process(endpoint, tmp_path)
+    proc = start_replay_process(endpoint, tmp_path)
     acked: list[tuple[str, int]] = []
+    inc, _tokens = announce(client, keys, "a0", "a1")
     try:
         wait_for_replay(client, keys)
         for seq in range(40):
-            ack = insert(client, keys, make_chunk(f"a{seq % 2}", seq // 2, k=16, d=OBS))
+            ack = insert(client, keys, make_chunk(f"a{seq % 2}", seq // 2, k=16, d=OBS, incarnation=inc))
             assert ack.status == "stored"
             acked.append((ack.actor, ack.seq))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         wait_for_replay_gone(client, keys)
-        proc = _start_replay_process(endpoint, tmp_path)
+        proc = start_replay_process(endpoint, tmp_path)
         wait_for_replay(client, keys)
         # resends of everything acknowledged are duplicates; new chunks are stored
         for actor, seq in acked:
-            assert insert(client, keys, make_chunk(actor, seq, k=16, d=OBS)).status == "duplicate"
-        assert insert(client, keys, make_chunk("a0", 20, k=16, d=OBS)).status == "stored"
+            assert insert(client, keys, make_chunk(actor, seq, k=16, d=OBS, incarnation=inc)).status == "duplicate"
+        assert insert(client, keys, make_chunk("a0", 20, k=16, d=OBS, incarnation=inc)).status == "stored"
         reply = decode(query(client, keys.replay_sample, encode(SampleRequest(64, 2, 1), RUN)), Batches, RUN)
         assert reply.status == "ok"
         for batch in reply.batches:
