@@ -81,6 +81,7 @@ def _fill_in_process_buffer(directory: Path, capacity: int, obs_size: int, trans
     from replay.buffer import Geometry, ReplayBuffer  # bench only: the learner never imports replay
 
     buffer = ReplayBuffer.create(directory, Geometry.for_capacity(capacity, obs_size))
+    buffer.announce("bench", "be")  # as the replay service does on seeing an actor's token
     k = 64
     for seq in range(max(1, transitions // k)):
         obs = rng.uniform(0.1, 3.5, size=(k + 2, obs_size)).astype(np.float32)
@@ -88,7 +89,7 @@ def _fill_in_process_buffer(directory: Path, capacity: int, obs_size: int, trans
             actor="bench", seq=seq, weights_version=0, obs=obs,
             obs_index=np.arange(k, dtype=np.int32), next_obs_index=np.arange(2, k + 2, dtype=np.int32),
             action=rng.integers(0, 7, k).astype(np.int64), reward=rng.normal(size=k).astype(np.float32),
-            discount=np.full(k, 0.99**2, np.float32),
+            discount=np.full(k, 0.99**2, np.float32), incarnation="be",
         ))  # fmt: skip
     return buffer
 

@@ -57,9 +57,11 @@ def _arrays(names, n: int, d: int, rng) -> dict:
 
 def messages(w, d: int, batches: int, rng) -> tuple:
     k = 64
-    chunk = w.Chunk("actor-0.1a2b3c4d", 7, 3, rng.random((k + 2, d), dtype=np.float32), np.arange(k, dtype=np.int32),
+    chunk_fields = {f.name for f in dataclasses.fields(w.Chunk)}
+    incarnation = {"incarnation": "1a2b3c4d"} if "incarnation" in chunk_fields else {}  # older revisions lack it
+    chunk = w.Chunk("actor-0", 7, 3, rng.random((k + 2, d), dtype=np.float32), np.arange(k, dtype=np.int32),
                     np.arange(2, k + 2, dtype=np.int32), rng.integers(0, 7, k).astype(np.int64),
-                    rng.normal(size=k).astype(np.float32), np.full(k, 0.99**2, np.float32))
+                    rng.normal(size=k).astype(np.float32), np.full(k, 0.99**2, np.float32), **incarnation)
     names = [f.name for f in dataclasses.fields(w.Batch)]
     reply = w.Batches(1, "ok", [w.Batch(**_arrays(names, 64, d, rng)) for _ in range(batches)])
     return chunk, reply

@@ -241,7 +241,7 @@ class Supervisor:
 
     def _forget(self, child: Child) -> None:
         self.children.pop(child.name, None)
-        self._token_keys = {k: v for k, v in self._token_keys.items() if v != child.name}
+        self._token_idents = {k: v for k, v in self._token_idents.items() if v != child.name}
         if child.log_file is not None:
             child.log_file.close()
             child.log_file = None

@@ -164,7 +164,10 @@ def test_actor_process_sends_chunks_follows_weights_and_stops_on_sigterm(hub):
         assert wait_for(lambda: len(services.chunks) >= 4 and services.episodes and services.version_reported(-1),
                         60), "no chunks/episodes/stats from the actor"
         chunk = services.chunks[0]
-        assert chunk.actor.startswith("actor-1.") and chunk.obs.shape[1] == layout_for("static").size
+        assert chunk.actor == "actor-1" and chunk.obs.shape[1] == layout_for("static").size
+        # the chunk's incarnation is the one the actor's liveliness token announces
+        token = keys.alive("actor", "actor-1", chunk.incarnation)
+        assert [str(r.ok.key_expr) for r in session.liveliness().get(token, timeout=2.0) if r.ok] == [token]
         assert chunk.weights_version == -1 and len(chunk.action) == 16
         assert services.episodes[0].actor == "actor-1" and services.episodes[0].stage == "static"
         # Garbage on the weights key: rejected (or overwritten by the next message, latest-only); never fatal.

@@ -243,6 +243,12 @@ class LivelinessLog:
         self._sub.undeclare()
 
 
+def announce_actor(session: zenoh.Session, keys: Keys, ident: str) -> zenoh.LivelinessToken:
+    """The token an actor process holds, for a test session that sends chunks as actor `ident`: the
+    replay takes chunks only from the incarnations (session zids) such tokens announce."""
+    return session.liveliness().declare_token(keys.alive("actor", ident, str(session.zid())))
+
+
 def alive_role(keys: Keys, role: str) -> str:
     """The liveliness pattern of every process of `role` (only tests watch a single role)."""
     return keys.alive_of(role)
@@ -283,6 +289,6 @@ def make_certs(directory: Path, name: str = "ca") -> dict[str, Path]:
     return {"ca": ca_crt, "cert": crt, "key": key}
 
 
-__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "child_pids", "connected_session",
-           "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module", "pid_alive", "read_jsonl",
-           "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]
+__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "announce_actor", "child_pids",
+           "connected_session", "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module",
+           "pid_alive", "read_jsonl", "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]

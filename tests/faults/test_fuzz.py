@@ -35,6 +35,7 @@ from tests.faults.harness import (
     SMALL,
     Latest,
     Proc,
+    announce_actor,
     connected_session,
     free_loopback_endpoint,
     last_updates,
@@ -126,7 +127,8 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
             t_start = time.monotonic()
 
             # ---- replay/insert: every bad chunk answered "rejected" ----
-            example_chunk = wire.encode(wire.Chunk("fuzz-actor", 0, 0, *_chunk_fields(rng, obs_size)), RUN)
+            example_chunk = wire.encode(wire.Chunk("fuzz-actor", 0, 0, *_chunk_fields(rng, obs_size),
+                                                   incarnation=str(session.zid())), RUN)
             bad = wire_variants(example_chunk, wire.Chunk, RUN, rng, 900, obs_size)
             bad.append(b"\x00" * (wire.MAX_MESSAGE_BYTES + 1))  # one payload over the size limit
             acks = [wire.decode(r, wire.Ack, RUN) for r in _query_all(session, keys.replay_insert, bad)]
@@ -197,10 +199,12 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
 
             # ---- everyone still works ----
             assert all(p.alive() for p in procs), [p.tail() for p in procs if not p.alive()]
-            sender = ChunkSender(session, keys.replay_insert, RUN, "fuzz-valid.0", ack_timeout_s=2.0)
+            token = announce_actor(session, keys, "fuzz-valid")
+            sender = ChunkSender(session, keys.replay_insert, RUN, "fuzz-valid", ack_timeout_s=2.0)
             sender.submit(test_chunk_payload(rng, obs_size), 0)
             assert wait_idle(sender, 20) and sender.counters().acked == 1
             sender.close(0.0)
+            token.undeclare()
             ok = [wire.decode(r, wire.Batches, RUN) for r in
                   _query_all(session, keys.replay_sample, [wire.encode(wire.SampleRequest(8, 1, 99), RUN)])]
             assert ok[0].status == "ok" and ok[0].batches[0].obs.shape == (8, obs_size)
@@ -266,8 +270,8 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
     with ReplayBuffer.open(run_dir / "replay") as buffer:
         live = buffer.live_chunks()
         t = buffer.live_transitions()
-    assert {a.split(".")[0] for a, _ in live} <= {"actor-0", "actor-1", "fuzz-valid"}
-    assert sum(1 for a, _ in live if a.startswith("fuzz")) == 1
+    assert {a for a, _, _ in live} <= {"actor-0", "actor-1", "fuzz-valid"}
+    assert sum(1 for a, _, _ in live if a == "fuzz-valid") == 1
     assert all(np.isfinite(v).all() for v in t.values())
     print(f"\nfuzz: {sum(fed.values())} bad messages in {fuzz_s:.1f} s: {fed}; replay rejected "
           f"{last_replay.rejected}; learner rejected episodes {fed['episodes']}, stats {fed['actors/<id>/stats']}; "

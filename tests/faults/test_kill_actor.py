@@ -1,8 +1,8 @@
 """SIGKILL an actor of a running `python -m learner` (replay + 2 actors as children).
 
 The learner's supervisor notices (the process exits and its liveliness token disappears) and starts a
-new actor-0; the new process declares `alive/actor/actor-0` again and sends chunks under a new
-incarnation id; training goes on. Afterwards the replay storage holds every chunk at most once and
+new actor-0; the new process declares `alive/actor/actor-0/<zid>` again (its new session's zid) and sends chunks
+under that new incarnation; training goes on. Afterwards the replay storage holds every chunk at most once and
 at least every chunk each actor incarnation reported as acknowledged.
 """
 
@@ -92,16 +92,15 @@ def test_sigkill_actor_is_restarted_and_training_goes_on(tmp_path):
         s = buffer.stats()
     assert len(live) == len(set(live)), "a chunk is stored twice"
     assert s.size == s.inserted, "something was evicted: raise replay.capacity so every chunk can be checked"
-    incarnations = {}
-    for actor, _ in live:
-        incarnations.setdefault(actor.split(".")[0], set()).add(actor)
-    assert len(incarnations["actor-0"]) >= 2, incarnations  # a new chunk actor id after the restart
-    first_seen = [a for a in dict.fromkeys(x for x, _ in live) if a.startswith("actor-0.")]  # oldest first
-    per_incarnation = {a: sum(1 for x, _ in live if x == a) for a in first_seen}
+    incarnations = list(dict.fromkeys((a, i) for a, i, _ in live))  # oldest first
+    per_incarnation = {key: sum(1 for a, i, _ in live if (a, i) == key) for key in incarnations}
+    actor0 = [key for key in incarnations if key[0] == "actor-0"]
+    assert len(actor0) >= 2, incarnations  # a new incarnation after the restart
     # everything the killed incarnation had acked before the kill is in the buffer, and the new one's too
-    assert per_incarnation[first_seen[0]] >= before.chunks_acked
-    assert per_incarnation[first_seen[-1]] >= acked_new
-    assert sum(1 for x, _ in live if x.startswith("actor-1.")) >= acked_other
+    assert per_incarnation[actor0[0]] >= before.chunks_acked
+    assert per_incarnation[actor0[-1]] >= acked_new
+    assert sum(1 for a, _, _ in live if a == "actor-1") >= acked_other
     print(f"kill actor: stored chunks {len(live)} ({s.inserted_chunks} inserted, {s.duplicates} duplicates dropped); "
-          f"actor-0 incarnations {per_incarnation}, acked before kill {before.chunks_acked}, new {acked_new}")
+          f"actor-0 incarnations {[per_incarnation[k] for k in actor0]},"
+          f" acked before kill {before.chunks_acked}, new {acked_new}")
 

@@ -10,7 +10,6 @@ the real actor's acknowledged chunks are all there.
 
 from __future__ import annotations
 
-import secrets
 import threading
 
 import numpy as np
@@ -26,6 +25,7 @@ from tests.faults.harness import (
     SMALL,
     Latest,
     Proc,
+    announce_actor,
     connected_session,
     free_loopback_endpoint,
     last_updates,
@@ -53,13 +53,14 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     actor = Proc.start("actor", module("actors", "--actor-index", "0", "--seed", "1", "--max-env-steps", "40000",
                                        *common), tmp_path)
     procs = [learner, replay]
-    tester = f"tester.{secrets.token_hex(4)}"
+    tester = "tester"
     obs_size = obs_size_for(Config())
     stop_sending = threading.Event()
     try:
         with connected_session(endpoint) as session:
             replay_stats = Latest(session, keys.replay_stats, wire.ReplayStats, RUN)
             actor_stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
+            token = announce_actor(session, keys, tester)
             sender = ChunkSender(session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16)
             submitted = [0]
 
@@ -94,6 +95,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             final_actor = wait_for(lambda: actor_stats.get(keys.actor_stats("actor-0")), 10, "actor stats")
             last_replay = replay_stats.get(keys.replay_stats)
             sender.close(0.0)
+            token.undeclare()
             replay_stats.close()
             actor_stats.close()
         actor.popen.wait(60)  # it stops by itself after --max-env-steps (a SIGTERM could race its exit)
@@ -110,7 +112,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
         stats = buffer.stats()
         live = buffer.live_chunks()
         tester_seqs = stored_seqs(buffer, tester)
-        actor_chunks = [c for c in live if c[0].startswith("actor-0.")]
+        actor_chunks = [c for c in live if c[0] == "actor-0"]
     assert stats.size == stats.inserted, "something was evicted: raise replay.capacity"
     assert len(live) == len(set(live)), "a chunk is stored twice"
     assert sorted(tester_seqs) == list(range(counters.acked)), "an acknowledged chunk is missing or doubled"

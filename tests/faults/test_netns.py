@@ -29,6 +29,7 @@ from replay.service import obs_size_for
 from tests.faults.harness import (
     SMALL,
     Proc,
+    announce_actor,
     connected_session,
     free_loopback_endpoint,
     make_certs,
@@ -116,14 +117,16 @@ def test_replay_over_tls_accepts_only_peers_of_its_ca(tmp_path):
     rng = np.random.default_rng(0)
     try:
         with connected_session(tls_ep, **tls_settings(good)) as session:
-            wait_for(lambda: list(session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)), 30,
+            wait_for(lambda: list(session.liveliness().get(keys.alive_of("replay", "0"), timeout=1.0)), 30,
                      "the replay's token over TLS", [replay])
-            sender = ChunkSender(session, keys.replay_insert, run, "tls-tester.0", ack_timeout_s=1.0)
+            token = announce_actor(session, keys, "tls-tester")
+            sender = ChunkSender(session, keys.replay_insert, run, "tls-tester", ack_timeout_s=1.0)
             for _ in range(5):
                 sender.submit(test_chunk_payload(rng, obs_size), 0)
             assert wait_idle(sender, 20), sender.counters()
             assert sender.counters().acked == 5 and sender.counters().rejected == 0
             sender.close(0.0)
+            token.undeclare()
         with connected_session(tls_ep, **tls_settings(rogue)) as intruder:
             chunk = wire.encode(wire.Chunk("intruder.0", 0, 0, *_fields(test_chunk_payload(rng, obs_size))), run)
             replies = list(intruder.get(keys.replay_insert, payload=chunk, timeout=3.0))
