@@ -121,11 +121,12 @@ def test_chunks_under_new_ids_are_refused_and_a_replacement_actor_is_stored(repl
     proc, endpoint, (first, stranger) = replay
     rng = np.random.default_rng(5)
     first_zid = str(first.zid())
-    announce_actor(first, KEYS, "actor-0")
+    first_token = announce_actor(first, KEYS, "actor-0")  # (a token lives as long as its object)
     sender = ChunkSender(first, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
     _send(sender, rng, 10)
     sender.close(0.0)
     close_session(first)  # the actor is gone: its token vanishes, its incarnation is retired
+    del first_token
 
     def old_incarnation_refused() -> bool:  # (while it is live, this seq is refused as implausible)
         _, errors = _replies(stranger, [_stamped(rng, "actor-0", first_zid, 10**12)])
@@ -137,12 +138,13 @@ def test_chunks_under_new_ids_are_refused_and_a_replacement_actor_is_stored(repl
     assert acks == [] and len(errors) == len(flood) and all(e.startswith(b"unannounced") for e in errors)
     replacement = open_session(ZenohConfig(), connect=[endpoint])
     try:
-        announce_actor(replacement, KEYS, "actor-0")
+        token = announce_actor(replacement, KEYS, "actor-0")
         sender = ChunkSender(replacement, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
         _send(sender, rng, 50)
         counters = sender.counters()
         sender.close(0.0)
         new_zid = str(replacement.zid())
+        token.undeclare()
     finally:
         close_session(replacement)
     with _stop(proc, tmp_path / "replay") as buffer:
