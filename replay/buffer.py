@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from common.wire import Batch, Chunk
-from replay.dedup import ACTOR_NAME_BYTES, DEDUP_WINDOW, DedupTable, Identity, IncarnationDedup
+from replay.dedup import ACTOR_NAME_BYTES, DEDUP_WINDOW, INCARNATION_BYTES, DedupTable, Identity, IncarnationDedup
 from replay.storage import Geometry, Header, ReplayStorageError, StorageFiles
 
 __all__ = ["BufferStats", "ChunkRejected", "Geometry", "ReplayBuffer", "ReplayStorageError"]
@@ -234,6 +234,8 @@ class ReplayBuffer:
         k = len(chunk.action)
         if len(chunk.actor.encode()) > ACTOR_NAME_BYTES:
             raise ChunkRejected("fit", f"actor id longer than {ACTOR_NAME_BYTES} bytes")
+        if len(chunk.incarnation.encode()) > INCARNATION_BYTES:
+            raise ChunkRejected("fit", f"incarnation longer than {INCARNATION_BYTES} bytes")
         if d != g.obs_size:
             raise ChunkRejected("fit", f"obs shape {chunk.obs.shape} does not match observation size {g.obs_size}")
         if k > g.capacity or m > g.obs_capacity:

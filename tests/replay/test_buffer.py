@@ -196,12 +196,14 @@ def test_invalid_chunks_are_rejected_and_not_stored(tmp_path):
         with pytest.raises(WireError):
             decode(encode(chunk, "run"), Chunk, "run", obs_size=D)
     # what does not fit this storage is refused by the buffer
-    long_id = "a" * 65
+    long_id, long_incarnation = "a" * 65, "f" * 33
     buf.announce(long_id, INC)
+    buf.announce("a0", long_incarnation)
     bad = {
         "obs size": Chunk(**{**good.__dict__, "obs": np.zeros((6, D + 1), np.float32)}),
         "too big": make_chunk("a0", 1, k=101),
         "actor id": make_chunk(long_id, 0, k=4),
+        "incarnation": make_chunk("a0", 0, k=4, incarnation=long_incarnation),
     }
     for name, chunk in bad.items():
         with pytest.raises(ChunkRejected) as refused:
