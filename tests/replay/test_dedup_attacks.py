@@ -71,7 +71,8 @@ def replay(tmp_path):
     proc = start_replay_process(endpoint, tmp_path)
     sessions = [open_session(ZenohConfig(), connect=[endpoint]) for _ in range(2)]
     try:
-        wait_for_replay(sessions[0], KEYS)
+        for s in sessions:  # each session has seen the replay's declarations
+            wait_for_replay(s, KEYS)
         yield proc, endpoint, sessions
     finally:
         for s in sessions:
@@ -138,6 +139,7 @@ def test_chunks_under_new_ids_are_refused_and_a_replacement_actor_is_stored(repl
     assert acks == [] and len(errors) == len(flood) and all(e.startswith(b"unannounced") for e in errors)
     replacement = open_session(ZenohConfig(), connect=[endpoint])
     try:
+        wait_for_replay(replacement, KEYS)
         token = announce_actor(replacement, KEYS, "actor-0")
         sender = ChunkSender(replacement, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
         _send(sender, rng, 50)

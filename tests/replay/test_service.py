@@ -20,11 +20,13 @@ import numpy as np
 import pytest
 import zenoh
 
+from actors.sender import ChunkSender
 from common.config import Config, ReplayConfig, ZenohConfig
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
 from common.wire import Ack, Batches, Chunk, Control, ReplayStats, SampleRequest, decode, encode
 from replay.service import obs_size_for, serve
+from tests.helpers import wait_for, wait_idle
 from tests.replay.test_buffer import check_batch, make_chunk
 
 RUN = "replaytest"
@@ -144,6 +146,22 @@ def test_insert_sample_and_stats(service):
     assert latest is not None
     assert (latest.size, latest.inserted, latest.sampled, latest.duplicates, latest.capacity) == (160, 160, 768, 1,
                                                                                                  2000)
+
+
+def test_chunks_sent_before_their_token_are_stored_once_it_arrives(service):
+    """An unannounced chunk gets an error reply, not an Ack: the sender keeps it and resends it."""
+    client, keys, _, _, _ = service
+    sender = ChunkSender(client, keys.replay_insert, RUN, "late", ack_timeout_s=0.3)
+    for seq in range(3):
+        sender.submit(make_chunk("a0", seq, k=16, d=OBS), 0)  # the sender stamps actor, seq and incarnation
+    assert wait_for(lambda: sender.counters().resent >= 6, 20), sender.counters()
+    assert sender.counters().acked == 0 and sender.counters().rejected == 0
+    token = client.liveliness().declare_token(keys.alive("actor", "late", str(client.zid())))
+    assert wait_idle(sender, 20), sender.counters()
+    counters = sender.counters()
+    sender.close(0.0)
+    token.undeclare()
+    assert (counters.acked, counters.duplicates, counters.rejected) == (3, 0, 0)
 
 
 def _bad_chunk_payloads(inc: str) -> dict[str, bytes | None]:
