@@ -211,13 +211,12 @@ class ReplayBuffer:
                                                f"{chunk.incarnation[:40]!r}")
         self._check_fits(chunk)
         dedup = self._dedup.get(identity)
-        top = dedup.top if dedup is not None else -1
-        verdict = dedup.verdict(chunk.seq, self.max_seq_ahead) if dedup is not None else (
-            "new" if chunk.seq < self.max_seq_ahead else "ahead")
+        window = dedup if dedup is not None else IncarnationDedup(-1)  # nothing stored yet
+        verdict = window.verdict(chunk.seq, self.max_seq_ahead)
         if verdict in ("ahead", "behind"):
             where = "too far ahead of" if verdict == "ahead" else "below"
             raise ChunkRejected("seq", f"{chunk.actor} seq {chunk.seq} is {where} its window "
-                                       f"(highest stored {top}, at most {self.max_seq_ahead} ahead)")
+                                       f"(highest stored {window.top}, at most {self.max_seq_ahead} ahead)")
         if verdict == "duplicate":
             return None
         if dedup is None:

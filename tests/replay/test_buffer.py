@@ -153,6 +153,9 @@ def test_chunks_of_unannounced_incarnations_are_refused(tmp_path):
     buf.retire("a0", INC)  # its token vanished: nothing more from it
     with pytest.raises(ChunkRejected, match="unannounced"):
         buf.insert(make_chunk("a0", 1, k=4))
+    assert buf.announce("a0", INC)  # the same session's token back (a reconnect): its window is kept
+    assert buf.insert(make_chunk("a0", 0, k=4)) == "duplicate"
+    buf.retire("a0", INC)
     assert buf.announce("a0", "b0") and buf.insert(make_chunk("a0", 0, k=4, incarnation="b0")) == "stored"
     assert [i for _, i, _ in buf.live_chunks()] == [INC, "b0"]
 
