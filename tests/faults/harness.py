@@ -231,11 +231,11 @@ class LivelinessLog:
         with self._lock:
             self.events.append((time.monotonic(), str(sample.key_expr), kind))
 
-    def seen(self, key_suffix: str, kind: str, after: float = 0.0) -> float | None:
-        """Time of the first `kind` event on a key ending in `key_suffix` at or after `after`."""
+    def seen(self, ident: str, kind: str, after: float = 0.0) -> float | None:
+        """Time of the first `kind` event on a token of `ident` (`alive/<role>/<ident>/<zid>`) at or after `after`."""
         with self._lock:
             for t, key, k in self.events:
-                if k == kind and key.endswith(key_suffix) and t >= after:
+                if k == kind and key.rsplit("/", 2)[-2] == ident and t >= after:
                     return t
         return None
 
@@ -243,9 +243,15 @@ class LivelinessLog:
         self._sub.undeclare()
 
 
+def announce_actor(session: zenoh.Session, keys: Keys, ident: str) -> zenoh.LivelinessToken:
+    """The token an actor process holds, for a test session that sends chunks as actor `ident`: the
+    replay takes chunks only from the incarnations (session zids) such tokens announce."""
+    return session.liveliness().declare_token(keys.alive("actor", ident, str(session.zid())))
+
+
 def alive_role(keys: Keys, role: str) -> str:
     """The liveliness pattern of every process of `role` (only tests watch a single role)."""
-    return keys.alive(role, "_").removesuffix("/_") + "/*"
+    return keys.alive_of(role)
 
 
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:
@@ -283,6 +289,6 @@ def make_certs(directory: Path, name: str = "ca") -> dict[str, Path]:
     return {"ca": ca_crt, "cert": crt, "key": key}
 
 
-__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "child_pids", "connected_session",
-           "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module", "pid_alive", "read_jsonl",
-           "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]
+__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "announce_actor", "child_pids",
+           "connected_session", "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module",
+           "pid_alive", "read_jsonl", "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]
