@@ -1,7 +1,8 @@
 """The one configuration object of arenaz.
 
 Every default of every process lives here, as a field of a small dataclass: its comment says what it
-is and its unit, and `setting(...)` declares the values it may take, which `Config.validate` checks.
+is and its unit, and `setting(...)` declares the values it may take, which `Config.validate` checks:
+every number has a declared range, and every range refuses NaN and the infinities.
 The defaults are the paper's values (Kästner, Marx, Lambrecht, CASE 2020) where it gives one; where
 they depart from it, and how every default was found, is in docs/experiments.md.
 A `Config` loads from TOML (`Config.from_toml(path)`), is overridden from the command line with
@@ -16,7 +17,7 @@ Sections: `arena` (the simulator), `rewards`, `network`, `actor`, `replay`, `lea
 >>> apply_overrides(Config(), ["arena.dt=0"]).validate()
 Traceback (most recent call last):
 ...
-common.config.ConfigError: arena.dt must be > 0, got 0.0
+common.config.ConfigError: arena.dt must be > 0 and <= 1, got 0.0
 """
 
 from __future__ import annotations
@@ -52,21 +53,24 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Any = None, gt: floa
 class RewardConfig:
     """The reward table (common/arena/rewards.py has the table and its rules)."""
 
-    goal: float = setting(100.0, ge=0)  # reward for reaching the goal (the episode ends)
-    towards: float = 0.1  # reward per step moving towards the goal (within towards_angle_deg)
-    away: float = -0.2  # reward per step not moving towards the goal
+    goal: float = setting(100.0, ge=0, le=1e6)  # reward for reaching the goal (the episode ends)
+    towards: float = setting(0.1, ge=0, le=1e6)  # reward per step moving towards the goal (within towards_angle_deg)
+    away: float = setting(-0.2, ge=-1e6, le=0)  # reward per step not moving towards the goal
     towards_angle_deg: float = setting(30.0, ge=0, le=180)  # [deg] largest |goal angle| that counts as towards
-    collision: float = setting(-100.0, le=0)  # reward for hitting a wall, an obstacle or a mover (the episode ends)
-    human_violation: float = setting(-10.0, le=0)  # penalty for a clearance to a human below human_safety_distance
-    robot_violation: float = setting(-10.0, le=0)  # penalty for a clearance to a robot below robot_safety_distance
-    human_safety_distance: float = setting(0.7, ge=0)  # [m] clearance = centre distance minus both radii
-    robot_safety_distance: float = setting(0.2, ge=0)  # [m]
+    # reward for hitting a wall, an obstacle or a mover (the episode ends)
+    collision: float = setting(-100.0, ge=-1e6, le=0)
+    # penalty for a clearance to a human below human_safety_distance
+    human_violation: float = setting(-10.0, ge=-1e6, le=0)
+    # penalty for a clearance to a robot below robot_safety_distance
+    robot_violation: float = setting(-10.0, ge=-1e6, le=0)
+    human_safety_distance: float = setting(0.7, ge=0, le=10)  # [m] clearance = centre distance minus both radii
+    robot_safety_distance: float = setting(0.2, ge=0, le=10)  # [m]
     # When a violation penalty is charged: "enter" once, on the step that enters a zone; "step" on every
     # step inside (the paper's table read per step).
     violation_penalty: str = setting("enter", choices=("enter", "step"))
     violation_stay_share: float = setting(0.0, ge=0, le=1)  # with "enter": share of the penalty per further step inside
     # Penalty per step inside a human's zone while the goal lies outside every human's zone; 0 = none
-    human_linger: float = setting(0.0, le=0)
+    human_linger: float = setting(0.0, ge=-1e6, le=0)
 
 
 @dataclass
@@ -74,48 +78,48 @@ class ArenaConfig:
     """The simulated world: arena, robot, laser, stage contents, episodes."""
 
     stage: str = setting("static", choices=STAGES)  # the stage every episode is drawn from
-    size: float = setting(4.0, gt=0)  # [m] side of the square arena, walls on its border
-    dt: float = setting(0.1, gt=0)  # [s] simulated time per control step
-    physics_substeps: int = setting(2, ge=1)  # pymunk steps per control step
-    timeout_s: float = setting(100.0, gt=0)  # [s] simulated time before an episode is truncated
+    size: float = setting(4.0, gt=0, le=100)  # [m] side of the square arena, walls on its border
+    dt: float = setting(0.1, gt=0, le=1)  # [s] simulated time per control step
+    physics_substeps: int = setting(2, ge=1, le=100)  # pymunk steps per control step
+    timeout_s: float = setting(100.0, gt=0, le=86400)  # [s] simulated time before an episode is truncated
     # Robot (Turtlebot3 Burger)
-    robot_radius: float = setting(0.11, gt=0)  # [m] collision radius
+    robot_radius: float = setting(0.11, gt=0, le=1)  # [m] collision radius
     # Goal
-    goal_radius: float = setting(0.05, ge=0)  # [m] radius of the goal disc
-    goal_reached_distance: float = setting(0.15, gt=0)  # [m] robot-goal centre distance that counts as reached
-    goal_distance_min: float = setting(0.5, ge=0)  # [m] least distance of a new goal from the robot
-    goal_distance_max: float = setting(2.5, gt=0)  # [m] largest distance of a new goal; >= goal_distance_min
+    goal_radius: float = setting(0.05, ge=0, le=1)  # [m] radius of the goal disc
+    goal_reached_distance: float = setting(0.15, gt=0, le=10)  # [m] robot-goal centre distance that counts as reached
+    goal_distance_min: float = setting(0.5, ge=0, le=150)  # [m] least distance of a new goal from the robot
+    goal_distance_max: float = setting(2.5, gt=0, le=150)  # [m] largest distance of a new goal; >= goal_distance_min
     # Laser (LDS-01)
-    num_beams: int = setting(360, ge=1)  # beams per scan, evenly spaced, beam 0 straight ahead
-    range_min: float = setting(0.12, ge=0)  # [m] a nearer hit reads this
-    range_max: float = setting(3.5, gt=0)  # [m] a beam that hits nothing reads this; > range_min
+    num_beams: int = setting(360, ge=1, le=3600)  # beams per scan, evenly spaced, beam 0 straight ahead
+    range_min: float = setting(0.12, ge=0, le=100)  # [m] a nearer hit reads this
+    range_max: float = setting(3.5, gt=0, le=100)  # [m] a beam that hits nothing reads this; > range_min
     noise: str = setting("none", choices=NOISE_LEVELS)  # named laser noise level (common/arena/noise.py)
-    spawn_clearance: float = setting(0.25, ge=0)  # [m] free margin around robot and goal (beyond both shapes)
+    spawn_clearance: float = setting(0.25, ge=0, le=10)  # [m] free margin around robot and goal (beyond both shapes)
     # static stage
-    num_static_obstacles: int = setting(8, ge=0)
-    obstacle_size_min: float = setting(0.05, gt=0)  # [m] least half-extent / radius of a static obstacle
-    obstacle_size_max: float = setting(0.4, gt=0)  # [m] largest; >= obstacle_size_min
+    num_static_obstacles: int = setting(8, ge=0, le=1000)
+    obstacle_size_min: float = setting(0.05, gt=0, le=10)  # [m] least half-extent / radius of a static obstacle
+    obstacle_size_max: float = setting(0.4, gt=0, le=10)  # [m] largest; >= obstacle_size_min
     obstacle_circle_fraction: float = setting(0.25, ge=0, le=1)  # share of circles (the rest: 3-6-gons)
     # dynamic stage
-    num_dynamic_obstacles: int = setting(4, ge=0)
-    dynamic_obstacle_radius: float = setting(0.15, gt=0)  # [m]
-    dynamic_obstacle_speed: float = setting(0.08, ge=0)  # [m/s]
+    num_dynamic_obstacles: int = setting(4, ge=0, le=1000)
+    dynamic_obstacle_radius: float = setting(0.15, gt=0, le=10)  # [m]
+    dynamic_obstacle_speed: float = setting(0.08, ge=0, le=10)  # [m/s]
     dynamic_obstacle_turn_rate: float = setting(0.1, ge=0, le=1)  # probability per step of a U(+-30 deg) turn
     # semantic stage
-    num_humans: int = setting(1, ge=0)
-    human_radius: float = setting(0.2, gt=0)  # [m]
-    human_speed: float = setting(0.1, ge=0)  # [m/s]
+    num_humans: int = setting(1, ge=0, le=1000)
+    human_radius: float = setting(0.2, gt=0, le=10)  # [m]
+    human_speed: float = setting(0.1, ge=0, le=10)  # [m/s]
     human_stop_rate: float = setting(0.05, ge=0, le=1)  # probability per control step that a walking human stops
-    human_stop_duration_s: float = setting(2.0, ge=0)  # [s]
-    num_robots: int = setting(2, ge=0)  # other robots
-    other_robot_radius: float = setting(0.11, gt=0)  # [m]
-    other_robot_speed: float = setting(0.1, ge=0)  # [m/s]
+    human_stop_duration_s: float = setting(2.0, ge=0, le=3600)  # [s]
+    num_robots: int = setting(2, ge=0, le=1000)  # other robots
+    other_robot_radius: float = setting(0.11, gt=0, le=10)  # [m]
+    other_robot_speed: float = setting(0.1, ge=0, le=10)  # [m/s]
     # probability per control step of a new turn rate U(+-1 rad/s)
     other_robot_turn_change_rate: float = setting(0.1, ge=0, le=1)
     # The onboard camera's detections of humans and robots (common/arena/detection.py): the semantic inputs
     detection_fov_deg: float = setting(360.0, gt=0, le=360)  # [deg] field of view centred on the heading
-    detection_range: float = setting(3.5, ge=0)  # [m] robot centre to mover centre
-    detection_noise: float = setting(0.05, ge=0)  # [m] std of the reported positions, per axis
+    detection_range: float = setting(3.5, ge=0, le=150)  # [m] robot centre to mover centre
+    detection_noise: float = setting(0.05, ge=0, le=10)  # [m] std of the reported positions, per axis
     # Observation layout: None = the stage's own (semantic inputs only on `semantic`); True = the semantic
     # layout on every stage (the curriculum); False = never the semantic inputs
     semantic_observation: bool | None = None
@@ -125,7 +129,7 @@ class ArenaConfig:
 class NetworkConfig:
     """The fully connected Q-network: hidden layers, then one output per action."""
 
-    hidden: list[int] = setting(factory=lambda: [64, 64], ge=1)  # widths of the hidden layers
+    hidden: list[int] = setting(factory=lambda: [64, 64], ge=1, le=65536)  # widths of the hidden layers
     dropout: float = setting(0.0, ge=0, lt=1)  # dropout probability after the hidden stack; 0 = none
 
 
@@ -133,37 +137,38 @@ class NetworkConfig:
 class ActorConfig:
     """One actor process: a batch of arenas stepped with the shared policy."""
 
-    num_envs: int = setting(16, ge=1)  # arenas per actor process (vectorized)
-    n_step: int = setting(2, ge=1)  # steps per n-step transition
+    num_envs: int = setting(16, ge=1, le=4096)  # arenas per actor process (vectorized)
+    n_step: int = setting(2, ge=1, le=1000)  # steps per n-step transition
     chunk_size: int = setting(64, ge=1, le=4096)  # transitions per chunk sent to the replay
     epsilon_start: float = setting(1.0, ge=0, le=1)  # exploration probability at the start
     epsilon_end: float = setting(0.05, ge=0, le=1)  # and after epsilon_decay_steps
-    epsilon_decay_steps: int = setting(100_000, ge=0)  # env steps (all actors together), linear from start to end
+    # env steps (all actors together), linear from start to end
+    epsilon_decay_steps: int = setting(100_000, ge=0, le=1e15)
     apex_epsilon: bool = False  # Ape-X per-actor epsilon apex_base^(1 + apex_alpha i / (N - 1)) instead
-    apex_alpha: float = setting(7.0, ge=0)
+    apex_alpha: float = setting(7.0, ge=0, le=100)
     apex_base: float = setting(0.4, gt=0, le=1)
-    ack_timeout_s: float = setting(2.0, gt=0)  # [s] resend an unacknowledged chunk after this long
-    max_unacked_chunks: int = setting(64, ge=1)  # chunks in flight; beyond it the actor waits (backpressure)
-    torch_threads: int = setting(1, ge=1)  # torch threads of an actor process
+    ack_timeout_s: float = setting(2.0, gt=0, le=3600)  # [s] resend an unacknowledged chunk after this long
+    max_unacked_chunks: int = setting(64, ge=1, le=65536)  # chunks in flight; beyond it the actor waits (backpressure)
+    torch_threads: int = setting(1, ge=1, le=1024)  # torch threads of an actor process
 
 
 @dataclass
 class ReplayConfig:
     """The central replay service."""
 
-    capacity: int = setting(1_000_000, ge=1)  # transitions kept; >= min_size
-    min_size: int = setting(64, ge=1)  # transitions stored before sampling starts
-    samples_per_insert: float = setting(8.0, gt=0)  # target ratio of sampled to inserted transitions
-    samples_per_insert_tolerance: float = setting(10_000.0, ge=0)  # transitions of slack around that ratio
+    capacity: int = setting(1_000_000, ge=1, le=1e9)  # transitions kept; >= min_size
+    min_size: int = setting(64, ge=1, le=1e9)  # transitions stored before sampling starts
+    samples_per_insert: float = setting(8.0, gt=0, le=1e6)  # target ratio of sampled to inserted transitions
+    samples_per_insert_tolerance: float = setting(10_000.0, ge=0, le=1e12)  # transitions of slack around that ratio
     obs_dtype: str = setting("float32", choices=("float32", "float16"))  # storage type of observations
     storage_dir: str = ""  # folder of the memory-mapped storage; empty = <run_dir>/replay
-    stats_period_s: float = setting(1.0, gt=0)  # [s] between published stats
-    obs_capacity_factor: float = setting(1.1, ge=1)  # observation slots per transition slot
-    max_actors: int = setting(4096, ge=1)  # distinct actor ids the dedup table holds
+    stats_period_s: float = setting(1.0, gt=0, le=3600)  # [s] between published stats
+    obs_capacity_factor: float = setting(1.1, ge=1, le=10)  # observation slots per transition slot
+    max_actors: int = setting(4096, ge=1, le=1e6)  # distinct actor ids the dedup table holds
     fsync: bool = False  # msync data and header on every insert: survives power loss, much slower
-    insert_queue: int = setting(256, ge=1)  # pending insert queries; when full, the actors are held back
-    sample_queue: int = setting(64, ge=1)  # pending sample queries
-    max_batches_per_request: int = setting(64, ge=1)  # larger sample requests are refused
+    insert_queue: int = setting(256, ge=1, le=1e6)  # pending insert queries; when full, the actors are held back
+    sample_queue: int = setting(64, ge=1, le=1e6)  # pending sample queries
+    max_batches_per_request: int = setting(64, ge=1, le=10000)  # larger sample requests are refused
 
 
 @dataclass
@@ -171,26 +176,26 @@ class LearnerConfig:
     """The DQN learner, its stopping rule and the run around it."""
 
     discount: float = setting(0.99, ge=0, le=1)  # gamma, per env step
-    learning_rate: float = setting(2.5e-4, gt=0)  # Adam step size
-    batch_size: int = setting(64, ge=1)  # transitions per update
-    target_sync_steps: int = setting(2000, ge=1)  # updates between target-network syncs
+    learning_rate: float = setting(2.5e-4, gt=0, le=1)  # Adam step size
+    batch_size: int = setting(64, ge=1, le=65536)  # transitions per update
+    target_sync_steps: int = setting(2000, ge=1, le=1e9)  # updates between target-network syncs
     double_dqn: bool = True  # double DQN targets (the online network picks the next action)
     loss: str = setting("mse", choices=("mse", "huber"))  # TD loss
-    grad_clip: float = setting(10.0, ge=0)  # largest gradient norm; 0 = no clipping
+    grad_clip: float = setting(10.0, ge=0, le=1e6)  # largest gradient norm; 0 = no clipping
     average_tau: float = setting(0.0, ge=0, le=1)  # Polyak weight of the evaluated and shipped average; 0 = off
-    weights_every: int = setting(50, ge=1)  # updates between weight broadcasts
-    prefetch_batches: int = setting(16, ge=1)  # batches kept ready ahead of the learner
-    batches_per_request: int = setting(4, ge=1)  # batches fetched per replay query
+    weights_every: int = setting(50, ge=1, le=1e9)  # updates between weight broadcasts
+    prefetch_batches: int = setting(16, ge=1, le=4096)  # batches kept ready ahead of the learner
+    batches_per_request: int = setting(4, ge=1, le=1024)  # batches fetched per replay query
     # Stopping: training success over the last success_window episodes >= success_bound, and greedy
     success_bound: float = setting(0.95, ge=0, le=1)  # mean training success that stops the run
-    success_window: int = setting(100, ge=1)  # training episodes in the success mean
-    max_env_steps: int = setting(0, ge=0)  # stop after this many env steps; 0 = no limit
-    max_minutes: float = setting(0.0, ge=0)  # [min] stop after this long; 0 = no limit
-    checkpoint_every_s: float = setting(60.0, gt=0)  # [s] between checkpoints
+    success_window: int = setting(100, ge=1, le=1e6)  # training episodes in the success mean
+    max_env_steps: int = setting(0, ge=0, le=1e15)  # stop after this many env steps; 0 = no limit
+    max_minutes: float = setting(0.0, ge=0, le=1e7)  # [min] stop after this long; 0 = no limit
+    checkpoint_every_s: float = setting(60.0, gt=0, le=86400)  # [s] between checkpoints
     device: str = "cpu"  # torch device of the learner
-    seed: int = setting(0, ge=0)  # root seed of the run
-    actors_per_core: int = setting(1, ge=1)  # actor processes per CPU core, when num_actors is 0
-    num_actors: int = setting(0, ge=0)  # actor processes; 0 = actors_per_core x CPU cores
+    seed: int = setting(0, ge=0, le=2**62)  # root seed of the run
+    actors_per_core: int = setting(1, ge=1, le=64)  # actor processes per CPU core, when num_actors is 0
+    num_actors: int = setting(0, ge=0, le=4096)  # actor processes; 0 = actors_per_core x CPU cores
     run_dir: str = ""  # folder of the run; empty = runs/<stage>-<timestamp>
     init_model: str = ""  # model file to start the network from (same layout); empty = random weights
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
@@ -208,22 +213,23 @@ class ScheduleConfig:
     greedy_bound_static: float = setting(0.96, ge=0, le=1)  # greedy success the gate needs on `static`; 0 = no gate
     greedy_bound_dynamic: float = setting(0.92, ge=0, le=1)  # the same on `dynamic`
     greedy_bound_semantic: float = setting(0.92, ge=0, le=1)  # the same on `semantic`
-    greedy_episodes: int = setting(200, ge=1)  # seeded episodes per greedy check
-    greedy_every_s: float = setting(60.0, ge=0)  # [s] between greedy checks for the learning curve; 0 = off
-    greedy_passes: int = setting(2, ge=1)  # consecutive gate checks (each on newer weights) that must pass
-    greedy_recheck_s: float = setting(20.0, ge=0)  # [s] at least this long between gate checks
-    greedy_seed: int = setting(1_000_003, ge=0)  # seed of the greedy episodes (apart from the actors')
+    greedy_episodes: int = setting(200, ge=1, le=1e6)  # seeded episodes per greedy check
+    greedy_every_s: float = setting(60.0, ge=0, le=86400)  # [s] between greedy checks for the learning curve; 0 = off
+    greedy_passes: int = setting(2, ge=1, le=1000)  # consecutive gate checks (each on newer weights) that must pass
+    greedy_recheck_s: float = setting(20.0, ge=0, le=86400)  # [s] at least this long between gate checks
+    greedy_seed: int = setting(1_000_003, ge=0, le=2**62)  # seed of the greedy episodes (apart from the actors')
     # The safety phase: a run whose last stage is `semantic` trains this many more env steps after it
     # first meets its bounds, with the two penalties below, then stops at the next time they are met
-    safety_env_steps: int = setting(8_000_000, ge=0)  # env steps of the safety phase; 0 = no phase
-    safety_human_violation: float = setting(-40.0, le=0)  # rewards.human_violation during the safety phase
-    safety_human_linger: float = setting(-2.0, le=0)  # rewards.human_linger during the safety phase
+    safety_env_steps: int = setting(8_000_000, ge=0, le=1e15)  # env steps of the safety phase; 0 = no phase
+    safety_human_violation: float = setting(-40.0, ge=-1e6, le=0)  # rewards.human_violation during the safety phase
+    safety_human_linger: float = setting(-2.0, ge=-1e6, le=0)  # rewards.human_linger during the safety phase
     # Weight selection in the safety phase: a screen of safety_select_episodes greedy episodes this often,
     # confirmed on safety_confirm_episodes more; the version with the fewest human-zone steps that
     # reaches greedy_bound_semantic is shipped
-    safety_select_every_s: float = setting(30.0, ge=0)  # [s] learner time between screens; 0 = ship the last weights
-    safety_select_episodes: int = setting(500, ge=1)  # greedy semantic episodes per screen
-    safety_confirm_episodes: int = setting(1500, ge=0)  # more episodes to confirm a better screen
+    # [s] learner time between screens; 0 = ship the last weights
+    safety_select_every_s: float = setting(30.0, ge=0, le=86400)
+    safety_select_episodes: int = setting(500, ge=1, le=1e6)  # greedy semantic episodes per screen
+    safety_confirm_episodes: int = setting(1500, ge=0, le=1e7)  # more episodes to confirm a better screen
 
     def greedy_bound(self, stage: str) -> float:
         """The greedy gate's success bound on `stage`."""
@@ -258,19 +264,19 @@ class BridgeConfig:
     # Where the bridge listens and the agent and planners connect when no endpoint is configured
     endpoint: str = "tcp/127.0.0.1:7447"
     cmd_vel_type: str = setting("Twist", choices=("Twist", "TwistStamped"))  # ROS type of cmd_vel
-    scan_rate_hz: float = setting(5.0, gt=0)  # [Hz] laser scans per simulated second
-    odom_rate_hz: float = setting(20.0, gt=0)  # [Hz] odometry messages per simulated second
-    max_linear_velocity: float = setting(MAX_LINEAR_VELOCITY, gt=0)  # [m/s]
-    max_angular_velocity: float = setting(MAX_ANGULAR_VELOCITY, gt=0)  # [rad/s]
-    max_linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2]
-    max_angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2]
-    watchdog_s: float = setting(0.5, gt=0)  # [s] the robot stops when no command came for this long
-    odom_drift_linear: float = setting(0.01, ge=0)  # relative std of the odometry's distance error
-    odom_drift_angular: float = setting(0.02, ge=0)  # relative std of the odometry's heading error
-    marker_noise: float = setting(0.02, ge=0)  # [m] std of the camera's goal-position estimate
+    scan_rate_hz: float = setting(5.0, gt=0, le=1000)  # [Hz] laser scans per simulated second
+    odom_rate_hz: float = setting(20.0, gt=0, le=1000)  # [Hz] odometry messages per simulated second
+    max_linear_velocity: float = setting(MAX_LINEAR_VELOCITY, gt=0, le=10)  # [m/s]
+    max_angular_velocity: float = setting(MAX_ANGULAR_VELOCITY, gt=0, le=100)  # [rad/s]
+    max_linear_acceleration: float = setting(2.5, gt=0, le=100)  # [m/s^2]
+    max_angular_acceleration: float = setting(3.2, gt=0, le=100)  # [rad/s^2]
+    watchdog_s: float = setting(0.5, gt=0, le=60)  # [s] the robot stops when no command came for this long
+    odom_drift_linear: float = setting(0.01, ge=0, le=1)  # relative std of the odometry's distance error
+    odom_drift_angular: float = setting(0.02, ge=0, le=1)  # relative std of the odometry's heading error
+    marker_noise: float = setting(0.02, ge=0, le=10)  # [m] std of the camera's goal-position estimate
     marker_dropout: float = setting(0.1, ge=0, le=1)  # probability a marker detection is missed
-    camera_rate_hz: float = setting(10.0, gt=0)  # [Hz] camera detections per simulated second
-    time_factor: float = setting(1.0, ge=0)  # simulated seconds per wall second; 0 = as fast as possible
+    camera_rate_hz: float = setting(10.0, gt=0, le=1000)  # [Hz] camera detections per simulated second
+    time_factor: float = setting(1.0, ge=0, le=1000)  # simulated seconds per wall second; 0 = as fast as possible
 
 
 @dataclass
@@ -278,56 +284,58 @@ class DwaConfig:
     """Dynamic Window Approach (Fox, Burgard, Thrun 1997), with the agent's velocity limits, rate and
     time-out (action table |v| <= 0.15 m/s, |w| <= 1.5 rad/s, 10 Hz), so the comparison is fair."""
 
-    max_linear_velocity: float = setting(0.15, gt=0)  # [m/s]
-    min_linear_velocity: float = -0.15  # [m/s] negative = backwards; <= max_linear_velocity
-    max_angular_velocity: float = setting(1.5, gt=0)  # [rad/s]
-    linear_acceleration: float = setting(2.5, gt=0)  # [m/s^2] also the braking deceleration
-    angular_acceleration: float = setting(3.2, gt=0)  # [rad/s^2] also the angular braking
-    control_rate_hz: float = setting(10.0, gt=0)  # [Hz] the window spans one period
-    linear_samples: int = setting(21, ge=1)  # sampled linear velocities (odd: v = 0 is sampled)
-    angular_samples: int = setting(41, ge=1)  # sampled angular velocities (odd: w = 0 is sampled)
-    sim_time: float = setting(1.5, gt=0)  # [s] rollout horizon
-    sim_dt: float = setting(0.1, gt=0)  # [s] rollout step
-    heading_weight: float = setting(0.8, ge=0)  # Fox's alpha: heading to the goal at the predicted pose
-    clearance_weight: float = setting(0.2, ge=0)  # Fox's beta: clearance along the arc, capped at clearance_cap
-    velocity_weight: float = setting(0.2, ge=0)  # Fox's gamma: forward speed / max speed
-    progress_weight: float = setting(1.0, ge=0)  # goal-distance reduction over the horizon
-    clearance_cap: float = setting(0.5, gt=0)  # [m] clearance at or above this scores 1
-    safety_margin: float = setting(0.03, ge=0)  # [m] added to the robot radius for collision checks
-    goal_tolerance: float = setting(0.05, ge=0)  # [m] stop when the goal is this close
+    max_linear_velocity: float = setting(0.15, gt=0, le=MAX_LINEAR_VELOCITY)  # [m/s]
+    # [m/s] negative = backwards; <= max_linear_velocity
+    min_linear_velocity: float = setting(-0.15, ge=-MAX_LINEAR_VELOCITY, le=MAX_LINEAR_VELOCITY)
+    max_angular_velocity: float = setting(1.5, gt=0, le=MAX_ANGULAR_VELOCITY)  # [rad/s]
+    linear_acceleration: float = setting(2.5, gt=0, le=100)  # [m/s^2] also the braking deceleration
+    angular_acceleration: float = setting(3.2, gt=0, le=100)  # [rad/s^2] also the angular braking
+    control_rate_hz: float = setting(10.0, gt=0, le=1000)  # [Hz] the window spans one period
+    linear_samples: int = setting(21, ge=1, le=1001)  # sampled linear velocities (odd: v = 0 is sampled)
+    angular_samples: int = setting(41, ge=1, le=1001)  # sampled angular velocities (odd: w = 0 is sampled)
+    sim_time: float = setting(1.5, gt=0, le=60)  # [s] rollout horizon
+    sim_dt: float = setting(0.1, gt=0, le=10)  # [s] rollout step
+    heading_weight: float = setting(0.8, ge=0, le=1000)  # Fox's alpha: heading to the goal at the predicted pose
+    # Fox's beta: clearance along the arc, capped at clearance_cap
+    clearance_weight: float = setting(0.2, ge=0, le=1000)
+    velocity_weight: float = setting(0.2, ge=0, le=1000)  # Fox's gamma: forward speed / max speed
+    progress_weight: float = setting(1.0, ge=0, le=1000)  # goal-distance reduction over the horizon
+    clearance_cap: float = setting(0.5, gt=0, le=100)  # [m] clearance at or above this scores 1
+    safety_margin: float = setting(0.03, ge=0, le=1)  # [m] added to the robot radius for collision checks
+    goal_tolerance: float = setting(0.05, ge=0, le=10)  # [m] stop when the goal is this close
 
 
 @dataclass
 class NavConfig:
     """The traditional stack: global planner on the static map + DWA."""
 
-    grid_resolution: float = setting(0.05, gt=0)  # [m] cell size of the pre-built map
-    inflation: float = setting(0.05, ge=0)  # [m] band beyond the robot radius where cells cost more
-    inflation_cost: float = setting(5.0, ge=0)  # extra cost factor at the inscribed radius, falling to 0
-    replan_period_s: float = setting(1.0, gt=0)  # [s] between global replans
-    lookahead: float = setting(0.4, gt=0)  # [m] local goal distance along the path
-    blocked_distance: float = setting(0.6, ge=0)  # [m] laser points on the path this close ahead block it
-    laser_obstacle_radius: float = setting(0.05, ge=0)  # [m] radius marked around a laser hit on replans
+    grid_resolution: float = setting(0.05, gt=0, le=10)  # [m] cell size of the pre-built map
+    inflation: float = setting(0.05, ge=0, le=10)  # [m] band beyond the robot radius where cells cost more
+    inflation_cost: float = setting(5.0, ge=0, le=1000)  # extra cost factor at the inscribed radius, falling to 0
+    replan_period_s: float = setting(1.0, gt=0, le=3600)  # [s] between global replans
+    lookahead: float = setting(0.4, gt=0, le=100)  # [m] local goal distance along the path
+    blocked_distance: float = setting(0.6, ge=0, le=100)  # [m] laser points on the path this close ahead block it
+    laser_obstacle_radius: float = setting(0.05, ge=0, le=10)  # [m] radius marked around a laser hit on replans
 
 
 @dataclass
 class EvaluationConfig:
     """The evaluation protocol."""
 
-    time_limit_s: float = setting(60.0, gt=0)  # [s] simulated time per run, the same for every planner
-    num_goals: int = setting(10, ge=1)  # paper protocol: goals at distances spaced evenly in [min, max]
-    runs_per_goal: int = setting(3, ge=1)  # paper protocol: runs per goal (movers re-seeded per run)
-    goal_distance_min: float = setting(0.2, ge=0)  # [m]
-    goal_distance_max: float = setting(2.5, gt=0)  # [m] >= goal_distance_min
+    time_limit_s: float = setting(60.0, gt=0, le=86400)  # [s] simulated time per run, the same for every planner
+    num_goals: int = setting(10, ge=1, le=10000)  # paper protocol: goals at distances spaced evenly in [min, max]
+    runs_per_goal: int = setting(3, ge=1, le=10000)  # paper protocol: runs per goal (movers re-seeded per run)
+    goal_distance_min: float = setting(0.2, ge=0, le=150)  # [m]
+    goal_distance_max: float = setting(2.5, gt=0, le=150)  # [m] >= goal_distance_min
     # [m] the paper protocol's fixed start, inside the arena (centred at the origin)
-    start_x: float = -1.5
-    start_y: float = -1.5  # [m]
+    start_x: float = setting(-1.5, gt=-50, lt=50)
+    start_y: float = setting(-1.5, gt=-50, lt=50)  # [m]
     start_theta: float = setting(0.785, ge=-math.pi, le=math.pi)  # [rad] start heading
-    seeded_scenarios: int = setting(100, ge=1)  # scenarios per stage in the seeded protocol
-    seed: int = setting(0, ge=0)  # protocol seed: every scenario (layout, goals, mover seeds) derives from it
+    seeded_scenarios: int = setting(100, ge=1, le=1e6)  # scenarios per stage in the seeded protocol
+    seed: int = setting(0, ge=0, le=2**62)  # protocol seed: every scenario (layout, goals, mover seeds) derives from it
     # simulated seconds per wall second of the evaluation's bridge (bridge mode; > 0: the bridge has no
     # lock-step mode, so the fastest factor the planners keep up with)
-    time_factor: float = setting(4.0, gt=0)
+    time_factor: float = setting(4.0, gt=0, le=1000)
     out_dir: str = ""  # output folder; empty = runs/eval-<timestamp>
 
 
@@ -335,9 +343,9 @@ class EvaluationConfig:
 class ViewConfig:
     """Rerun live view."""
 
-    max_rate_hz: float = setting(5.0, ge=0)  # [Hz] arena frames per wall second (the rest skipped); 0 = all
+    max_rate_hz: float = setting(5.0, ge=0, le=1000)  # [Hz] arena frames per wall second (the rest skipped); 0 = all
     web_port: int = setting(9090, ge=1, le=65535)  # HTTP port of the web viewer (--web), on 127.0.0.1
-    dashboard_rate_hz: float = setting(2.0, ge=0)  # [Hz] training dashboard points per wall second; 0 = all
+    dashboard_rate_hz: float = setting(2.0, ge=0, le=1000)  # [Hz] training dashboard points per wall second; 0 = all
 
 
 @dataclass
@@ -415,8 +423,14 @@ def _check_value(name: str, value: Any, allowed: typing.Mapping[str, Any]) -> No
         bounds = {key: allowed[key] for key in _BOUNDS if key in allowed}
         number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         if not number or not all(_BOUNDS[key][1](v, bound) for key, bound in bounds.items()):
-            wanted = " and ".join(f"{_BOUNDS[key][0]} {bound:g}" for key, bound in bounds.items())
-            raise ConfigError(f"{name} must be {wanted or 'a finite number'}, got {v!r}")
+            wanted = " and ".join(f"{_BOUNDS[key][0]} {_number(bound)}" for key, bound in bounds.items())
+            finite = "" if number else "a finite number"
+            raise ConfigError(f"{name} must be {' '.join(filter(None, (finite, wanted)))}, got {v!r}")
+
+
+def _number(bound: float) -> str:
+    """A bound as the error message shows it: an integer in full, a float in its short form."""
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"
 
 
 def _check_relations(config: Config) -> None:
