@@ -11,6 +11,8 @@ the caller adds (stage, config, step counters).
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -151,10 +153,14 @@ def load_model(path: str | Path, expected_layout: ObservationLayout | None = Non
 
     Raises ValueError when the file is not a model, or its layout differs from ``expected_layout``.
     """
+    if Path(path).is_file() and not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not a model file (torch.save writes a zip archive, this file is not one)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
+    except pickle.UnpicklingError:  # torch's message suggests weights_only=False: never for a file from elsewhere
+        raise ValueError(f"{path} is not an arenaz model: it holds more than tensors and plain data") from None
     except Exception as e:
         raise ValueError(f"{path} is not a loadable arenaz model: {e}") from None
     if not isinstance(payload, dict) or not isinstance(payload.get("metadata"), dict) \

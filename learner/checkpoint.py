@@ -10,7 +10,8 @@ A run folder holds:
 A checkpoint is a dict of tensors, numbers, strings and lists only, so it loads with
 `torch.load(..., weights_only=True)` (no pickle of arbitrary objects). Writes are atomic: a temporary
 file in the same folder, fsync, then `os.replace`, so a SIGKILL mid-write leaves the previous
-checkpoint intact. `--resume RUN_DIR` loads the newest one.
+checkpoint intact. `--resume RUN_DIR` loads the newest one that loads (`latest_good_checkpoint`):
+a damaged newer one (cut short by a full disk, say) is set aside as `step-XXXXXXXX.pt.damaged`.
 """
 
 from __future__ import annotations
@@ -69,6 +70,26 @@ def list_checkpoints(run_dir: str | Path) -> list[Path]:
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
     found = list_checkpoints(run_dir)
     return found[-1] if found else None
+
+
+def latest_good_checkpoint(run_dir: str | Path) -> tuple[Path | None, list[tuple[Path, str]]]:
+    """The newest checkpoint of a run that loads (None if none does), and each newer one with why it does not."""
+    damaged = []
+    for path in reversed(list_checkpoints(run_dir)):
+        try:
+            load_checkpoint(path)
+        except CheckpointError as e:
+            damaged.append((path, str(e)))
+            continue
+        return path, damaged
+    return None, damaged
+
+
+def set_aside(path: Path) -> Path:
+    """Rename a damaged checkpoint to `<name>.damaged`, out of the way of `list_checkpoints`, kept to look at."""
+    aside = path.with_name(path.name + ".damaged")
+    os.replace(path, aside)
+    return aside
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:

@@ -2,6 +2,9 @@
 
 - `resolve(args)`: the command line (defaults < --config < --set < the learner's flags) and, with
   --resume, the run folder's own config; the run folder, run id, listen endpoint and the schedule.
+  Whatever would fail later is refused here, before anything starts, with one line: a run folder
+  that cannot be written (a file in its place, read-only, on a read-only mount), an --init-model
+  file that is not a model for this run. `write_run_config` writes the folder's config.toml.
 - `Children`: the replay service and N actors as supervised child processes connected to the
   learner's endpoint; first it stops children a killed earlier learner of the run left behind.
 - `init_from_model` (--init-model: fine-tune a trained model) and `resume` (--resume: a checkpoint's
@@ -11,8 +14,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import socket
+import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,13 +27,13 @@ from pathlib import Path
 import torch
 
 from common import wire
-from common.arena.observation import ObservationLayout
+from common.arena.observation import ObservationLayout, layout_for
 from common.cli import config_from_args
 from common.config import STAGES, Config, ConfigError
 from common.keys import Keys, new_run_id
-from common.network import load_model, widen_inputs
+from common.network import QNetwork, load_model, widen_inputs
 from common.transport import free_loopback_endpoint
-from learner.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from learner.checkpoint import CHECKPOINT_DIR, CheckpointError, latest_good_checkpoint, load_checkpoint, set_aside
 from learner.dqn import DQNLearner
 from learner.progress import Progress
 from learner.schedule import CURRICULUM, Phase, Schedule, build_schedule
@@ -77,6 +84,9 @@ def resolve(args: argparse.Namespace) -> RunSetup:
         run_dir = Path(learner.run_dir or f"runs/{stage}-{time.strftime('%Y%m%d-%H%M%S')}")
         if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
             raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or pick another --run-dir")
+        if learner.init_model:  # refused now, not after the session opened
+            init_model_network(learner.init_model, _layout(config, phases), config.network.hidden)
+        check_run_dir(run_dir)
     else:
         run_dir = Path(args.resume)
     learner.run_dir = str(run_dir)
@@ -95,7 +105,8 @@ def resolve(args: argparse.Namespace) -> RunSetup:
 
 
 def _resume_checkpoint(args: argparse.Namespace) -> Path:
-    """--resume RUN_DIR: read the run folder's config (args.config) and return its newest checkpoint."""
+    """--resume RUN_DIR: read the run folder's config (args.config) and return its newest checkpoint that
+    loads; newer ones that do not (cut short) are set aside, saying so."""
     run_dir = Path(args.resume)
     config_file = run_dir / "config.toml"
     if not config_file.is_file():
@@ -103,10 +114,45 @@ def _resume_checkpoint(args: argparse.Namespace) -> Path:
     if args.config:
         raise ConfigError("--resume takes the config of the run folder; drop --config (--set still applies)")
     args.config = str(config_file)
-    checkpoint = latest_checkpoint(run_dir)
+    check_run_dir(run_dir)
+    checkpoint, damaged = latest_good_checkpoint(run_dir)
     if checkpoint is None:
-        raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / 'checkpoints'} (nothing to resume)")
+        reasons = "".join(f"; {why}" for _, why in damaged)
+        raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / CHECKPOINT_DIR} loads{reasons}")
+    for path, why in damaged:
+        print(f"warning: {why}; set aside as {set_aside(path).name}", file=sys.stderr, flush=True)
+    if damaged:
+        print(f"resuming from the older checkpoint {checkpoint.name}, the newest that loads", flush=True)
     return checkpoint
+
+
+RUN_SUBFOLDERS = (CHECKPOINT_DIR, "logs")  # written by the learner and its supervisor
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Make the run folder and its subfolders, and write a probe file in each; raise ConfigError saying
+    why when that is impossible (a file in the way, a read-only folder or mount, no permission)."""
+    for folder in (run_dir, *(run_dir / name for name in RUN_SUBFOLDERS)):
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(f"run folder {folder} is a file, not a folder; pick another --run-dir")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tempfile.NamedTemporaryFile(dir=folder, prefix=".write-probe-").close()  # deleted on close
+        except OSError as e:
+            raise ConfigError(f"run folder {folder} cannot be written: {e.strerror or e}") from None
+
+
+def write_run_config(setup: RunSetup) -> None:
+    """Write `<run_dir>/config.toml` (what the children read); ConfigError when the disk refuses it."""
+    try:
+        (setup.run_dir / "config.toml").write_text(setup.config.to_toml())
+    except OSError as e:
+        raise ConfigError(f"cannot write {setup.run_dir / 'config.toml'}: {e.strerror or e}") from None
+
+
+def _layout(config: Config, phases: list[Phase]) -> ObservationLayout:
+    """The observation layout the run's network takes (as the training builds it)."""
+    return layout_for(phases[0].stage, config.arena.num_beams, config.arena.semantic_observation)
 
 
 def _stage_of(config: Config) -> str:
@@ -215,6 +261,15 @@ def _alive_tokens(session, keys: Keys) -> list[str]:
 # ---- where the network starts -------------------------------------------------------------------
 def init_from_model(dqn: DQNLearner, path: str, layout: ObservationLayout, hidden: list[int]) -> None:
     """Start from a trained model's weights (fine-tuning); optimizer and counters start fresh."""
+    net, meta = init_model_network(path, layout, hidden)
+    dqn.net.load_state_dict(net.state_dict())
+    dqn.sync_target()
+    print(f"network initialised from {path} (trained on {meta.get('stage')})", flush=True)
+
+
+def init_model_network(path: str, layout: ObservationLayout, hidden: list[int]) -> tuple[QNetwork, dict]:
+    """The --init-model file's network, fitted to `layout` (and its metadata); raises ConfigError
+    naming the file and why when it is not a model, or not one this run's network can start from."""
     try:
         net, meta = load_model(path)
     except (OSError, ValueError) as e:
@@ -229,9 +284,7 @@ def init_from_model(dqn: DQNLearner, path: str, layout: ObservationLayout, hidde
     if list(net.hidden) != list(hidden):
         raise ConfigError(f"--init-model {path} has hidden widths {list(net.hidden)}, this run's network is "
                           f"{hidden}; pass --set network.hidden={list(net.hidden)}")
-    dqn.net.load_state_dict(net.state_dict())
-    dqn.sync_target()
-    print(f"network initialised from {path} (trained on {meta.get('stage')})", flush=True)
+    return net, meta
 
 
 def resume(path: Path, dqn: DQNLearner, progress: Progress, schedule: Schedule, safest: SafestWeights,
@@ -242,6 +295,7 @@ def resume(path: Path, dqn: DQNLearner, progress: Progress, schedule: Schedule, 
         raise CheckpointError(f"{path} was trained with layout {state.get('layout')}, this run uses {layout.name}")
     dqn.load_state_dict(state["learner"])
     progress.load_state_dict(state["progress"])
+    continue_logged_counters(progress, path.parent.parent)
     counters = state["counters"]
     weights_version = int(counters["weights_version"])
     schedule.load_state_dict(counters, progress.env_steps)
@@ -249,3 +303,39 @@ def resume(path: Path, dqn: DQNLearner, progress: Progress, schedule: Schedule, 
     print(f"resumed from {path}: {dqn.updates} updates, {progress.env_steps} env steps, {progress.episodes} "
           f"episodes, weights v{weights_version}, stage {schedule.current.stage}", flush=True)
     return weights_version
+
+
+def continue_logged_counters(progress: Progress, run_dir: Path) -> None:
+    """Continue the env-step, episode and time counters from where the run's logs end, where that is past
+    the checkpoint: a killed session went on counting (and logging) after its last checkpoint, and those
+    env steps and episodes happened, so no counter goes backwards in metrics.jsonl or episodes.jsonl."""
+    metrics, episodes = _last_record(run_dir / "metrics.jsonl"), _last_record(run_dir / "episodes.jsonl")
+    progress.env_steps_offset = int(max(progress.env_steps_offset, _count(metrics, "env_steps"),
+                                        _count(episodes, "env_steps")))
+    progress.episodes = int(max(progress.episodes, _count(metrics, "episodes"), _count(episodes, "episode")))
+    progress.elapsed_offset_s = max(progress.elapsed_offset_s, _count(metrics, "time_s"), _count(episodes, "time_s"))
+
+
+def _last_record(path: Path, tail_bytes: int = 1 << 16) -> dict:
+    """The last complete JSON line of a JSON-lines file ({} if there is none): read from its end only."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - tail_bytes))
+            lines = f.read().splitlines()
+    except OSError:
+        return {}
+    for line in reversed(lines):
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue  # cut short by the kill, or the partial first line of the tail
+        if isinstance(record, dict):
+            return record
+    return {}
+
+
+def _count(record: dict, key: str) -> int | float:
+    """`record[key]` where it is a finite, non-negative number, else 0."""
+    value = record.get(key)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+    return value if ok else 0

@@ -28,7 +28,7 @@ from common.config import ConfigError
 from common.transport import close_session, install_signal_handlers, open_session
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
-from learner.setup import Children, resolve
+from learner.setup import Children, resolve, write_run_config
 
 
 def train(args: argparse.Namespace) -> int:
@@ -37,11 +37,10 @@ def train(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
         setup = resolve(args)
+        write_run_config(setup)
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    setup.run_dir.mkdir(parents=True, exist_ok=True)
-    (setup.run_dir / "config.toml").write_text(setup.config.to_toml())
     print(f"run {setup.run_id} in {setup.run_dir} ({' -> '.join(setup.stages)}), listening on "
           f"{', '.join(setup.listen)}", flush=True)
     stop_event = threading.Event()
