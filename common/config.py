@@ -199,6 +199,9 @@ class LearnerConfig:
     run_dir: str = ""  # folder of the run; empty = runs/<stage>-<timestamp>
     init_model: str = ""  # model file to start the network from (same layout); empty = random weights
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
+    # the run stops with an error when a child (replay, actor) exits this often in a row, each time
+    # within a minute of its start (learner/supervisor.py)
+    max_child_failures: int = setting(5, ge=1, le=1000)
     curriculum: bool = False  # static -> dynamic -> semantic, semantic layout throughout (--stage curriculum)
 
 

@@ -11,6 +11,7 @@ the caller adds (stage, config, step counters).
 
 from __future__ import annotations
 
+import io
 import pickle
 import zipfile
 from collections.abc import Sequence
@@ -144,8 +145,13 @@ def save_model(path: str | Path, net: QNetwork, metadata: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    data = io.BytesIO()  # in memory first: torch's file writer reports a full disk as a RuntimeError
+    torch.save(payload, data)
+    try:
+        tmp.write_bytes(data.getbuffer())
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_model(path: str | Path, expected_layout: ObservationLayout | None = None) -> tuple[QNetwork, dict]:

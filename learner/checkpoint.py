@@ -16,6 +16,8 @@ a damaged newer one (cut short by a full disk, say) is set aside as `step-XXXXXX
 
 from __future__ import annotations
 
+import errno
+import io
 import os
 import re
 import subprocess
@@ -33,14 +35,25 @@ def checkpoint_path(run_dir: str | Path, updates: int) -> Path:
     return Path(run_dir) / CHECKPOINT_DIR / f"step-{updates:08d}.pt"
 
 
+OUT_OF_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # a full disk, a full quota, a file size limit
+
+
+def out_of_space(e: BaseException) -> bool:
+    """Whether `e` is a write that failed for want of space."""
+    return isinstance(e, OSError) and e.errno in OUT_OF_SPACE
+
+
 def atomic_torch_save(obj: dict, path: str | Path) -> Path:
-    """torch.save to a temporary sibling, fsync, then rename over `path`."""
+    """torch.save to a temporary sibling, fsync, then rename over `path`. Serialised in memory first:
+    torch's own writer reports a full disk as a RuntimeError, a plain write as OSError(ENOSPC)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    data = io.BytesIO()
+    torch.save(obj, data)
     try:
         with open(tmp, "wb") as f:
-            torch.save(obj, f)
+            f.write(data.getbuffer())
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

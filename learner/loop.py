@@ -12,6 +12,11 @@ Each turn of `Training.run()`:
    env steps), announce the next phase to the actors on `control/phase`, or stop after the last;
    also stop on `learner.max_env_steps`, `learner.max_minutes`, SIGINT/SIGTERM.
 
+A run that cannot go on stops cleanly with `failure` saying why (the learner then exits non-zero): a
+child that keeps failing (learner/supervisor.py calls `fail`), or a disk that is full. A write that
+finds no space (metrics, episodes, checkpoints, the model) stops the loop; `finish` writes what still
+fits, and checkpoints are written whole or not at all, so the last good checkpoint stays.
+
 The success window counts only the current phase's episodes (each result carries its phase index);
 env steps are the actors' own counters, which a phase change does not reset, so none is counted twice.
 """
@@ -34,7 +39,7 @@ from common.network import build_q_network, save_model
 from common.policy import linear_epsilon
 from common.transport import undeclare
 from learner.broadcast import WeightsBroadcaster
-from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, git_commit
+from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, git_commit, latest_checkpoint, out_of_space
 from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
 from learner.latest import LatestPublisher
@@ -77,6 +82,7 @@ class Training:
         self.selection = SafetySelection(config)
         self.weights_version = 0
         self.stop_reason = ""
+        self.failure = ""  # why the run could not go on (set by `fail`); empty for a run that ended well
         self.solved = False
         if setup.resume_from is not None:
             self.weights_version = resume(setup.resume_from, self.dqn, self.progress, self.schedule,
@@ -112,7 +118,26 @@ class Training:
         self.dashboard = TrainingDashboard(view.recording, self.config.view)
 
     # ---- the loop ---------------------------------------------------------------------------
+    def fail(self, message: str) -> None:
+        """Stop the run because it cannot go on (`message` says why); callable from any thread."""
+        if not self.failure:
+            self.failure = self.stop_reason = message
+        self.stop_event.set()
+
     def run(self) -> None:
+        try:
+            self._run()
+        except OSError as e:
+            if not out_of_space(e):
+                raise
+            self.fail(self._out_of_space(e, "the run stops"))
+
+    def _out_of_space(self, e: OSError, what: str) -> str:
+        last = latest_checkpoint(self.setup.run_dir)
+        return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}; "
+                f"the last good checkpoint is {last or 'none'}")
+
+    def _run(self) -> None:
         lc = self.config.learner
         self.prefetcher.start()
         self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
@@ -246,9 +271,19 @@ class Training:
             "layout": self.layout.name,
         }
 
-    def finish(self, started: float) -> Path:
-        """Write the final checkpoint and the model (the children are stopped); returns the model path."""
+    def finish(self, started: float) -> Path | None:
+        """Write the final checkpoint and the model (the children are stopped); returns the model path,
+        None where the disk had no space for them (then `failure` says so)."""
         self.prefetcher.stop()
+        try:
+            return self._write_final(started)
+        except OSError as e:
+            if not out_of_space(e):
+                raise
+            self.failure = self.stop_reason = self._out_of_space(e, "no final checkpoint and model written")
+            return None
+
+    def _write_final(self, started: float) -> Path:
         self._drain_reports()
         self._report(force=True)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
@@ -286,4 +321,9 @@ class Training:
         undeclare(self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub)
         self.phase_publisher.close()
         self.broadcaster.close()
-        self.progress.close()
+        try:
+            self.progress.close()
+        except OSError as e:  # what a full disk kept in the log files' buffers is lost; the files are closed
+            if not out_of_space(e):
+                raise
+            log.warning("metrics.jsonl / episodes.jsonl: the last lines were not written: %s", e)

@@ -21,6 +21,7 @@ import socket
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -194,10 +195,11 @@ class Children:
     phase when it announces one, so they keep running across the whole schedule.
     """
 
-    def __init__(self, setup: RunSetup, session, keys: Keys) -> None:
+    def __init__(self, setup: RunSetup, session, keys: Keys, on_failure: Callable[[str], None] | None = None) -> None:
         self.setup = setup
         self.session = session
         self.keys = keys
+        self.on_failure = on_failure  # called with why, when a child fails so that the run cannot go on
         self.supervisor: Supervisor | None = None
 
     def start(self, stage: str, view=None) -> None:
@@ -207,7 +209,8 @@ class Children:
         self._stop_orphans()
         (setup.run_dir / ENDPOINT_FILE).write_text(endpoint + "\n")
         self.supervisor = Supervisor(self.session, self.keys, setup.run_id, setup.run_dir,
-                                     setup.run_dir / "config.toml", endpoint, namespace=setup.config.zenoh.namespace)
+                                     setup.run_dir / "config.toml", endpoint, namespace=setup.config.zenoh.namespace,
+                                     max_failures_in_row=lc.max_child_failures, on_failure=self.on_failure)
         self.supervisor.add_replay()
         view_args = []
         if view is not None and view.url:

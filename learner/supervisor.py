@@ -11,6 +11,10 @@ A watcher thread restarts a child within about a second when
     `token_grace_s` (a hung or partitioned process: it is killed, then restarted).
 A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
 not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
+A run that cannot work stops instead of restarting forever: `on_failure(message)` is called (the
+learner stops with an error) when a child exits with code 2 (a setting or storage it cannot use:
+restarting cannot help), or has exited `max_failures_in_row` times in a row, each within a minute
+of its start. The message names the child, its exit code and the last line of its log.
 
 `stop()`: publish `control/stop`, wait, SIGTERM, wait, SIGKILL the stragglers. Starting and stopping
 a process follow `common.processes`, as every child of arenaz does.
@@ -19,11 +23,13 @@ a process follow `common.processes`, as every child of arenaz does.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +39,8 @@ from common import processes, wire
 from common.transport import undeclare
 
 log = logging.getLogger(__name__)
+
+EXIT_USAGE = 2  # a child's exit code for a setting or storage it cannot use (common.cli.EXIT_CONFIG_ERROR)
 
 
 @dataclass
@@ -70,6 +78,8 @@ class Supervisor:
         namespace: str,
         token_grace_s: float = 3.0,
         python: str = sys.executable,
+        max_failures_in_row: int = 5,
+        on_failure: Callable[[str], None] | None = None,
     ) -> None:
         self.session = session
         self.keys = keys
@@ -82,6 +92,9 @@ class Supervisor:
         self.namespace = namespace
         self.token_grace_s = token_grace_s
         self.python = python
+        self.max_failures_in_row = max_failures_in_row
+        self.on_failure = on_failure
+        self.failure = ""  # why the run cannot go on, once a child failed for good
         self.children: dict[str, Child] = {}
         self.total_restarts = 0
         self._lock = threading.Lock()
@@ -144,7 +157,10 @@ class Supervisor:
         argv = child.argv_fn(child.restarts)
         if child.log_file is None:
             child.log_file = open(self.logs_dir / f"{child.name}.log", "ab", buffering=0)
-        child.log_file.write(f"\n=== {time.strftime('%H:%M:%S')} start {' '.join(argv)}\n".encode())
+        try:
+            child.log_file.write(f"\n=== {time.strftime('%H:%M:%S')} start {' '.join(argv)}\n".encode())
+        except OSError as e:  # a full disk: the child still starts (the learner stops on its own writes)
+            log.warning("cannot write to %s: %s", self.logs_dir / f"{child.name}.log", e)
         child.process = processes.start_child(argv, child.log_file, niceness=child.niceness)
         child.started_at = time.monotonic()
         child.token_lost_at = None
@@ -211,13 +227,16 @@ class Supervisor:
             if now - child.started_at > 60.0:
                 child.failures_in_row = 0
             return
-        # the child is gone: restart, with a delay if it keeps failing
+        # the child is gone: restart, with a delay if it keeps failing, or give up on a run that cannot work
         child.process = None
         child.alive_token = False
+        child.failures_in_row += 1  # back to 0 once it has run a minute (above)
+        if code == EXIT_USAGE or child.failures_in_row >= self.max_failures_in_row:
+            self._give_up(child, code)
+            return
         child.restarts += 1
         self.total_restarts += 1
-        delay = 0.0 if child.failures_in_row == 0 else min(30.0, 2.0 ** (child.failures_in_row - 1))
-        child.failures_in_row += 1
+        delay = 0.0 if child.failures_in_row == 1 else min(30.0, 2.0 ** (child.failures_in_row - 2))
         child.next_start_at = now + delay
         log.warning(
             "%s exited with code %s; restart #%d in %.0f s (log: %s)",
@@ -225,6 +244,21 @@ class Supervisor:
         )  # fmt: skip
         if delay == 0.0:
             self._spawn(child)
+
+    def _give_up(self, child: Child, code: int) -> None:
+        """Stop restarting `child` and report why the run cannot go on (once)."""
+        child.wanted = False
+        why = ("a setting or storage it cannot use, restarting cannot help" if code == EXIT_USAGE else
+               f"{child.failures_in_row} times in a row, each within a minute of its start")
+        log_path = self.logs_dir / f"{child.name}.log"
+        last = _last_line(log_path)
+        message = (f"{child.name} exited with code {code} ({why}); the run stops"
+                   + (f": {last}" if last else "") + f" (log: {log_path})")
+        log.error("%s", message)
+        if not self.failure:
+            self.failure = message
+            if self.on_failure is not None:
+                self.on_failure(message)
 
     # ---- stopping -------------------------------------------------------------------------
     def stop_children(self, role: str, timeout_s: float = 10.0) -> None:
@@ -261,3 +295,14 @@ class Supervisor:
             for child in list(self.children.values()):
                 self._forget(child)
         undeclare(self._liveliness)
+
+
+def _last_line(path: Path, tail_bytes: int = 4096) -> str:
+    """The last non-empty line of a child's log (its error, when it failed), or "" if unreadable."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - tail_bytes))
+            lines = [line.strip() for line in f.read().decode(errors="replace").splitlines()]
+    except OSError:
+        return ""
+    return next((line for line in reversed(lines) if line), "")

@@ -66,7 +66,7 @@ def train(args: argparse.Namespace) -> int:
     training = children = None
     try:
         training = Training(setup, session, stop_event)
-        children = Children(setup, session, training.keys)
+        children = Children(setup, session, training.keys, on_failure=training.fail)
         if view is not None:
             training.attach_view(view)
         if setup.spawn:
@@ -74,6 +74,10 @@ def train(args: argparse.Namespace) -> int:
         training.run()
         children.stop()
         model_path = training.finish(started)
+        if training.failure:  # a run that could not go on: say why, exit non-zero
+            written = f"; model written to {model_path}" if model_path else ""
+            print(f"error: {training.failure}{written}", file=sys.stderr, flush=True)
+            return 1
         print(f"stopped: {training.stop_reason}; model written to {model_path}", flush=True)
         return 0
     except (ConfigError, CheckpointError) as e:

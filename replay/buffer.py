@@ -114,7 +114,10 @@ class ReplayBuffer:
         d = Path(directory)
         if (d / "meta.json").exists():
             raise ReplayStorageError(f"{d} already holds a replay buffer; open it instead")
-        d.mkdir(parents=True, exist_ok=True)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ReplayStorageError(f"cannot make the replay storage folder {d}: {e.strerror or e}") from None
         buffer = cls(d, geometry, fresh=True, **options)
         geometry.write_meta(d)  # meta.json last: its presence means complete storage
         return buffer

@@ -6,13 +6,19 @@ slots. A small header (positions, counters, number of actors) sits in two altern
 slots, each with a generation number and a CRC32; reopening takes the valid slot with the highest
 generation. `meta.json` (storage version and `Geometry`) is written last when storage is created:
 its presence means complete storage.
+
+The files' disk blocks are reserved (`posix_fallocate`) when the storage is created or reopened:
+a memory-mapped write to a page the file system has no room for kills the process with SIGBUS, so
+too little space must be an error at start, saying how much is needed and free.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import shutil
 import struct
 import zlib
 from dataclasses import astuple, dataclass
@@ -125,24 +131,80 @@ class Header:
         return cls(*values)
 
 
+def storage_files(g: Geometry) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    """Every file of the storage: its name, element type and shape."""
+    return {
+        "obs.bin": (np.dtype(OBS_DTYPES[g.obs_dtype]), (g.obs_capacity, g.obs_size)),
+        "obs_slot.bin": (np.dtype(np.int32), (g.capacity,)),
+        "next_slot.bin": (np.dtype(np.int32), (g.capacity,)),
+        "action.bin": (np.dtype(np.int32), (g.capacity,)),
+        "reward.bin": (np.dtype(np.float32), (g.capacity,)),
+        "discount.bin": (np.dtype(np.float32), (g.capacity,)),
+        "chunks.bin": (CHUNK_DTYPE, (g.chunk_capacity,)),
+        "actors.bin": (ACTOR_DTYPE, (g.max_actors,)),
+        "header.bin": (np.dtype(np.uint8), (2 * _HEADER_SLOT,)),
+    }
+
+
+def reserve(directory: Path, g: Geometry, *, fresh: bool) -> None:
+    """Allocate the disk blocks of every storage file (created when `fresh`, else they must exist at their
+    size); raise ReplayStorageError saying what is needed and free when the file system has too little."""
+    sizes = {directory / name: dtype.itemsize * math.prod(shape) for name, (dtype, shape) in storage_files(g).items()}
+    if not fresh:
+        for path, size in sizes.items():
+            found = path.stat().st_size if path.is_file() else None
+            if found != size:
+                raise ReplayStorageError(f"replay storage file {path} has {found} bytes, not {size}: damaged storage")
+    missing = sum(max(0, size - (path.stat().st_blocks * 512 if path.exists() else 0)) for path, size in sizes.items())
+    free = shutil.disk_usage(directory).free
+    total = sum(sizes.values())
+    unreserved = "" if missing == total else f" ({_mb(missing)} of it not yet reserved)"
+    advice = (f"the replay storage in {directory} needs {_mb(total)}{unreserved}, {_mb(free)} are free: "
+              "lower replay.capacity or free space")
+    if missing > free:
+        raise ReplayStorageError(advice)
+    try:
+        for path, size in sizes.items():
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                os.posix_fallocate(fd, 0, size)
+            finally:
+                os.close(fd)
+    except OSError as e:
+        if fresh:
+            for path in sizes:
+                path.unlink(missing_ok=True)
+        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise ReplayStorageError(f"{advice} ({e.strerror})") from None
+        raise ReplayStorageError(f"cannot reserve the replay storage in {directory}: {e}") from None
+
+
+def _mb(nbytes: int) -> str:
+    return f"{nbytes / 1e6:.1f} MB"
+
+
 class StorageFiles:
     """The memory-mapped files of one buffer: `obs`, the transition rings, `chunks`, `actors`, the header."""
 
     def __init__(self, directory: Path, g: Geometry, *, fresh: bool, fsync: bool):
         self.directory = directory
         self.fsync = fsync
-        mode = "w+" if fresh else "r+"
-        d = directory
-        self.obs = np.memmap(d / "obs.bin", dtype=OBS_DTYPES[g.obs_dtype], mode=mode,
-                             shape=(g.obs_capacity, g.obs_size))
-        self.obs_slot = np.memmap(d / "obs_slot.bin", dtype=np.int32, mode=mode, shape=(g.capacity,))
-        self.next_slot = np.memmap(d / "next_slot.bin", dtype=np.int32, mode=mode, shape=(g.capacity,))
-        self.action = np.memmap(d / "action.bin", dtype=np.int32, mode=mode, shape=(g.capacity,))
-        self.reward = np.memmap(d / "reward.bin", dtype=np.float32, mode=mode, shape=(g.capacity,))
-        self.discount = np.memmap(d / "discount.bin", dtype=np.float32, mode=mode, shape=(g.capacity,))
-        self.chunks = np.memmap(d / "chunks.bin", dtype=CHUNK_DTYPE, mode=mode, shape=(g.chunk_capacity,))
-        self.actors = np.memmap(d / "actors.bin", dtype=ACTOR_DTYPE, mode=mode, shape=(g.max_actors,))
-        self._header_map = np.memmap(d / "header.bin", dtype=np.uint8, mode=mode, shape=(2 * _HEADER_SLOT,))
+        reserve(directory, g, fresh=fresh)
+        files = storage_files(g)
+
+        def mapped(name: str) -> np.memmap:  # the file is there at its size: mapped, never truncated
+            dtype, shape = files[name]
+            return np.memmap(directory / name, dtype=dtype, mode="r+", shape=shape)
+
+        self.obs = mapped("obs.bin")
+        self.obs_slot = mapped("obs_slot.bin")
+        self.next_slot = mapped("next_slot.bin")
+        self.action = mapped("action.bin")
+        self.reward = mapped("reward.bin")
+        self.discount = mapped("discount.bin")
+        self.chunks = mapped("chunks.bin")
+        self.actors = mapped("actors.bin")
+        self._header_map = mapped("header.bin")
         self._data_maps = (self.obs, self.obs_slot, self.next_slot, self.action, self.reward, self.discount,
                            self.chunks, self.actors)
         if fresh:
