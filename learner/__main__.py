@@ -27,6 +27,10 @@ examples:
 
 The run folder gets config.toml, checkpoints/, model.pt, metrics.jsonl, episodes.jsonl and logs/.
 Ctrl-C stops every child, writes a final checkpoint and model.pt, and exits 0.
+exit codes: 0 the run ended (bound, limit, Ctrl-C); 2 nothing started: a setting out of its range, a run
+folder that cannot be written, an --init-model that is no model, nothing to --resume; 1 the run could not
+go on: a child failing again and again (its reason and log named), or a full disk (the last good
+checkpoint named; a damaged newest checkpoint is set aside by --resume, which takes the one before).
 """
 
 # Shorthands for config fields: `--max-minutes 30` is `--set learner.max_minutes=30`.

@@ -130,11 +130,11 @@ class Training:
         except OSError as e:
             if not out_of_space(e):
                 raise
-            self.fail(self._out_of_space(e, "the run stops"))
+            self.fail(self._out_of_space(e, "the run stopped"))
 
     def _out_of_space(self, e: OSError, what: str) -> str:
         last = latest_checkpoint(self.setup.run_dir)
-        return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}; "
+        return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}, "
                 f"the last good checkpoint is {last or 'none'}")
 
     def _run(self) -> None:
@@ -280,7 +280,10 @@ class Training:
         except OSError as e:
             if not out_of_space(e):
                 raise
-            self.failure = self.stop_reason = self._out_of_space(e, "no final checkpoint and model written")
+            if self.failure:
+                self.failure = self.stop_reason = f"{self.failure}; no final checkpoint and model written"
+            else:
+                self.failure = self.stop_reason = self._out_of_space(e, "no final checkpoint and model written")
             return None
 
     def _write_final(self, started: float) -> Path:
