@@ -12,9 +12,10 @@ A watcher thread restarts a child within about a second when
 A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
 not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
 A run that cannot work stops instead of restarting forever: `on_failure(message)` is called (the
-learner stops with an error) when a child exits with code 2 (a setting or storage it cannot use:
-restarting cannot help), or has exited `max_failures_in_row` times in a row, each within a minute
-of its start. The message names the child, its exit code and the last line of its log.
+learner stops with an error) when a child exits with code 2 twice in a row (a setting or storage it
+cannot use: restarting cannot help; once may be a passing fault), or has exited `max_failures_in_row`
+times in a row, each within a minute of its start. The message names the child, its exit code and the
+last line of its log.
 
 `stop()`: publish `control/stop`, wait, SIGTERM, wait, SIGKILL the stragglers. Starting and stopping
 a process follow `common.processes`, as every child of arenaz does.
@@ -231,7 +232,8 @@ class Supervisor:
         child.process = None
         child.alive_token = False
         child.failures_in_row += 1  # back to 0 once it has run a minute (above)
-        if code == EXIT_USAGE or child.failures_in_row >= self.max_failures_in_row:
+        if child.failures_in_row >= (min(2, self.max_failures_in_row) if code == EXIT_USAGE else
+                                     self.max_failures_in_row):
             self._give_up(child, code)
             return
         child.restarts += 1
@@ -248,7 +250,7 @@ class Supervisor:
     def _give_up(self, child: Child, code: int) -> None:
         """Stop restarting `child` and report why the run cannot go on (once)."""
         child.wanted = False
-        why = ("a setting or storage it cannot use, restarting cannot help" if code == EXIT_USAGE else
+        why = ("a setting or storage it cannot use, twice: restarting cannot help" if code == EXIT_USAGE else
                f"{child.failures_in_row} times in a row, each within a minute of its start")
         log_path = self.logs_dir / f"{child.name}.log"
         last = _last_line(log_path)

@@ -70,12 +70,12 @@ def _damage_storage(run_dir) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_a_child_exiting_with_a_usage_error_is_not_restarted(tmp_path):
+def test_a_child_exiting_with_a_usage_error_is_restarted_once_only(tmp_path):
     _damage_storage(tmp_path)
     sup, session, failures = _supervise(tmp_path, max_failures=5)
     try:
         _poll(lambda: failures, 40, "the supervisor to give up")
-        assert sup.restarts("replay") == 0
+        assert sup.restarts("replay") == 1
     finally:
         sup.stop()
         close_session(session)
