@@ -43,6 +43,12 @@ def out_of_space(e: BaseException) -> bool:
     return isinstance(e, OSError) and e.errno in OUT_OF_SPACE
 
 
+def disk_full_message(e: OSError, what: str, run_dir: str | Path) -> str:
+    """What a write that found no space means for the run: `what` happened, and its last good checkpoint."""
+    return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}, "
+            f"the last good checkpoint is {latest_checkpoint(run_dir) or 'none'}")
+
+
 def atomic_torch_save(obj: dict, path: str | Path) -> Path:
     """torch.save to a temporary sibling, fsync, then rename over `path`. Serialised in memory first:
     torch's own writer reports a full disk as a RuntimeError, a plain write as OSError(ENOSPC)."""

@@ -39,7 +39,7 @@ from common.network import build_q_network, save_model
 from common.policy import linear_epsilon
 from common.transport import undeclare
 from learner.broadcast import WeightsBroadcaster
-from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, git_commit, latest_checkpoint, out_of_space
+from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, disk_full_message, git_commit, out_of_space
 from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
 from learner.latest import LatestPublisher
@@ -130,12 +130,7 @@ class Training:
         except OSError as e:
             if not out_of_space(e):
                 raise
-            self.fail(self._out_of_space(e, "the run stopped"))
-
-    def _out_of_space(self, e: OSError, what: str) -> str:
-        last = latest_checkpoint(self.setup.run_dir)
-        return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}, "
-                f"the last good checkpoint is {last or 'none'}")
+            self.fail(disk_full_message(e, "the run stopped", self.setup.run_dir))
 
     def _run(self) -> None:
         lc = self.config.learner
@@ -280,10 +275,9 @@ class Training:
         except OSError as e:
             if not out_of_space(e):
                 raise
-            if self.failure:
-                self.failure = self.stop_reason = f"{self.failure}; no final checkpoint and model written"
-            else:
-                self.failure = self.stop_reason = self._out_of_space(e, "no final checkpoint and model written")
+            note = "no final checkpoint and model written"
+            self.failure = self.stop_reason = (f"{self.failure}; {note}" if self.failure else
+                                               disk_full_message(e, note, self.setup.run_dir))
             return None
 
     def _write_final(self, started: float) -> Path:
