@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -94,3 +97,22 @@ def test_counters_past_the_logs_keep_the_checkpoints(tmp_path):
     resume(list_checkpoints(run_dir)[-1], dqn, progress, schedule, safest, LAYOUT)
     assert progress.env_steps == 597_680 and progress.episodes == 400
     progress.close()
+
+
+def test_the_learner_command_resumes_past_a_damaged_checkpoint_and_its_counters_go_on(tmp_path):
+    """`python -m learner --resume` as a process (--no-spawn: no children; it stops on --max-minutes)."""
+    run_dir = tmp_path / "run"
+    _write_run(run_dir, {100: {"episodes": 400, "env_steps": 597_680}, 200: {"episodes": 450, "env_steps": 650_000}})
+    _truncate(list_checkpoints(run_dir)[-1])
+    (run_dir / "metrics.jsonl").write_text(json.dumps({"time_s": 30.0, "env_steps": 741_616, "episodes": 510}) + "\n")
+    done = subprocess.run([sys.executable, "-m", "learner", "--resume", str(run_dir), "--no-spawn",
+                           "--max-minutes", "0.6"], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "resuming from the older checkpoint step-00000100.pt, the newest that loads" in done.stdout
+    assert "set aside as step-00000200.pt.damaged" in done.stderr and "Traceback" not in done.stderr
+    assert f"resumed from {run_dir / 'checkpoints' / 'step-00000100.pt'}" in done.stdout
+    records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len(records) > 1
+    assert all(b["env_steps"] >= a["env_steps"] and b["episodes"] >= a["episodes"] and b["time_s"] >= a["time_s"]
+               for a, b in zip(records, records[1:], strict=False))
