@@ -118,8 +118,8 @@ def _resume_checkpoint(args: argparse.Namespace) -> Path:
     check_run_dir(run_dir)
     checkpoint, damaged = latest_good_checkpoint(run_dir)
     if checkpoint is None:
-        reasons = "".join(f"; {why}" for _, why in damaged)
-        raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / CHECKPOINT_DIR} loads{reasons}")
+        why = "".join(f"; {why}" for _, why in damaged) if damaged else " (nothing to resume)"
+        raise ConfigError(f"--resume {run_dir}: no checkpoint in {run_dir / CHECKPOINT_DIR} loads{why}")
     for path, why in damaged:
         print(f"warning: {why}; set aside as {set_aside(path).name}", file=sys.stderr, flush=True)
     if damaged:
