@@ -11,6 +11,9 @@ the caller adds (stage, config, step counters).
 
 from __future__ import annotations
 
+import io
+import pickle
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -142,8 +145,13 @@ def save_model(path: str | Path, net: QNetwork, metadata: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    data = io.BytesIO()  # in memory first: torch's file writer reports a full disk as a RuntimeError
+    torch.save(payload, data)
+    try:
+        tmp.write_bytes(data.getbuffer())
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_model(path: str | Path, expected_layout: ObservationLayout | None = None) -> tuple[QNetwork, dict]:
@@ -151,10 +159,14 @@ def load_model(path: str | Path, expected_layout: ObservationLayout | None = Non
 
     Raises ValueError when the file is not a model, or its layout differs from ``expected_layout``.
     """
+    if Path(path).is_file() and not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not a model file (torch.save writes a zip archive, this file is not one)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
+    except pickle.UnpicklingError:  # torch's message suggests weights_only=False: never for a file from elsewhere
+        raise ValueError(f"{path} is not an arenaz model: it holds more than tensors and plain data") from None
     except Exception as e:
         raise ValueError(f"{path} is not a loadable arenaz model: {e}") from None
     if not isinstance(payload, dict) or not isinstance(payload.get("metadata"), dict) \

@@ -10,11 +10,14 @@ A run folder holds:
 A checkpoint is a dict of tensors, numbers, strings and lists only, so it loads with
 `torch.load(..., weights_only=True)` (no pickle of arbitrary objects). Writes are atomic: a temporary
 file in the same folder, fsync, then `os.replace`, so a SIGKILL mid-write leaves the previous
-checkpoint intact. `--resume RUN_DIR` loads the newest one.
+checkpoint intact. `--resume RUN_DIR` loads the newest one that loads (`latest_good_checkpoint`):
+a damaged newer one (cut short by a full disk, say) is set aside as `step-XXXXXXXX.pt.damaged`.
 """
 
 from __future__ import annotations
 
+import errno
+import io
 import os
 import re
 import subprocess
@@ -32,14 +35,31 @@ def checkpoint_path(run_dir: str | Path, updates: int) -> Path:
     return Path(run_dir) / CHECKPOINT_DIR / f"step-{updates:08d}.pt"
 
 
+OUT_OF_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # a full disk, a full quota, a file size limit
+
+
+def out_of_space(e: BaseException) -> bool:
+    """Whether `e` is a write that failed for want of space."""
+    return isinstance(e, OSError) and e.errno in OUT_OF_SPACE
+
+
+def disk_full_message(e: OSError, what: str, run_dir: str | Path) -> str:
+    """What a write that found no space means for the run: `what` happened, and its last good checkpoint."""
+    return (f"out of disk space writing {e.filename or 'to the run folder'} ({e.strerror}): {what}, "
+            f"the last good checkpoint is {latest_checkpoint(run_dir) or 'none'}")
+
+
 def atomic_torch_save(obj: dict, path: str | Path) -> Path:
-    """torch.save to a temporary sibling, fsync, then rename over `path`."""
+    """torch.save to a temporary sibling, fsync, then rename over `path`. Serialised in memory first:
+    torch's own writer reports a full disk as a RuntimeError, a plain write as OSError(ENOSPC)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    data = io.BytesIO()
+    torch.save(obj, data)
     try:
         with open(tmp, "wb") as f:
-            torch.save(obj, f)
+            f.write(data.getbuffer())
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -69,6 +89,26 @@ def list_checkpoints(run_dir: str | Path) -> list[Path]:
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
     found = list_checkpoints(run_dir)
     return found[-1] if found else None
+
+
+def latest_good_checkpoint(run_dir: str | Path) -> tuple[Path | None, list[tuple[Path, str]]]:
+    """The newest checkpoint of a run that loads (None if none does), and each newer one with why it does not."""
+    damaged = []
+    for path in reversed(list_checkpoints(run_dir)):
+        try:
+            load_checkpoint(path)
+        except CheckpointError as e:
+            damaged.append((path, str(e)))
+            continue
+        return path, damaged
+    return None, damaged
+
+
+def set_aside(path: Path) -> Path:
+    """Rename a damaged checkpoint to `<name>.damaged`, out of the way of `list_checkpoints`, kept to look at."""
+    aside = path.with_name(path.name + ".damaged")
+    os.replace(path, aside)
+    return aside
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:

@@ -28,7 +28,7 @@ from common.config import ConfigError
 from common.transport import close_session, install_signal_handlers, open_session
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
-from learner.setup import Children, resolve
+from learner.setup import Children, resolve, write_run_config
 
 
 def train(args: argparse.Namespace) -> int:
@@ -37,11 +37,10 @@ def train(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
         setup = resolve(args)
+        write_run_config(setup)
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    setup.run_dir.mkdir(parents=True, exist_ok=True)
-    (setup.run_dir / "config.toml").write_text(setup.config.to_toml())
     print(f"run {setup.run_id} in {setup.run_dir} ({' -> '.join(setup.stages)}), listening on "
           f"{', '.join(setup.listen)}", flush=True)
     stop_event = threading.Event()
@@ -67,7 +66,7 @@ def train(args: argparse.Namespace) -> int:
     training = children = None
     try:
         training = Training(setup, session, stop_event)
-        children = Children(setup, session, training.keys)
+        children = Children(setup, session, training.keys, on_failure=training.fail)
         if view is not None:
             training.attach_view(view)
         if setup.spawn:
@@ -75,6 +74,10 @@ def train(args: argparse.Namespace) -> int:
         training.run()
         children.stop()
         model_path = training.finish(started)
+        if training.failure:  # a run that could not go on: say why, exit non-zero
+            written = f"; model written to {model_path}" if model_path else ""
+            print(f"error: {training.failure}{written}", file=sys.stderr, flush=True)
+            return 1
         print(f"stopped: {training.stop_reason}; model written to {model_path}", flush=True)
         return 0
     except (ConfigError, CheckpointError) as e:
