@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         seed = args.seed
     try:
-        Keys(config.zenoh.namespace, config.zenoh.run_id).alive("actor", args.actor_id or actor_name(args.actor_index))
+        Keys(config.zenoh.namespace, config.zenoh.run_id).episodes(args.actor_id or actor_name(args.actor_index))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -9,7 +9,7 @@ run: chunks go to `ChunkSender` (acked, resent, backpressure), weights come from
 
 - `episodes/<actor_id>`: `Episodes`, batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results (BLOCK);
 - `actors/<actor_id>/stats`: `ActorStats` about once a second;
-- liveliness token `alive/actor/<actor_id>` (the learner restarts an actor whose token disappears),
+- liveliness token `alive/actor/<actor_id>/<zid>` (the learner restarts an actor whose token disappears),
 
 and stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefly, close the session.
 
@@ -51,9 +51,10 @@ from actors.weights import WeightsFollower
 from common import wire
 from common.arena.observation import layout_for
 from common.config import Config, ConfigError
+from common.holders import TokenHolders
 from common.keys import Keys
 from common.policy import Policy, apex_epsilons
-from common.transport import close_session, open_session, undeclare
+from common.transport import close_session, open_run_session, undeclare
 
 log = logging.getLogger(__name__)
 
@@ -234,7 +235,7 @@ def run_actor(config: Config, actor_index: int, num_actors: int, *, seed: int, s
     torch.set_num_threads(max(1, config.actor.torch_threads))
     keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
     actor_id = actor_id or actor_name(actor_index)
-    session = open_session(config.zenoh)
+    session = open_run_session(config.zenoh, "actor")
     shell = None
     try:
         shell = ActorShell(config, session, keys, actor_id, actor_index, num_actors, seed, stop)
@@ -271,7 +272,7 @@ class ActorShell:
         self.seed = seed
         self.stop = stop
         self.control_rejected = 0
-        self.sender = self.follower = self.token = self.episodes_pub = self.control_sub = None
+        self.sender = self.follower = self.token = self.episodes_pub = self.control_sub = self.replay_holders = None
         self.phases = PhaseFollower(session, keys, run)
         phase = self.phases.poll()
         played = phase_config(config, phase) if phase is not None else config
@@ -288,11 +289,12 @@ class ActorShell:
                  f"{self.apex_eps:.4f} (Ape-X)" if self.apex_eps is not None else "from the learner")
         self._log_phase(played)
         self.control_sub = session.declare_subscriber(keys.control, self._on_control)
-        self.token = session.liveliness().declare_token(keys.alive("actor", actor_id))
+        self.token = session.liveliness().declare_token(keys.alive("actor", actor_id, str(session.zid())))
         self.episodes_pub = session.declare_publisher(keys.episodes(actor_id),
                                                       congestion_control=zenoh.CongestionControl.BLOCK)
+        self.replay_holders = TokenHolders(session, keys, "replay", "0")
         self.sender = ChunkSender(session, keys.replay_insert, run, chunk_actor, a.ack_timeout_s,
-                                  a.max_unacked_chunks)
+                                  a.max_unacked_chunks, replay=self.replay_holders)
         shapes = {name: tuple(t.shape) for name, t in self.loop.policy.net.state_dict().items()}
         self.follower = WeightsFollower(session, keys, run, self.loop.env.layout, expected_shapes=shapes,
                                         hidden=list(config.network.hidden))
@@ -412,6 +414,8 @@ class ActorShell:
         """Stop the sender and followers and undeclare everything (before the session closes)."""
         if self.sender is not None:
             self.sender.close(0.0)
+        if self.replay_holders is not None:
+            self.replay_holders.close()
         if self.follower is not None:
             self.follower.close()
         self.phases.close()

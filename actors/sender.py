@@ -10,6 +10,8 @@ round trip per chunk. A chunk stays in memory until the replay answers "stored" 
 a query that ends without an ack (no replay service, a time-out, an error reply, a garbled ack) is
 retried after a backoff that doubles up to `ack_timeout_s`, forever: the replay service may be
 restarting. "rejected" means the replay will never take it: the chunk is dropped, counted, logged.
+An ack counts only from the session holding the replay's liveliness token (`common/holders.py`):
+a reply from any other session is dropped and counted (`from_strangers`), and the chunk is resent.
 
 Sequence numbers start at 0 per actor and follow submission order; with `actor` they are the
 replay's dedup key, so a resend of a chunk that was stored but whose ack was lost is harmless.
@@ -28,6 +30,7 @@ from dataclasses import dataclass
 import zenoh
 
 from common import wire
+from common.holders import TokenHolders, replier_zid
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +48,7 @@ class SenderCounters:
     unacked: int  # submitted, neither acked nor rejected yet (kept in memory)
     duplicates: int  # acks that said "duplicate" (an earlier send was stored, its ack lost)
     bad_acks: int  # replies that were not a valid ack of the chunk asked about
+    from_strangers: int  # replies from a session that does not hold the replay's token: dropped
 
 
 class _Entry:
@@ -71,10 +75,11 @@ class ChunkSender:
         ack_timeout_s: query time-out; also the longest retry backoff.
         max_unacked: `submit` blocks while this many chunks wait for their ack.
         max_inflight: queries outstanding at once.
+        replay: the holders of the replay's liveliness token, the only sessions whose acks count.
     """
 
     def __init__(self, session: zenoh.Session, key: str, run: str, actor_id: str, ack_timeout_s: float = 2.0,
-                 max_unacked: int = 64, max_inflight: int = 8):
+                 max_unacked: int = 64, max_inflight: int = 8, *, replay: TokenHolders):
         if ack_timeout_s <= 0 or max_unacked < 1 or max_inflight < 1:
             raise ValueError("ack_timeout_s must be > 0, max_unacked and max_inflight >= 1")
         self._session = session
@@ -84,12 +89,14 @@ class ChunkSender:
         self._ack_timeout = float(ack_timeout_s)
         self._max_unacked = max_unacked
         self._max_inflight = max_inflight
+        self._replay = replay
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._space = threading.Condition(self._lock)  # notified whenever a chunk leaves `unacked`
         self._next_seq = 0
         self._unacked = 0
         self._sent = self._acked = self._resent = self._rejected = self._duplicates = self._bad_acks = 0
+        self._from_strangers = 0
         self._stopping = False
         self._flush_deadline = 0.0
         self._tokens = itertools.count()
@@ -125,7 +132,7 @@ class ChunkSender:
     def counters(self) -> SenderCounters:
         with self._lock:
             return SenderCounters(self._sent, self._acked, self._resent, self._rejected, self._unacked,
-                                  self._duplicates, self._bad_acks)
+                                  self._duplicates, self._bad_acks, self._from_strangers)
 
     def close(self, flush_timeout: float = 2.0) -> int:
         """Try for up to `flush_timeout` s to get the remaining chunks acked, then stop the worker.
@@ -172,9 +179,9 @@ class ChunkSender:
                 if kind == "new":
                     pending[ev[1].seq] = ev[1]
                 elif kind == "ack":
-                    _, token, seq, data = ev
+                    _, token, seq, data, zid = ev
                     entry = pending.get(seq)
-                    if entry is not None and self._take_ack(entry, data):
+                    if entry is not None and self._take_ack(entry, data, zid):
                         del pending[seq]
                         backoff = MIN_BACKOFF_S
                 elif kind == "done":
@@ -224,7 +231,7 @@ class ChunkSender:
 
         def on_reply(reply: zenoh.Reply) -> None:
             ok = reply.ok
-            events.put(("ack", token, seq, ok.payload.to_bytes() if ok is not None else None))
+            events.put(("ack", token, seq, ok.payload.to_bytes() if ok is not None else None, replier_zid(reply)))
 
         def on_done() -> None:
             events.put(("done", token, seq))
@@ -246,10 +253,18 @@ class ChunkSender:
                 self._resent += 1
         return token
 
-    def _take_ack(self, entry: _Entry, data: bytes | None) -> bool:
+    def _take_ack(self, entry: _Entry, data: bytes | None, zid: str) -> bool:
         """Apply one reply to its chunk; True if the chunk is done with (acked or rejected)."""
         if data is None:
             return False  # an error reply: the query's end schedules the retry
+        if not self._replay.holds(zid):
+            with self._lock:
+                self._from_strangers += 1
+                n = self._from_strangers
+            if n <= 10 or n % 1000 == 0:
+                log.warning("dropped a reply to chunk %d from %s, which holds no replay token (so far: %d)",
+                            entry.seq, zid or "an unnamed session", n)
+            return False
         try:
             ack = wire.decode(data, wire.Ack, self._run)
         except wire.WireError as e:

@@ -6,7 +6,7 @@
     config = config_from_args(args)      # exits with code 2 and a clear message on a bad config
 
 Precedence: defaults (common/config.py) < ``--config`` TOML < ``--set section.field=value`` <
-a process's config flags < ``--connect``/``--listen``/``--namespace``/``--run-id``.
+a process's config flags < ``--connect``/``--listen``/``--namespace``/``--run-id``/``--credentials``.
 
 A config flag is a shorthand for one config field (``--max-minutes 30`` is
 ``--set learner.max_minutes=30``), declared once in a `ConfigFlag` table and added with
@@ -56,7 +56,7 @@ def add_config_arguments(group: argparse.ArgumentParser | argparse._ArgumentGrou
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add --config, --set, --connect, --listen, --namespace, --run-id to ``parser``."""
+    """Add --config, --set, --connect, --listen, --namespace, --run-id, --credentials to ``parser``."""
     group = parser.add_argument_group("configuration and transport")
     add_config_arguments(group)
     group.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
@@ -66,6 +66,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
                             "needs --set zenoh.listen_beyond_loopback=true)")
     group.add_argument("--namespace", metavar="NS", default=None, help="key namespace (default from zenoh.namespace)")
     group.add_argument("--run-id", metavar="ID", default=None, dest="run_id", help="run id every key lives under")
+    group.add_argument("--credentials", metavar="PATH", default=None,
+                       help="the run's credentials file (zenoh.credentials; the learner makes "
+                            "<run_dir>/credentials.json, `python -m common.trust make PATH` one for several machines)")
     return parser
 
 
@@ -128,7 +131,7 @@ def config_flag_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def apply_transport_arguments(config: Config, args: argparse.Namespace) -> Config:
-    """Put --connect/--listen/--namespace/--run-id (when given) into ``config.zenoh``."""
+    """Put --connect/--listen/--namespace/--run-id/--credentials (when given) into ``config.zenoh``."""
     changes = {}
     if getattr(args, "connect", None):
         changes["connect"] = list(args.connect)
@@ -138,6 +141,8 @@ def apply_transport_arguments(config: Config, args: argparse.Namespace) -> Confi
         changes["namespace"] = args.namespace
     if getattr(args, "run_id", None):
         changes["run_id"] = args.run_id
+    if getattr(args, "credentials", None):
+        changes["credentials"] = args.credentials
     if changes:
         config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, **changes))
     return config

@@ -248,6 +248,15 @@ class ZenohConfig:
     shared_memory: bool = True  # zenoh shared memory between processes of one machine
     listen_beyond_loopback: bool = False  # allow listening on a non-loopback address
     link_lease_ms: int = setting(3000, ge=1)  # [ms] a silent peer is declared dead after this long
+    # A training run's network (common/trust.py): the learner is a router that checks every login and
+    # applies the role table; the replay, actors and tools are clients logging in with their role.
+    auth: bool = True  # false = no logins, no access control: anyone who reaches the endpoint joins
+    credentials: str = ""  # the run's credentials file; empty = <run_dir>/credentials.json, made by the learner
+    connect_timeout_s: float = setting(10.0, ge=0)  # [s] a run's client keeps trying to reach the router this long
+    # Deployment (a robot's zenoh-bridge-ros2dds, the bridge): used only when set
+    username: str = ""  # user name to log in with (zenoh usrpwd), with password_file
+    password_file: str = ""  # file holding the password of `username` (one line)
+    auth_dictionary: str = ""  # a listening session requires logins from this dictionary file (user:password lines)
 
 
 @dataclass

@@ -12,15 +12,19 @@ network never see each other's messages:
 | `weights/latest`          | learner queryable, for late joiners                    | `weights`             |
 | `episodes/<actor_id>`     | actors publish (BLOCK)                                 | `episodes`            |
 | `actors/<actor_id>/stats` | actors publish, 1 Hz                                   | `actor_stats`         |
-| `alive/<role>/<id>`       | every process holds a liveliness token                 | -                     |
+| `alive/<role>/<id>/<zid>` | every process holds a liveliness token (zid: its session's) | -                |
 | `control/stop`            | the learner publishes                                  | `control`             |
 | `control/phase`           | the learner publishes (BLOCK) and answers queries      | `phase`               |
 
 The messages themselves are declared in `common/wire.py`.
 
 >>> k = Keys("arenaz", "run1")
->>> k.replay_insert, k.episodes("a0"), k.alive("actor", "a0")
-('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0')
+>>> k.replay_insert, k.episodes("a0"), k.alive("actor", "a0", "5f1e")
+('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0/5f1e')
+>>> k.parse_alive("arenaz/run1/alive/actor/a0/5f1e")
+('actor', 'a0', '5f1e')
+
+Who may use which key is the role table in `common/trust.py`.
 """
 
 from __future__ import annotations
@@ -110,8 +114,24 @@ class Keys:
         return f"{self.prefix}/actors/*/stats"
 
     # ---- liveliness ----
-    def alive(self, role: str, ident: str) -> str:
-        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{_check_chunk(ident, 'ident')}"
+    def alive(self, role: str, ident: str, zid: str) -> str:
+        """The token of process `ident` of `role` whose session has zenoh id `zid` (`str(session.zid())`):
+        a receiver pins the role to the peer that holds it (a reply's `replier_id.zid`)."""
+        return f"{self.alive_of(role, ident).removesuffix('/*')}/{_check_chunk(zid, 'zid')}"
+
+    def alive_of(self, role: str, ident: str) -> str:
+        """The tokens of process `ident` of `role`, whatever its session."""
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{_check_chunk(ident, 'ident')}/*"
+
+    def alive_role(self, role: str) -> str:
+        """The tokens of every process of `role`."""
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/**"
+
+    def parse_alive(self, key: str) -> tuple[str, str, str] | None:
+        """(role, ident, zid) of a token key of this run, None for any other key."""
+        head = f"{self.prefix}/alive/"
+        parts = str(key).removeprefix(head).split("/") if str(key).startswith(head) else []
+        return (parts[0], parts[1], parts[2]) if len(parts) == 3 and all(parts) else None
 
     @property
     def alive_all(self) -> str:

@@ -12,6 +12,13 @@ set ``zenoh.tls_root_ca``, ``zenoh.tls_certificate`` and ``zenoh.tls_private_key
 ``zenoh.tls_mutual = true`` (the default) both sides must present a certificate signed by that CA,
 which is how to restrict which peers may connect: only holders of a CA-signed certificate get in.
 
+A training run's sessions open with `open_run_session(zcfg, role)`: the learner's as the run's zenoh
+router (logins checked against the run's credentials, the access control of `common/trust.py`),
+every other as a client logging in as its role; TLS combines with it. ``zenoh.auth = false`` opts
+out (plain peer sessions, open to anyone who reaches the endpoint). The deployment side (agent,
+bridge) opens plain sessions that log in only when ``zenoh.username``/``zenoh.password_file`` are
+set, and require logins when listening with ``zenoh.auth_dictionary``.
+
 Usage::
 
     with session_scope(config.zenoh) as session:   # closed on every exit path
@@ -21,6 +28,7 @@ Usage::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import ipaddress
 import json
 import logging
@@ -32,7 +40,9 @@ from pathlib import Path
 
 import zenoh
 
+from common import trust
 from common.config import ConfigError, ZenohConfig
+from common.keys import Keys
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +142,67 @@ def zenoh_config(
     uses_tls = any(ep.startswith(("tls/", "quic/")) for ep in listen_eps + connect_eps)
     if any(tls_files.values()) or uses_tls:
         _configure_tls(config, zcfg, tls_files, listening=bool(listen_eps))
+    _configure_login(config, zcfg)
+    return config
+
+
+def _configure_login(config: zenoh.Config, zcfg: ZenohConfig) -> None:
+    """The deployment side's zenoh usrpwd: log in as `username`, require logins from `auth_dictionary`."""
+    if bool(zcfg.username) != bool(zcfg.password_file):
+        raise ConfigError("zenoh.username and zenoh.password_file must be given together (the robot's zenoh login)")
+    usrpwd = {}
+    if zcfg.username:
+        try:
+            password = Path(zcfg.password_file).read_text().strip()
+        except OSError as e:
+            raise ConfigError(f"zenoh.password_file = {zcfg.password_file!r}: {e.strerror or e}") from None
+        if not password:
+            raise ConfigError(f"zenoh.password_file {zcfg.password_file!r} is empty")
+        usrpwd.update(user=zcfg.username, password=password)
+    if zcfg.auth_dictionary:
+        if not Path(zcfg.auth_dictionary).is_file():
+            raise ConfigError(f"zenoh.auth_dictionary = {zcfg.auth_dictionary!r} is not a readable file "
+                              "(user:password lines)")
+        usrpwd["dictionary_file"] = zcfg.auth_dictionary
+    if usrpwd:
+        _insert(config, "transport/auth/usrpwd", usrpwd)
+
+
+def run_zenoh_config(zcfg: ZenohConfig, role: str, *, listen: list[str] | None = None,
+                     connect: list[str] | None = None) -> zenoh.Config:
+    """The zenoh.Config of `role`'s session in the run of `zcfg` (its namespace, run id, credentials).
+
+    The learner's is the run's router: it listens, checks logins against the credentials' dictionary
+    and applies `trust.access_control`. Any other role's is a client that connects to it and logs in
+    as the role. With ``zcfg.auth`` false it is `zenoh_config` as it is (peer mode, no logins).
+    """
+    if role not in trust.ROLES:
+        raise ConfigError(f"unknown role {role!r}; allowed: {', '.join(trust.ROLES)}")
+    if not zcfg.auth:
+        log.warning("zenoh.auth = false: the run's network admits anyone who reaches its endpoint")
+        return zenoh_config(zcfg, listen=listen, connect=connect)
+    if not zcfg.credentials:
+        raise ConfigError("the run's sessions log in with its credentials: set zenoh.credentials (or --credentials) "
+                          "to the run's credentials.json (made by the learner in its run folder, or by "
+                          "`python -m common.trust make PATH` for several machines), or opt out with "
+                          "zenoh.auth = false")
+    creds = trust.load_credentials(zcfg.credentials)
+    plain = dataclasses.replace(zcfg, username="", password_file="", auth_dictionary="")
+    if role == trust.LEARNER:
+        try:
+            keys = Keys(zcfg.namespace, zcfg.run_id)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        if not creds.dictionary.is_file():
+            raise ConfigError(f"the learner checks logins against {creds.dictionary}, which is missing; make it and "
+                              f"{creds.path} with `python -m common.trust make {creds.path}`")
+        config = zenoh_config(dataclasses.replace(plain, mode="router"), listen=listen, connect=connect)
+        _insert(config, "transport/auth/usrpwd", {"dictionary_file": str(creds.dictionary)})
+        _insert(config, "access_control", trust.access_control(keys))
+        return config
+    config = zenoh_config(dataclasses.replace(plain, mode="client"), listen=[], connect=connect)
+    _insert(config, "transport/auth/usrpwd", {"user": role, "password": creds.password(role)})
+    _insert(config, "connect/timeout_ms", int(zcfg.connect_timeout_s * 1000))
     return config
 
 
@@ -177,6 +248,22 @@ def open_session(zcfg: ZenohConfig, *, listen: list[str] | None = None,
         return zenoh.open(config)
     except Exception as e:  # e.g. a port already in use, or client mode with no router up
         raise ConfigError(f"cannot open a zenoh session: {e}") from None
+
+
+def open_run_session(zcfg: ZenohConfig, role: str, *, listen: list[str] | None = None,
+                     connect: list[str] | None = None) -> zenoh.Session:
+    """Open `role`'s session of the run (see `run_zenoh_config`); the caller must close it.
+
+    A client that cannot reach the router, or whose login is refused, raises ConfigError."""
+    config = run_zenoh_config(zcfg, role, listen=listen, connect=connect)
+    init_logging()
+    try:
+        return zenoh.open(config)
+    except Exception as e:
+        where = ", ".join(connect if connect is not None else zcfg.connect) or "(no zenoh.connect endpoint)"
+        hint = (f"is the learner up at {where}, and is zenoh.credentials the run's own file?" if role != trust.LEARNER
+                else "is the endpoint's port free?")
+        raise ConfigError(f"cannot open the {role}'s zenoh session: {e}; {hint}") from None
 
 
 @contextlib.contextmanager

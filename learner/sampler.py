@@ -13,7 +13,9 @@ Replies it handles:
     little (doubling from 10 ms up to 0.5 s) and ask again;
   - no reply within the timeout (replay down or restarting): keep asking every 0.5 s and report the
     state "waiting for replay" (`seconds_without_reply` tells the learner how long);
-  - a reply that fails validation: dropped and counted in `rejected`.
+  - a reply that fails validation: dropped and counted in `rejected`;
+  - a reply from a session that does not hold the replay's liveliness token (`common/holders.py`):
+    dropped and counted in `from_strangers`, whatever it says ("ok" or "wait").
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import time
 import torch
 
 from common import wire
+from common.holders import TokenHolders, replier_zid
 from learner.dqn import TensorBatch
 
 log = logging.getLogger(__name__)
@@ -64,6 +67,8 @@ class BatchPrefetcher:
         self._thread = threading.Thread(target=self._run, name="batch-prefetcher", daemon=True)
         self._request_id = 0
         self.rejected = 0
+        self.from_strangers = 0
+        self._replay = TokenHolders(session, keys, "replay", "0")
         self.state = "starting"
         self._last_reply = time.monotonic()
 
@@ -92,6 +97,7 @@ class BatchPrefetcher:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout)
+        self._replay.close()
 
     # ---- the thread -----------------------------------------------------------------------
     def _run(self) -> None:
@@ -123,6 +129,12 @@ class BatchPrefetcher:
             if reply.ok is None:
                 self.rejected += 1
                 log.warning("replay/sample answered an error: %r", _err_text(reply))
+                continue
+            if not self._replay.holds(replier_zid(reply)):
+                self.from_strangers += 1
+                if self.from_strangers <= 10 or self.from_strangers % 1000 == 0:
+                    log.warning("dropped a replay/sample reply from %s, which holds no replay token (so far: %d)",
+                                replier_zid(reply) or "an unnamed session", self.from_strangers)
                 continue
             got_reply = True
             try:

@@ -34,6 +34,7 @@ from learner.selection import SafestWeights
 from learner.supervisor import Supervisor
 
 ENDPOINT_FILE = "endpoint.txt"  # the learner's listen endpoint, reused by --resume
+CREDENTIALS_FILE = "credentials.json"  # the run's passwords (common/trust.py), reused by --resume
 
 
 @dataclass
@@ -82,6 +83,8 @@ def resolve(args: argparse.Namespace) -> RunSetup:
     learner.run_dir = str(run_dir)
     run_id = config.zenoh.run_id or new_run_id()
     config.zenoh.run_id = run_id
+    # the run's own credentials unless the config names a file (several machines); children read the path
+    config.zenoh.credentials = config.zenoh.credentials or str(run_dir / CREDENTIALS_FILE)
 
     listen = list(args.listen) if args.listen else _default_listen(config, run_dir if resume_from else None)
     connect = list(config.zenoh.connect)

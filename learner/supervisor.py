@@ -7,7 +7,7 @@ to `<run_dir>/logs/<name>.log` (appended across restarts).
 
 A watcher thread restarts a child within about a second when
   - its process exited (crash, SIGKILL), or
-  - its liveliness token `alive/<role>/<id>` disappeared and did not come back within
+  - its liveliness token `alive/<role>/<id>/<zid>` disappeared and no token of it came back within
     `token_grace_s` (a hung or partitioned process: it is killed, then restarted).
 A child that keeps dying is restarted with a growing delay (1, 2, 4 ... 30 s) so a broken setup does
 not spin; the delay resets after it has run for a minute. Every restart is counted and logged.
@@ -46,7 +46,7 @@ class Child:
     process: subprocess.Popen | None = None
     restarts: int = 0
     started_at: float = 0.0
-    alive_token: bool = False
+    token_zids: set = field(default_factory=set)  # sessions holding its token (a restart's new one may come first)
     token_lost_at: float | None = None
     failures_in_row: int = 0
     next_start_at: float = 0.0
@@ -89,7 +89,7 @@ class Supervisor:
         self._liveliness = session.liveliness().declare_subscriber(
             keys.alive_all, zenoh.handlers.FifoChannel(1024), history=True
         )
-        self._token_keys: dict[str, str] = {}  # liveliness key -> child name
+        self._token_idents: dict[tuple[str, str], str] = {}  # (role, ident) of a token -> child name
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
     # ---- children ---------------------------------------------------------------------------
@@ -129,7 +129,7 @@ class Supervisor:
     def _add(self, child: Child) -> None:
         with self._lock:
             self.children[child.name] = child
-            self._token_keys[str(self.keys.alive(child.role, child.ident))] = child.name
+            self._token_idents[(child.role, child.ident)] = child.name
 
     def start(self) -> Supervisor:
         with self._lock:
@@ -148,13 +148,13 @@ class Supervisor:
         child.process = processes.start_child(argv, child.log_file, niceness=child.niceness)
         child.started_at = time.monotonic()
         child.token_lost_at = None
-        child.alive_token = False
+        child.token_zids = set()
         log.info("started %s (pid %d)", child.name, child.process.pid)
 
     def alive(self, role: str | None = None) -> list[str]:
         """Names of children whose liveliness token is present."""
         with self._lock:
-            return [c.name for c in self.children.values() if c.alive_token and (role is None or c.role == role)]
+            return [c.name for c in self.children.values() if c.token_zids and (role is None or c.role == role)]
 
     def pid(self, name: str) -> int | None:
         child = self.children.get(name)
@@ -182,19 +182,21 @@ class Supervisor:
                 return
             if sample is None:
                 return
-            name = self._token_keys.get(str(sample.key_expr))
-            if name is None:
+            parsed = self.keys.parse_alive(str(sample.key_expr))
+            if parsed is None:
                 continue
+            role, ident, zid = parsed
             with self._lock:
-                child = self.children.get(name)
+                child = self.children.get(self._token_idents.get((role, ident), ""))
                 if child is None:
                     continue
                 if sample.kind == zenoh.SampleKind.PUT:
-                    child.alive_token = True
+                    child.token_zids.add(zid)
                     child.token_lost_at = None
-                else:
-                    child.alive_token = False
-                    child.token_lost_at = time.monotonic()
+                elif zid in child.token_zids:  # not a token of the process it replaced
+                    child.token_zids.discard(zid)
+                    if not child.token_zids:
+                        child.token_lost_at = time.monotonic()
 
     def _check(self, child: Child, now: float) -> None:
         process = child.process
@@ -213,7 +215,7 @@ class Supervisor:
             return
         # the child is gone: restart, with a delay if it keeps failing
         child.process = None
-        child.alive_token = False
+        child.token_zids = set()
         child.restarts += 1
         self.total_restarts += 1
         delay = 0.0 if child.failures_in_row == 0 else min(30.0, 2.0 ** (child.failures_in_row - 1))
@@ -240,7 +242,7 @@ class Supervisor:
 
     def _forget(self, child: Child) -> None:
         self.children.pop(child.name, None)
-        self._token_keys = {k: v for k, v in self._token_keys.items() if v != child.name}
+        self._token_idents = {k: v for k, v in self._token_idents.items() if v != child.name}
         if child.log_file is not None:
             child.log_file.close()
             child.log_file = None

@@ -7,8 +7,10 @@
    `<run_dir>/config.toml` first (children read exactly that file);
 2. with `--view` (`--save FILE.rrd`, `--web`) open the Rerun view: the training dashboards go there,
    and actor 0 logs its env 0 into the same recording (it gets the viewer's URL and recording id);
-3. open a zenoh session listening on a loopback endpoint (a free port unless --listen is given),
-   build the training (learner/loop.py), start `python -m replay` and N x `python -m actors`
+3. make the run's credentials (`<run_dir>/credentials.json`, kept by --resume; common/trust.py) and
+   open the run's zenoh router listening on a loopback endpoint (a free port unless --listen is given):
+   only the replay and actors logging in with them get in, each allowed its role's keys; build the
+   training (learner/loop.py), start `python -m replay` and N x `python -m actors`
    connected to it (unless --no-spawn: then replay and actors started elsewhere attach);
 4. run the loop until the schedule's last phase is done, --max-env-steps / --max-minutes, or
    SIGINT/SIGTERM; then stop the children and write a final checkpoint and `model.pt` (the safest
@@ -25,7 +27,8 @@ import time
 
 from common.cli import view_requested
 from common.config import ConfigError
-from common.transport import close_session, install_signal_handlers, open_session
+from common.transport import close_session, install_signal_handlers, open_run_session
+from common.trust import ensure_credentials
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
 from learner.setup import Children, resolve
@@ -41,6 +44,12 @@ def train(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     setup.run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        if setup.config.zenoh.auth:
+            ensure_credentials(setup.config.zenoh.credentials)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     (setup.run_dir / "config.toml").write_text(setup.config.to_toml())
     print(f"run {setup.run_id} in {setup.run_dir} ({' -> '.join(setup.stages)}), listening on "
           f"{', '.join(setup.listen)}", flush=True)
@@ -58,7 +67,7 @@ def train(args: argparse.Namespace) -> int:
             return 2
         print(f"view: {_view_where(view)}", flush=True)
     try:
-        session = open_session(setup.config.zenoh, listen=setup.listen, connect=setup.connect)
+        session = open_run_session(setup.config.zenoh, "learner", listen=setup.listen, connect=setup.connect)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         if view is not None:

@@ -1,7 +1,7 @@
 """The replay service: a `ReplayBuffer` served over zenoh.
 
 It serves `replay/insert` and `replay/sample`, publishes `replay/stats`, ends on `control/stop` and
-holds `alive/replay/0` (the key table: `common/keys.py`).
+holds `alive/replay/0/<zid>` (the key table: `common/keys.py`).
 
 Threads and queues (every queue bounded):
 * insert queries wait in a zenoh `FifoChannel(replay.insert_queue)` served by one worker thread;
@@ -34,7 +34,7 @@ import zenoh
 from common.arena.observation import layout_for
 from common.config import Config, ConfigError
 from common.keys import Keys
-from common.transport import close_session, open_session
+from common.transport import close_session, open_run_session
 from common.wire import (
     MAX_ID_CHARS,
     MAX_MESSAGE_BYTES,
@@ -152,7 +152,7 @@ class ReplayService:
         self._control = self.session.declare_subscriber(self.keys.control, zenoh.handlers.RingChannel(4))
         self._stats_pub = self.session.declare_publisher(self.keys.replay_stats,
                                                          congestion_control=zenoh.CongestionControl.DROP)
-        self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0"))
+        self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0", str(self.session.zid())))
         for name, queue, answer in (("replay-insert", insert_q, self.insert_payload),
                                     ("replay-sample", sample_q, self.sample_payload)):
             t = threading.Thread(target=self._serve, args=(queue, answer), name=name, daemon=True)
@@ -324,7 +324,7 @@ def serve(config: Config, storage_dir: str | Path, stop_event: threading.Event, 
     session = None
     service = None
     try:
-        session = open_session(config.zenoh, listen=listen, connect=connect)
+        session = open_run_session(config.zenoh, "replay", listen=listen, connect=connect)
         service = ReplayService(config, buffer, session, log_period_s=log_period_s)
         service.start()
         if ready is not None:

@@ -1,18 +1,14 @@
-"""The zenoh hub the actor tests connect to: (endpoint, session) of a session listening on loopback."""
+"""The zenoh hub the actor tests connect to: the run's router (`tests.run_network.RunHub`) on loopback,
+for the run id of the test module (`RUN`)."""
 
 from __future__ import annotations
 
 import pytest
 
-from common.config import ZenohConfig
-from common.transport import close_session, free_loopback_endpoint, open_session
+from tests.run_network import run_hub
 
 
 @pytest.fixture
-def hub():
-    endpoint = free_loopback_endpoint()
-    session = open_session(ZenohConfig(), listen=[endpoint])
-    try:
-        yield endpoint, session
-    finally:
-        close_session(session)
+def hub(tmp_path, request):
+    with run_hub(tmp_path, request.module.RUN) as network:
+        yield network

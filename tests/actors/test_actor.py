@@ -15,11 +15,11 @@ import numpy as np
 from actors.weights import WeightsFollower
 from common import wire
 from common.arena.observation import layout_for
-from common.config import NetworkConfig, ZenohConfig
+from common.config import NetworkConfig
 from common.keys import Keys
 from common.network import state_to_arrays
 from common.policy import Policy
-from common.transport import close_session, open_session
+from common.transport import close_session, open_run_session
 from tests.helpers import wait_for
 
 RUN = "actortest"
@@ -36,7 +36,7 @@ def weights_message(version: int, epsilon: float = 0.5, layout=None, hidden=None
 
 
 def test_weights_follower_takes_newer_versions_and_rejects_garbage(hub):
-    endpoint, server = hub
+    server = hub.session
     keys = Keys("arenaz", RUN)
     layout = layout_for("static")
     latest = server.declare_queryable(keys.weights_latest)
@@ -50,7 +50,7 @@ def test_weights_follower_takes_newer_versions_and_rejects_garbage(hub):
             pass
 
     threading.Thread(target=serve_latest, daemon=True).start()
-    client = open_session(ZenohConfig(), connect=[endpoint])
+    client = open_run_session(hub.zenoh, "actor")
     shapes = {k: tuple(v.shape) for k, v in Policy(layout, NetworkConfig(hidden=HIDDEN)).net.state_dict().items()}
     follower = WeightsFollower(client, keys, RUN, layout, expected_shapes=shapes, hidden=HIDDEN)
     try:
@@ -93,8 +93,9 @@ def test_weights_follower_takes_newer_versions_and_rejects_garbage(hub):
 
 
 class ReplayAndLearnerStandIn:
-    """Test-side services of a run: a replay/insert queryable that acks and keeps chunks, subscribers for
-    episodes and actor stats, and a weights publisher (the session itself)."""
+    """Test-side services of a run: a replay/insert queryable that acks and keeps chunks (holding the
+    replay's liveliness token), subscribers for episodes and actor stats, and a weights publisher (the
+    session itself)."""
 
     def __init__(self, session, keys: Keys, obs_size: int):
         self.session = session
@@ -105,6 +106,7 @@ class ReplayAndLearnerStandIn:
         self.episodes: list[wire.EpisodeResult] = []
         self.stats: list[wire.ActorStats] = []
         self.queryable = session.declare_queryable(keys.replay_insert)
+        self.token = session.liveliness().declare_token(keys.alive("replay", "0", str(session.zid())))
         self.thread = threading.Thread(target=self._serve, daemon=True)
         self.thread.start()
         self.subs = [
@@ -135,12 +137,14 @@ class ReplayAndLearnerStandIn:
         for s in self.subs:
             s.undeclare()
         self.queryable.undeclare()
+        self.token.undeclare()
         self.thread.join(5)
 
 
-def start_actor(endpoint: str, *extra: str) -> subprocess.Popen:
+def start_actor(hub, *extra: str) -> subprocess.Popen:
     argv = [sys.executable, "-m", "actors", "--run-id", RUN, "--actor-index", "1", "--num-actors", "2",
-            "--connect", endpoint, "--seed", "3", "--set", "actor.num_envs=4", "--set", "actor.chunk_size=16",
+            "--connect", hub.endpoint, "--credentials", hub.credentials, "--seed", "3",
+            "--set", "actor.num_envs=4", "--set", "actor.chunk_size=16",
             "--set", f"network.hidden={','.join(map(str, HIDDEN))}", "--set", "arena.timeout_s=2", *extra]
     return subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -156,10 +160,10 @@ def finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str]:
 
 
 def test_actor_process_sends_chunks_follows_weights_and_stops_on_sigterm(hub):
-    endpoint, session = hub
+    session = hub.session
     keys = Keys("arenaz", RUN)
     services = ReplayAndLearnerStandIn(session, keys, layout_for("static").size)
-    proc = start_actor(endpoint)
+    proc = start_actor(hub)
     try:
         assert wait_for(lambda: len(services.chunks) >= 4 and services.episodes and services.version_reported(-1),
                         60), "no chunks/episodes/stats from the actor"
@@ -191,10 +195,10 @@ def test_actor_process_sends_chunks_follows_weights_and_stops_on_sigterm(hub):
 
 
 def test_actor_process_stops_on_control_message(hub):
-    endpoint, session = hub
+    session = hub.session
     keys = Keys("arenaz", RUN)
     services = ReplayAndLearnerStandIn(session, keys, layout_for("static").size)
-    proc = start_actor(endpoint, "--set", "actor.apex_epsilon=true")
+    proc = start_actor(hub, "--set", "actor.apex_epsilon=true")
     try:
         assert wait_for(lambda: len(services.chunks) >= 1, 60)
         session.put(keys.control, wire.encode(wire.Control("stop"), "another-run"))  # not ours: ignored

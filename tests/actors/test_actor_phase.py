@@ -10,7 +10,7 @@ from actors.actor import ActorShell, env_seed
 from common import wire
 from common.config import Config
 from common.keys import Keys
-from common.transport import close_session, open_session
+from common.transport import close_session, open_run_session
 from tests.actors.test_actor import RUN, ReplayAndLearnerStandIn
 from tests.helpers import wait_for
 
@@ -18,10 +18,9 @@ SEED = 5  # the run's seed (learner.seed)
 ACTOR_INDEX = 1
 
 
-def _config(endpoint: str) -> Config:
+def _config(hub) -> Config:
     config = Config()
-    config.zenoh.run_id = RUN
-    config.zenoh.connect = [endpoint]
+    config.zenoh = hub.zenoh
     config.learner.seed = SEED
     config.arena.stage = "static"
     config.arena.semantic_observation = True  # one layout for every stage, as a curriculum has
@@ -39,11 +38,11 @@ def _supervised_seed(run_seed: int, stage_index: int, restarts: int = 0) -> int:
 
 @pytest.fixture
 def actor(hub):
-    endpoint, server = hub
-    config = _config(endpoint)
+    server = hub.session
+    config = _config(hub)
     keys = Keys(config.zenoh.namespace, RUN)
     services = ReplayAndLearnerStandIn(server, keys, 366)
-    session = open_session(config.zenoh)
+    session = open_run_session(config.zenoh, "actor")
     stop = threading.Event()
     shell = ActorShell(config, session, keys, "actor-1", ACTOR_INDEX, 2, _supervised_seed(SEED, 0), stop)
     thread = threading.Thread(target=shell.run, args=(0,), daemon=True)
@@ -90,8 +89,8 @@ def test_a_phase_message_switches_the_actor_without_a_restart(actor):
 
 
 def test_a_late_actor_asks_for_the_current_phase(hub):
-    endpoint, server = hub
-    config = _config(endpoint)
+    server = hub.session
+    config = _config(hub)
     keys = Keys(config.zenoh.namespace, RUN)
     current = wire.encode(wire.Phase(3, "dynamic", {"goal": 50.0}, SEED + 17), RUN)
     queryable = server.declare_queryable(keys.phase)
@@ -105,7 +104,7 @@ def test_a_late_actor_asks_for_the_current_phase(hub):
             pass
 
     threading.Thread(target=serve, daemon=True).start()
-    session = open_session(config.zenoh)
+    session = open_run_session(config.zenoh, "actor")
     shell = None
     try:
         shell = ActorShell(config, session, keys, "actor-1", ACTOR_INDEX, 2, _supervised_seed(SEED, 0, restarts=1),

@@ -1,4 +1,8 @@
-"""ChunkSender against a real replay-like zenoh queryable served from a worker thread."""
+"""ChunkSender against a real replay-like zenoh queryable served from a worker thread.
+
+The sessions are a plain peer mesh (no logins, no access control), so an impostor can answer
+`replay/insert`: only the sender's pinning to the replay's token keeps its acks out.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import pytest
 from actors.sender import ChunkSender
 from common import wire
 from common.config import ZenohConfig
+from common.holders import TokenHolders
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
 from tests.helpers import wait_for, wait_idle
@@ -26,10 +31,15 @@ def payload(k: int = 4, d: int = 5, value: float = 0.0) -> wire.Chunk:
 
 
 class FakeReplay:
-    """A replay-like queryable: `policy(chunk, attempt)` says how to answer ("drop" = no reply)."""
+    """A replay-like queryable: `policy(chunk, attempt)` says how to answer ("drop" = no reply).
 
-    def __init__(self, session, key: str, policy):
+    It holds the replay's liveliness token unless it is an `impostor`."""
+
+    def __init__(self, session, key: str, policy, impostor: bool = False):
         self.policy = policy
+        keys = Keys("arenaz", RUN)
+        self.token = None if impostor else session.liveliness().declare_token(
+            keys.alive("replay", "0", str(session.zid())))
         self.stored: dict[int, wire.Chunk] = {}
         self.queries: dict[int, int] = {}  # seq -> queries seen
         self.lock = threading.Lock()
@@ -63,6 +73,8 @@ class FakeReplay:
 
     def close(self):
         self.queryable.undeclare()
+        if self.token is not None:
+            self.token.undeclare()
         self.thread.join(5)
 
 
@@ -77,6 +89,13 @@ def sessions():
     finally:
         close_session(b)
         close_session(a)
+
+
+def make_sender(session, **kwargs) -> ChunkSender:
+    """A sender that believes the holder of `alive/replay/0/*` only."""
+    keys = Keys("arenaz", RUN)
+    return ChunkSender(session, keys.replay_insert, RUN, ACTOR, replay=TokenHolders(session, keys, "replay", "0"),
+                       **kwargs)
 
 
 def test_acks_resends_duplicates_and_rejections(sessions):
@@ -95,7 +114,7 @@ def test_acks_resends_duplicates_and_rejections(sessions):
         return "stored"
 
     replay = FakeReplay(replay_session, key, policy)
-    sender = ChunkSender(actor_session, key, RUN, ACTOR, ack_timeout_s=1.0, max_unacked=16)
+    sender = make_sender(actor_session, ack_timeout_s=1.0, max_unacked=16)
     try:
         assert sender.submit(payload(value=-1), 7) == 0
         seqs = [sender.submit(payload(value=i), 7) for i in range(1, 10)]
@@ -118,7 +137,7 @@ def test_acks_resends_duplicates_and_rejections(sessions):
 def test_keeps_chunks_while_replay_is_down_and_blocks_at_max_unacked(sessions):
     replay_session, actor_session = sessions
     key = Keys("arenaz", RUN).replay_insert
-    sender = ChunkSender(actor_session, key, RUN, ACTOR, ack_timeout_s=0.3, max_unacked=3)
+    sender = make_sender(actor_session, ack_timeout_s=0.3, max_unacked=3)
     replay = None
     try:
         for i in range(3):
@@ -144,7 +163,34 @@ def test_keeps_chunks_while_replay_is_down_and_blocks_at_max_unacked(sessions):
 
 def test_close_reports_chunks_left_unacknowledged(sessions):
     _, actor_session = sessions
-    sender = ChunkSender(actor_session, Keys("arenaz", RUN).replay_insert, RUN, ACTOR, ack_timeout_s=0.2)
+    sender = make_sender(actor_session, ack_timeout_s=0.2)
     sender.submit(payload(), 0)
     assert sender.close(0.3) == 1
     assert sender.submit(payload(), 0) is None  # closed: nothing more is taken
+
+
+def test_an_impostors_stored_is_never_an_ack(sessions):
+    """A second replay/insert queryable without the replay's token answers "stored" to everything: none of
+    it counts; the chunks stay unacked until the real replay (the token holder) has stored each once."""
+    replay_session, actor_session = sessions
+    key = Keys("arenaz", RUN).replay_insert
+    impostor = FakeReplay(actor_session, key, lambda chunk, attempt: "stored", impostor=True)
+    sender = make_sender(actor_session, ack_timeout_s=0.3, max_unacked=8)
+    replay = None
+    try:
+        for i in range(5):
+            sender.submit(payload(value=i), 0)
+        assert wait_for(lambda: sender.counters().from_strangers >= 10)
+        c = sender.counters()
+        assert c.acked == 0 and c.unacked == 5 and len(impostor.stored) == 5
+        replay = FakeReplay(replay_session, key, lambda chunk, attempt: "stored")
+        assert wait_idle(sender, 20)
+        c = sender.counters()
+        assert c.acked == 5 and sorted(replay.stored) == list(range(5))  # each stored once (dict by seq)
+        print(f"impostor: {c.sent} sent, {c.from_strangers} impostor acks dropped, {c.acked} acked, "
+              f"{len(replay.stored)} stored by the replay")
+    finally:
+        assert sender.close(1.0) == 0
+        impostor.close()
+        if replay is not None:
+            replay.close()

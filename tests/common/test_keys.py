@@ -13,11 +13,11 @@ from tests.faults.harness import alive_role
 
 def all_concrete_keys(k: Keys) -> list[str]:
     return [k.replay_insert, k.replay_sample, k.replay_stats, k.weights, k.weights_latest, k.control,
-            k.episodes("a0"), k.actor_stats("a0"), k.alive("actor", "a0")]
+            k.episodes("a0"), k.actor_stats("a0"), k.alive("actor", "a0", "0123abcd")]
 
 
 def all_patterns(k: Keys) -> list[str]:
-    return [k.episodes_all, k.actor_stats_all, k.alive_all, alive_role(k, "actor")]
+    return [k.episodes_all, k.actor_stats_all, k.alive_all, alive_role(k, "actor"), k.alive_of("actor", "a0")]
 
 
 def test_every_key_lives_under_namespace_and_run():
@@ -31,16 +31,28 @@ def test_every_key_lives_under_namespace_and_run():
     assert k.actor_stats("a7") == "lab/arenaz/run1/actors/a7/stats"
     assert k.episodes_all == "lab/arenaz/run1/episodes/*"
     assert k.alive_all == "lab/arenaz/run1/alive/**"
-    assert alive_role(k, "replay") == "lab/arenaz/run1/alive/replay/*"
+    assert alive_role(k, "replay") == "lab/arenaz/run1/alive/replay/**"
+    assert k.alive("replay", "0", "5f1e") == "lab/arenaz/run1/alive/replay/0/5f1e"
+    assert k.alive_of("replay", "0") == "lab/arenaz/run1/alive/replay/0/*"
+
+
+def test_token_keys_name_role_ident_and_zid():
+    k = Keys("lab/arenaz", "run1")
+    assert k.parse_alive(k.alive("actor", "actor-3", "ab12")) == ("actor", "actor-3", "ab12")
+    for other in (k.weights, "lab/arenaz/run2/alive/actor/a/z", k.prefix + "/alive/actor/a",
+                  k.prefix + "/alive/a/b/c/d"):
+        assert k.parse_alive(other) is None
 
 
 def test_patterns_match_their_keys():
     k = Keys("arenaz", "r")
     assert zenoh.KeyExpr(k.episodes_all).intersects(zenoh.KeyExpr(k.episodes("a3")))
     assert zenoh.KeyExpr(k.actor_stats_all).intersects(zenoh.KeyExpr(k.actor_stats("a3")))
-    assert zenoh.KeyExpr(k.alive_all).intersects(zenoh.KeyExpr(k.alive("learner", "0")))
-    assert zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1")))
-    assert not zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1")))
+    assert zenoh.KeyExpr(k.alive_all).intersects(zenoh.KeyExpr(k.alive("learner", "0", "z")))
+    assert zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("actor", "a1", "z")))
+    assert not zenoh.KeyExpr(alive_role(k, "actor")).intersects(zenoh.KeyExpr(k.alive("replay", "a1", "z")))
+    assert zenoh.KeyExpr(k.alive_of("actor", "a1")).intersects(zenoh.KeyExpr(k.alive("actor", "a1", "z")))
+    assert not zenoh.KeyExpr(k.alive_of("actor", "a1")).intersects(zenoh.KeyExpr(k.alive("actor", "a2", "z")))
 
 
 def test_two_runs_never_overlap():
@@ -67,7 +79,9 @@ def test_invalid_actor_role_ident_rejected():
         with pytest.raises(ValueError):
             k.episodes(bad)
         with pytest.raises(ValueError):
-            k.alive("actor", bad)
+            k.alive("actor", bad, "z")
+        with pytest.raises(ValueError):
+            k.alive("actor", "a0", bad)
         with pytest.raises(ValueError):
             alive_role(k, bad)
 

@@ -245,7 +245,7 @@ class LivelinessLog:
 
 def alive_role(keys: Keys, role: str) -> str:
     """The liveliness pattern of every process of `role` (only tests watch a single role)."""
-    return keys.alive(role, "_").removesuffix("/_") + "/*"
+    return keys.alive_role(role)
 
 
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:

@@ -13,7 +13,8 @@ import pytest
 
 from common.config import load_config
 from common.keys import Keys, new_run_id
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, free_loopback_endpoint, open_run_session
+from common.trust import make_credentials
 from learner.supervisor import Supervisor
 
 
@@ -40,9 +41,10 @@ def supervised_replay(tmp_path):
     config = load_config(None, ["replay.capacity=1000", "zenoh.link_lease_ms=1000"])
     run = new_run_id()
     config.zenoh.run_id = run
+    config.zenoh.credentials = str(make_credentials(tmp_path / "credentials.json").path)
     (tmp_path / "config.toml").write_text(config.to_toml())
     endpoint = free_loopback_endpoint()
-    session = open_session(config.zenoh, listen=[endpoint])
+    session = open_run_session(config.zenoh, "learner", listen=[endpoint])
     supervisor = Supervisor(session, Keys(config.zenoh.namespace, run), run, tmp_path, tmp_path / "config.toml",
                             endpoint, namespace=config.zenoh.namespace, token_grace_s=1.0)
     supervisor.add_replay()

@@ -18,22 +18,23 @@ import zenoh
 
 from common.config import Config, ReplayConfig, ZenohConfig
 from common.keys import Keys
-from common.transport import close_session, free_loopback_endpoint, open_session
 from common.wire import Ack, Batches, Chunk, Control, ReplayStats, SampleRequest, decode, encode
 from replay.service import obs_size_for, serve
 from tests.replay.test_buffer import check_batch, make_chunk
+from tests.run_network import run_hub
 
 RUN = "replaytest"
 REPO = Path(__file__).resolve().parents[2]
 OBS = obs_size_for(Config())
 
 
-def service_config(endpoint: str, storage: Path, **replay) -> Config:
+def service_config(zenoh_config: ZenohConfig, storage: Path, **replay) -> Config:
+    """The replay's config in the run of `zenoh_config` (a `RunHub`'s client settings)."""
     config = Config()
     replay_cfg = ReplayConfig(capacity=2000, min_size=64, samples_per_insert=4.0, samples_per_insert_tolerance=200,
                               storage_dir=str(storage), stats_period_s=0.2, max_actors=16, **replay)
     return dataclasses.replace(config, replay=replay_cfg,
-                               zenoh=dataclasses.replace(config.zenoh, listen=[endpoint], run_id=RUN))
+                               zenoh=dataclasses.replace(zenoh_config, run_id=RUN))
 
 
 def query(session: zenoh.Session, key: str, payload: bytes | None, timeout: float = 5.0) -> bytes | None:
@@ -48,7 +49,7 @@ def wait_for_replay(session: zenoh.Session, keys: Keys, deadline_s: float = 20.0
     """Poll the liveliness token (declared after the queryables) until the service is up."""
     deadline = time.monotonic() + deadline_s
     while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)):
+        if any(r.ok is not None for r in session.liveliness().get(keys.alive_of("replay", "0"), timeout=1.0)):
             return
         time.sleep(0.05)
     raise AssertionError("the replay service did not come up")
@@ -59,7 +60,7 @@ def wait_for_replay_gone(session: zenoh.Session, keys: Keys, deadline_s: float =
     token seen before the session noticed the old process's end would pass `wait_for_replay` at once."""
     deadline = time.monotonic() + deadline_s
     while time.monotonic() < deadline:
-        if not any(r.ok is not None for r in session.liveliness().get(keys.alive("replay", "0"), timeout=1.0)):
+        if not any(r.ok is not None for r in session.liveliness().get(keys.alive_of("replay", "0"), timeout=1.0)):
             return
         time.sleep(0.05)
     raise AssertionError("the stopped replay service's liveliness token did not go away")
@@ -73,25 +74,24 @@ def insert(session, keys, chunk: Chunk) -> Ack:
 
 @pytest.fixture
 def service(tmp_path):
-    """An in-process replay service (its own session) and a client session connected to it."""
-    endpoint = free_loopback_endpoint()
-    config = service_config(endpoint, tmp_path / "replay")
-    stop, ready = threading.Event(), threading.Event()
-    result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(serve(config, config.replay.storage_dir, stop,
-                                                                 ready=ready)), daemon=True)
-    thread.start()
-    assert ready.wait(20)
-    client = open_session(ZenohConfig(), connect=[endpoint])
-    keys = Keys(config.zenoh.namespace, RUN)
-    try:
-        wait_for_replay(client, keys)
-        yield client, keys, thread, result
-    finally:
-        close_session(client)
-        stop.set()
-        thread.join(20)
-        assert not thread.is_alive()
+    """An in-process replay service (its own session, a client of the run) and the run's router session
+    (the learner's side, which also stands in for the actors)."""
+    with run_hub(tmp_path, RUN) as hub:
+        config = service_config(hub.zenoh, tmp_path / "replay")
+        stop, ready = threading.Event(), threading.Event()
+        result: dict = {}
+        thread = threading.Thread(target=lambda: result.update(serve(config, config.replay.storage_dir, stop,
+                                                                     ready=ready)), daemon=True)
+        thread.start()
+        keys = Keys(config.zenoh.namespace, RUN)
+        try:
+            assert ready.wait(20)
+            wait_for_replay(hub.session, keys)
+            yield hub.session, keys, thread, result
+        finally:
+            stop.set()
+            thread.join(20)
+            assert not thread.is_alive()
 
 
 def test_insert_sample_and_stats(service):
@@ -183,19 +183,26 @@ def test_control_stop_ends_the_service(service):
     assert result["inserted_chunks"] == 1
 
 
-def _start_replay_process(endpoint: str, run_dir: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "replay", "--run-id", RUN, "--run-dir", str(run_dir), "--listen", endpoint,
+def _start_replay_process(hub, run_dir: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "replay", "--run-id", RUN, "--run-dir", str(run_dir), "--connect", hub.endpoint,
+           "--credentials", hub.credentials,
            "--set", "replay.capacity=5000", "--set", "replay.min_size=1", "--log-period", "1"]
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-def test_process_killed_with_sigkill_reopens_its_storage(tmp_path):
+@pytest.fixture
+def hub(tmp_path):
+    """The run's router (the learner's side), which `python -m replay` logs in to."""
+    with run_hub(tmp_path, RUN) as network:
+        yield network
+
+
+def test_process_killed_with_sigkill_reopens_its_storage(tmp_path, hub):
     """`python -m replay` SIGKILLed mid-run, restarted on the same run dir: every acked chunk there once."""
-    endpoint = free_loopback_endpoint()
     keys = Keys("arenaz", RUN)
-    client = open_session(ZenohConfig(), connect=[endpoint])
-    proc = _start_replay_process(endpoint, tmp_path)
+    client = hub.session
+    proc = _start_replay_process(hub, tmp_path)
     acked: list[tuple[str, int]] = []
     try:
         wait_for_replay(client, keys)
@@ -206,7 +213,7 @@ def test_process_killed_with_sigkill_reopens_its_storage(tmp_path):
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         wait_for_replay_gone(client, keys)
-        proc = _start_replay_process(endpoint, tmp_path)
+        proc = _start_replay_process(hub, tmp_path)
         wait_for_replay(client, keys)
         # resends of everything acknowledged are duplicates; new chunks are stored
         for actor, seq in acked:
@@ -224,4 +231,3 @@ def test_process_killed_with_sigkill_reopens_its_storage(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
-        close_session(client)
