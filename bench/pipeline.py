@@ -1,5 +1,8 @@
 """Benchmark of the training pipeline: actors -> replay -> learner -> actors, over real zenoh on loopback.
 
+The network is a run's (common/trust.py): the bench's session is the learner's router with logins and
+access control, the replay, actors and the weights probe log in as clients.
+
     python bench/pipeline.py [--actors 2] [--num-envs 16] [--actor-seconds 20] [--learner-seconds 15]
                              [--hidden 64,64] [--device cpu]
 
@@ -36,7 +39,8 @@ from common.arena.observation import layout_for
 from common.config import load_config
 from common.keys import Keys, new_run_id
 from common.network import build_q_network
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, free_loopback_endpoint, open_run_session
+from common.trust import make_credentials
 from learner.broadcast import WeightsBroadcaster
 from learner.dqn import DQNLearner, TensorBatch, default_torch_threads
 from learner.sampler import BatchPrefetcher
@@ -93,12 +97,12 @@ def _fill_in_process_buffer(directory: Path, capacity: int, obs_size: int, trans
     return buffer
 
 
-def _probe(endpoint: str, namespace: str, run: str, layout_name: str, hidden: list[int], seconds: float, out):
+def _probe(zenoh_config, endpoint: str, namespace: str, run: str, layout_name: str, hidden: list[int],
+           seconds: float, out):
     """Actor-side receiver in its own (spawned) process: record when each new version is seen."""
     from actors.weights import WeightsFollower
-    from common.config import ZenohConfig
 
-    session = open_session(ZenohConfig(), connect=[endpoint])
+    session = open_run_session(zenoh_config, "actor", connect=[endpoint])
     seen: dict[int, float] = {}
     try:
         follower = WeightsFollower(session, Keys(namespace, run), run, layout_name, hidden=hidden,
@@ -197,7 +201,7 @@ def bench_weights_latency(args, config, endpoint: str, run: str, layout_name: st
     ctx = multiprocessing.get_context("spawn")
     out = ctx.Queue()
     seconds = args.weights_messages / 20.0 + 10.0
-    probe = ctx.Process(target=_probe, args=(endpoint, config.zenoh.namespace, run, layout_name,
+    probe = ctx.Process(target=_probe, args=(config.zenoh, endpoint, config.zenoh.namespace, run, layout_name,
                                              config.network.hidden, seconds, out))
     probe.start()
     if out.get(timeout=60) != "ready":
@@ -237,8 +241,9 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="arenaz-bench-") as tmp:
         run_dir = Path(tmp)
+        config.zenoh.credentials = str(make_credentials(run_dir / "credentials.json").path)
         (run_dir / "config.toml").write_text(config.to_toml())
-        session = open_session(config.zenoh, listen=[endpoint])
+        session = open_run_session(config.zenoh, "learner", listen=[endpoint])
         supervisor = broadcaster = feed = None
         try:
             torch.manual_seed(0)

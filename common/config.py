@@ -252,7 +252,7 @@ class ZenohConfig:
     # applies the role table; the replay, actors and tools are clients logging in with their role.
     auth: bool = True  # false = no logins, no access control: anyone who reaches the endpoint joins
     credentials: str = ""  # the run's credentials file; empty = <run_dir>/credentials.json, made by the learner
-    connect_timeout_s: float = setting(10.0, ge=0)  # [s] a run's client keeps trying to reach the router this long
+    connect_timeout_s: float = setting(30.0, ge=0)  # [s] a run's client keeps trying to reach the router this long
     # Deployment (a robot's zenoh-bridge-ros2dds, the bridge): used only when set
     username: str = ""  # user name to log in with (zenoh usrpwd), with password_file
     password_file: str = ""  # file holding the password of `username` (one line)

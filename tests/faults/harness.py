@@ -3,7 +3,7 @@
     proc = Proc.start("replay", module("replay", "--run-id", run, ...), tmp_path)
     wait_for(lambda: ..., 30, "replay up", procs=[proc])     # fails early with the log if proc dies
     proc.kill()                                               # SIGKILL, reaped
-    with connected_session(endpoint) as session: ...          # a test peer on the run's zenoh network
+    with connected_session(endpoint, credentials=creds) as session: ...  # a client of the run, as an observer
 
 Nothing here sleeps to hide a race: every wait polls a condition with a deadline.
 """
@@ -11,6 +11,7 @@ Nothing here sleeps to hide a race: every wait polls a condition with a deadline
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 import subprocess
@@ -27,13 +28,14 @@ import zenoh
 from common import wire
 from common.config import ZenohConfig
 from common.keys import Keys
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, free_loopback_endpoint, open_run_session, open_session
 from learner.progress import read_jsonl
 
 PY = sys.executable
 # Small, fast settings every fault test shares (the observation layout stays the static stage's).
 SMALL = ["--set", "actor.num_envs=2", "--set", "network.hidden=[32,32]", "--set", "learner.weights_every=10",
          "--set", "actor.ack_timeout_s=1.0"]
+RUN_CONNECT_TIMEOUT_S = 60.0  # a learner starting up on a loaded machine may take this long to listen
 
 
 def module(name: str, *args: str) -> list[str]:
@@ -172,9 +174,17 @@ def rss_bytes(pid: int) -> int:
 
 
 @contextlib.contextmanager
-def connected_session(*connect: str, **zenoh_fields) -> Iterator[zenoh.Session]:
-    """A loopback peer session of the test, connected to `connect`; closed on exit."""
-    session = open_session(ZenohConfig(connect=list(connect), **zenoh_fields))
+def connected_session(*connect: str, credentials: str | Path = "", role: str = "observer",
+                      **zenoh_fields) -> Iterator[zenoh.Session]:
+    """A session of the test connected to `connect`, closed on exit: with `credentials` (the run's file), a
+    client logged in to the learner's router as `role` (waiting up to a minute for a learner starting up);
+    without, a plain peer."""
+    zcfg = ZenohConfig(connect=list(connect), **zenoh_fields)
+    if credentials:
+        zcfg = dataclasses.replace(zcfg, credentials=str(credentials), connect_timeout_s=RUN_CONNECT_TIMEOUT_S)
+        session = open_run_session(zcfg, role)
+    else:
+        session = open_session(zcfg)
     try:
         yield session
     finally:
@@ -232,10 +242,11 @@ class LivelinessLog:
             self.events.append((time.monotonic(), str(sample.key_expr), kind))
 
     def seen(self, key_suffix: str, kind: str, after: float = 0.0) -> float | None:
-        """Time of the first `kind` event on a key ending in `key_suffix` at or after `after`."""
+        """Time of the first `kind` event at or after `after` on a token whose key, less its holder's zid
+        (`alive/<role>/<ident>/<zid>`), ends in `key_suffix`."""
         with self._lock:
             for t, key, k in self.events:
-                if k == kind and key.endswith(key_suffix) and t >= after:
+                if k == kind and key.rpartition("/")[0].endswith(key_suffix) and t >= after:
                     return t
         return None
 
@@ -283,6 +294,6 @@ def make_certs(directory: Path, name: str = "ca") -> dict[str, Path]:
     return {"ca": ca_crt, "cert": crt, "key": key}
 
 
-__all__ = ["PY", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "child_pids", "connected_session",
-           "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module", "pid_alive", "read_jsonl",
-           "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]
+__all__ = ["PY", "RUN_CONNECT_TIMEOUT_S", "SMALL", "Latest", "LivelinessLog", "Proc", "alive_role", "child_pids",
+           "connected_session", "find_child", "free_loopback_endpoint", "last_updates", "make_certs", "module",
+           "pid_alive", "read_jsonl", "rss_bytes", "stop_all", "test_chunk_payload", "wait_for"]

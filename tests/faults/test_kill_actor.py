@@ -16,6 +16,7 @@ import pytest
 
 from common import wire
 from common.keys import Keys
+from common.trust import make_credentials
 from replay.buffer import ReplayBuffer
 from tests.faults.harness import (
     SMALL,
@@ -40,13 +41,14 @@ def test_sigkill_actor_is_restarted_and_training_goes_on(tmp_path):
     endpoint = free_loopback_endpoint()
     run_dir = tmp_path / "run"
     keys = Keys("arenaz", RUN)
+    creds = make_credentials(run_dir / "credentials.json").path  # the learner uses the run folder's
     learner = Proc.start("learner", module(
         "learner", "--stage", "static", "--num-actors", "2", "--max-env-steps", "2000000", "--run-dir", str(run_dir),
         "--run-id", RUN, "--listen", endpoint, "-v", *SMALL, "--set", "replay.capacity=60000",
     ), tmp_path)
     procs = [learner]
     try:
-        with connected_session(endpoint) as session:
+        with connected_session(endpoint, credentials=creds) as session:
             tokens = LivelinessLog(session, alive_role(keys, "actor"))
             stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
             wait_for(lambda: tokens.seen("actor-0", "put") and tokens.seen("actor-1", "put"), 60,

@@ -19,10 +19,13 @@ import pytest
 from actors.sender import ChunkSender
 from common import wire
 from common.config import Config
+from common.holders import TokenHolders
 from common.keys import Keys
+from common.trust import make_credentials
 from replay.buffer import ReplayBuffer
 from replay.service import obs_size_for
 from tests.faults.harness import (
+    RUN_CONNECT_TIMEOUT_S,
     SMALL,
     Latest,
     Proc,
@@ -44,7 +47,9 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     endpoint = free_loopback_endpoint()
     run_dir = tmp_path / "run"
     keys = Keys("arenaz", RUN)
-    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=400000"]
+    creds = make_credentials(run_dir / "credentials.json").path  # the learner uses the run folder's
+    common = ["--run-id", RUN, "--connect", endpoint, "--credentials", str(creds), *SMALL,
+              "--set", "replay.capacity=400000", "--set", f"zenoh.connect_timeout_s={RUN_CONNECT_TIMEOUT_S}"]
     learner = Proc.start("learner", module(
         "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir), "--run-id", RUN, "--listen", endpoint,
         "--max-env-steps", "2000000", "-v", *SMALL), tmp_path)
@@ -57,10 +62,13 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     obs_size = obs_size_for(Config())
     stop_sending = threading.Event()
     try:
-        with connected_session(endpoint) as session:
+        with (connected_session(endpoint, credentials=creds) as session,
+              connected_session(endpoint, credentials=creds, role="actor") as tester_session):
             replay_stats = Latest(session, keys.replay_stats, wire.ReplayStats, RUN)
             actor_stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
-            sender = ChunkSender(session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16)
+            replay_holders = TokenHolders(tester_session, keys, "replay", "0")
+            sender = ChunkSender(tester_session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16,
+                                 replay=replay_holders)
             submitted = [0]
 
             def feed() -> None:
@@ -94,6 +102,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             final_actor = wait_for(lambda: actor_stats.get(keys.actor_stats("actor-0")), 10, "actor stats")
             last_replay = replay_stats.get(keys.replay_stats)
             sender.close(0.0)
+            replay_holders.close()
             replay_stats.close()
             actor_stats.close()
         actor.popen.wait(60)  # it stops by itself after --max-env-steps (a SIGTERM could race its exit)
