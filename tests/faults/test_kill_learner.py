@@ -78,23 +78,22 @@ def test_sigkill_learner_then_resume(tmp_path):
         metrics_before = read_jsonl(run_dir / "metrics.jsonl")
         assert len(orphans) == 2  # replay + actor, still running without their learner
 
-        # The test listens and the resumed learner connects to it at start, so the test's weights subscriber
-        # is known to the learner before its first broadcast. (It reuses its old endpoint from endpoint.txt.)
-        test_endpoint = free_loopback_endpoint()
-        with connected_session(listen=[test_endpoint]) as session:
-            first_weights: list[wire.Weights] = []
-            got = threading.Event()
+        # The resumed learner reuses its old endpoint (endpoint.txt) and the run's credentials. The test logs in
+        # as an actor (actors receive weights) as soon as the router listens, waiting for it, so its weights
+        # subscriber is in place before the first broadcast, which comes only after the orphans were stopped.
+        first_weights: list[wire.Weights] = []
+        got = threading.Event()
 
-            def on_weights(sample):
-                if not got.is_set():
-                    first_weights.append(wire.decode(sample.payload.to_bytes(), wire.Weights, RUN))
-                    got.set()
+        def on_weights(sample):
+            if not got.is_set():
+                first_weights.append(wire.decode(sample.payload.to_bytes(), wire.Weights, RUN))
+                got.set()
 
+        second = Proc.start("learner-resumed", module(
+            "learner", "--resume", str(run_dir), "--max-env-steps", "2000000", "-v"), tmp_path)
+        procs.append(second)
+        with connected_session(endpoint, credentials=run_dir / "credentials.json", role="actor") as session:
             sub = session.declare_subscriber(keys.weights, on_weights)
-            second = Proc.start("learner-resumed", module(
-                "learner", "--resume", str(run_dir), "--max-env-steps", "2000000", "--connect", test_endpoint, "-v"),
-                tmp_path)
-            procs.append(second)
             updates_before = before["counters"]["updates"]
             wait_for(lambda: last_updates(run_dir) > updates_before + 60, 120, "updates after the resume", procs)
             wait_for(got.is_set, 5, "the resumed learner's weights")
