@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import subprocess
@@ -16,9 +17,11 @@ from common.transport import (
     free_loopback_endpoint,
     install_signal_handlers,
     is_loopback_endpoint,
+    run_zenoh_config,
     session_scope,
     zenoh_config,
 )
+from common.trust import make_credentials
 
 DEADLINE_S = 15.0
 
@@ -103,6 +106,52 @@ def test_two_sessions_exchange_put_and_query_on_loopback():
 
         assert poll(put_and_receive) == b"hello"
     assert hub.is_closed() and peer.is_closed()
+
+
+def test_deploy_side_logins_are_used_only_when_set(tmp_path):
+    """A robot's zenoh with usrpwd: a listening session with `auth_dictionary` admits only a client that
+    logs in with `username` + `password_file`; nothing is set by default."""
+    assert json.loads(zenoh_config(ZenohConfig()).get_json("transport/auth/usrpwd")) == {
+        "user": None, "password": None, "dictionary_file": None}
+    dictionary = tmp_path / "robot.dict"
+    dictionary.write_text("agent:s3cret\n")
+    good, bad = tmp_path / "good.txt", tmp_path / "bad.txt"
+    good.write_text("s3cret\n")
+    bad.write_text("guess\n")
+    endpoint = free_loopback_endpoint()
+    robot = ZenohConfig(auth_dictionary=str(dictionary))
+    with session_scope(robot, listen=[endpoint]) as bridge:
+        subscriber = bridge.declare_subscriber("cmd_vel")
+        agent = ZenohConfig(mode="client", connect=[endpoint], username="agent", password_file=str(good))
+        with session_scope(agent) as session:
+            assert poll(lambda: session.put("cmd_vel", b"go") or subscriber.try_recv()) is not None
+        for stranger in (ZenohConfig(mode="client", connect=[endpoint]),
+                         ZenohConfig(mode="client", connect=[endpoint], username="agent", password_file=str(bad))):
+            with pytest.raises(ConfigError, match="Unable to connect"):
+                session_scope(stranger).__enter__()
+    with pytest.raises(ConfigError, match="together"):
+        zenoh_config(ZenohConfig(username="agent"))
+    with pytest.raises(ConfigError, match="password_file"):
+        zenoh_config(ZenohConfig(username="agent", password_file=str(tmp_path / "missing")))
+    with pytest.raises(ConfigError, match="auth_dictionary"):
+        zenoh_config(ZenohConfig(auth_dictionary=str(tmp_path / "missing")))
+
+
+def test_a_run_session_needs_credentials_unless_auth_is_off(tmp_path, caplog):
+    with pytest.raises(ConfigError, match="zenoh.credentials"):
+        run_zenoh_config(ZenohConfig(run_id="r", connect=["tcp/127.0.0.1:1"]), "actor")
+    with pytest.raises(ConfigError, match="role"):
+        run_zenoh_config(ZenohConfig(run_id="r"), "root")
+    creds = make_credentials(tmp_path / "credentials.json")
+    learner = run_zenoh_config(ZenohConfig(run_id="r", credentials=str(creds.path)), "learner")
+    assert learner.get_json("mode") == '"router"'
+    assert json.loads(learner.get_json("access_control"))["default_permission"] == "deny"
+    actor = run_zenoh_config(ZenohConfig(run_id="r", credentials=str(creds.path), connect=["tcp/127.0.0.1:1"]),
+                             "actor")
+    assert actor.get_json("mode") == '"client"'
+    assert json.loads(actor.get_json("transport/auth/usrpwd/user")) == "actor"
+    plain = run_zenoh_config(ZenohConfig(run_id="r", auth=False), "actor")
+    assert plain.get_json("mode") == '"peer"' and "zenoh.auth = false" in caplog.text
 
 
 def test_session_scope_closes_on_exception():

@@ -95,7 +95,9 @@ def test_sigkill_learner_then_resume(tmp_path):
         with connected_session(endpoint, credentials=run_dir / "credentials.json", role="actor") as session:
             sub = session.declare_subscriber(keys.weights, on_weights)
             updates_before = before["counters"]["updates"]
-            wait_for(lambda: last_updates(run_dir) > updates_before + 60, 120, "updates after the resume", procs)
+            # the resumed learner's own records (the killed one's last may be newer than its checkpoint)
+            wait_for(lambda: len(read_jsonl(run_dir / "metrics.jsonl")) > len(metrics_before)
+                     and last_updates(run_dir) > updates_before + 60, 120, "updates after the resume", procs)
             wait_for(got.is_set, 5, "the resumed learner's weights")
             sub.undeclare()
         assert second.stop() == 0, second.tail()
