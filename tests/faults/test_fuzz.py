@@ -8,6 +8,10 @@ replay/sample queries, weights puts and weights/latest replies (actors), episode
 Afterwards every process is alive and still does its job, nothing bad reached the replay buffer, and
 the receivers' counters account for what was fed. Then a slow consumer: a cmd_vel flood fills the
 bridge's bounded inbox (drop oldest), its counter rises and the bridge's memory stays bounded.
+
+The decoders are what is fuzzed, so the run opts out of its logins and access control
+(`zenoh.auth = false`): the test's one session may send on every key, as any peer could then.
+With them on, who may send what at all is tests/test_trust_auth.py's.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from actors.sender import ChunkSender
 from common import wire
 from common.arena.observation import layout_for
 from common.config import Config, NetworkConfig
+from common.holders import TokenHolders
 from common.keys import Keys
 from common.network import build_q_network, state_to_arrays
 from deploy.ros import messages as ros
@@ -106,7 +111,7 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
         learner = Proc.start("learner", module(
             "learner", "--stage", "static", "--num-actors", "2", "--max-env-steps", "2000000", "--run-dir",
             str(run_dir), "--run-id", RUN, "--listen", endpoint, *SMALL, "--set", "replay.capacity=60000",
-            "--set", "actor.num_envs=1"), tmp_path)
+            "--set", "actor.num_envs=1", "--set", "zenoh.auth=false"), tmp_path)
         bridge = Proc.start("bridge", module("deploy.bridge", "--stage", "static", "--connect", endpoint,
                                              "--namespace", NS, "--progress-every", "1000"), tmp_path)
         agent = Proc.start("agent", module("deploy.agent", "--policy", "scripted", "--stage", "static",
@@ -197,10 +202,13 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
 
             # ---- everyone still works ----
             assert all(p.alive() for p in procs), [p.tail() for p in procs if not p.alive()]
-            sender = ChunkSender(session, keys.replay_insert, RUN, "fuzz-valid.0", ack_timeout_s=2.0)
+            replay_holders = TokenHolders(session, keys, "replay", "0")
+            sender = ChunkSender(session, keys.replay_insert, RUN, "fuzz-valid.0", ack_timeout_s=2.0,
+                                 replay=replay_holders)
             sender.submit(test_chunk_payload(rng, obs_size), 0)
             assert wait_idle(sender, 20) and sender.counters().acked == 1
             sender.close(0.0)
+            replay_holders.close()
             ok = [wire.decode(r, wire.Batches, RUN) for r in
                   _query_all(session, keys.replay_sample, [wire.encode(wire.SampleRequest(8, 1, 99), RUN)])]
             assert ok[0].status == "ok" and ok[0].batches[0].obs.shape == (8, obs_size)
