@@ -1,7 +1,8 @@
 """`python -m actors`: one actor process of a training run (see actors/actor.py).
 
     python -m actors --run-id RUN --actor-index 0 --num-actors 2 --connect tcp/127.0.0.1:7447 \\
-        [--config run.toml] [--set actor.num_envs=16] [--stage static] [--seed 0]
+        --credentials runs/RUN/credentials.json [--config run.toml] [--set actor.num_envs=16] [--stage static]
+        [--seed 0]
         [--view | --save FILE.rrd | --web | --view-connect URL --view-recording-id ID]
 
 The actor plays the run's current phase (stage, reward overrides, seed) as the learner announces it on

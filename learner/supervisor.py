@@ -2,7 +2,8 @@
 
 Each child is started with `subprocess.Popen` (fork + exec, so no zenoh state is inherited) as
 `python -m replay ...` or `python -m actors ...`, connected to the learner's own loopback listen
-endpoint, with the run id and the resolved config file of the run folder. Its stdout and stderr go
+endpoint, with the run id and the resolved config file of the run folder (which names the run's
+credentials, `zenoh.credentials`: the child logs in with its role's password). Its stdout and stderr go
 to `<run_dir>/logs/<name>.log` (appended across restarts).
 
 A watcher thread restarts a child within about a second when

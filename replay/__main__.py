@@ -1,7 +1,9 @@
 """`python -m replay`: the central replay service of a run (see replay/service.py for the keys).
 
-    python -m replay --run-id RUN --run-dir runs/RUN [--connect tcp/HOST:PORT] [--listen tcp/127.0.0.1:7447]
+    python -m replay --run-id RUN --run-dir runs/RUN --connect tcp/HOST:PORT --credentials runs/RUN/credentials.json
                      [--config run.toml] [--set replay.capacity=200000]
+
+It logs in to the learner's router as the `replay` role (common/trust.py) with the run's credentials.
 
 Storage lives in `replay.storage_dir` (default `<run-dir>/replay`); restarting with the same storage
 reopens it and carries on. Stops on SIGINT/SIGTERM or a stop message on `control/stop`.

@@ -23,7 +23,7 @@ from common import wire
 from common.config import Config, ConfigError, ZenohConfig
 from common.holders import TokenHolders
 from common.keys import Keys
-from common.transport import close_session, open_run_session, open_session
+from common.transport import close_session, free_loopback_endpoint, open_run_session, open_session
 from common.trust import ROLE_TABLE, load_credentials, make_credentials
 from replay.service import obs_size_for
 from tests.faults.harness import test_chunk_payload
@@ -286,3 +286,31 @@ def test_make_command_writes_both_files_and_keeps_an_existing_one(tmp_path):
     again = trust("make", str(path))
     assert again.returncode == 2 and "--force" in again.stderr and load_credentials(path).passwords == first
     assert trust("make", str(path), "--force").returncode == 0 and load_credentials(path).passwords != first
+
+
+def test_the_learner_makes_private_credentials_and_its_router_refuses_strangers(tmp_path):
+    """A real `python -m learner --no-spawn`: its run folder gets the credentials (0600); a stranger's client
+    cannot open; a client with the run folder's actor password gets the run's phase from the learner."""
+    endpoint, run_dir = free_loopback_endpoint(), tmp_path / "run"
+    learner = subprocess.Popen(
+        [sys.executable, "-m", "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir),
+         "--run-id", RUN, "--listen", endpoint, "--max-minutes", "2"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    keys = Keys("arenaz", RUN)
+    try:
+        creds = run_dir / "credentials.json"
+        assert wait_for(creds.is_file, 60), "the learner made no credentials"
+        for path in (creds, creds.with_suffix(".dict")):
+            assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+        zcfg = ZenohConfig(run_id=RUN, connect=[endpoint], credentials=str(creds), connect_timeout_s=60.0)
+        actor = open_run_session(zcfg, "actor")  # waits for the router
+        try:
+            assert wait_for(lambda: replies(actor, keys.phase), 30), "no phase from the learner"
+        finally:
+            close_session(actor)
+        with pytest.raises(ConfigError, match="Unable to connect"):
+            open_session(ZenohConfig(mode="client", connect=[endpoint]))
+    finally:
+        learner.terminate()
+        out = learner.communicate(timeout=60)[0]
+    assert learner.returncode == 0, out[-3000:]
