@@ -237,8 +237,10 @@ class ChunkSender:
             events.put(("done", token, seq))
 
         try:
+            # every reply, not one per key: a stranger's must not displace the replay's (consolidation)
             self._session.get(self._key, zenoh.handlers.Callback(on_reply, on_done), payload=entry.data,
-                              timeout=self._ack_timeout, congestion_control=zenoh.CongestionControl.BLOCK)
+                              timeout=self._ack_timeout, congestion_control=zenoh.CongestionControl.BLOCK,
+                              consolidation=zenoh.ConsolidationMode.NONE)
         except Exception as e:  # closed session, transient transport error: retry later
             log.debug("query for chunk %d failed to start: %s", entry.seq, e)
             entry.due = now + self._ack_timeout

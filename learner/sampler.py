@@ -26,6 +26,7 @@ import threading
 import time
 
 import torch
+import zenoh
 
 from common import wire
 from common.holders import TokenHolders, replier_zid
@@ -122,7 +123,9 @@ class BatchPrefetcher:
             batch_size=self.batch_size, num_batches=self.batches_per_request, request_id=self._request_id
         )
         payload = wire.encode(request, self.run)
-        replies = self.session.get(self.keys.replay_sample, payload=payload, timeout=self.query_timeout_s)
+        # every reply, not one per key: a stranger's must not displace the replay's (consolidation)
+        replies = self.session.get(self.keys.replay_sample, payload=payload, timeout=self.query_timeout_s,
+                                   consolidation=zenoh.ConsolidationMode.NONE)
         got_reply = False
         outcome = "no_reply"
         for reply in replies:

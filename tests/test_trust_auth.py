@@ -25,6 +25,7 @@ from common.holders import TokenHolders
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_run_session, open_session
 from common.trust import ROLE_TABLE, load_credentials, make_credentials
+from learner.sampler import BatchPrefetcher
 from replay.service import obs_size_for
 from tests.faults.harness import test_chunk_payload
 from tests.helpers import wait_for
@@ -314,3 +315,35 @@ def test_the_learner_makes_private_credentials_and_its_router_refuses_strangers(
         learner.terminate()
         out = learner.communicate(timeout=60)[0]
     assert learner.returncode == 0, out[-3000:]
+
+
+def test_the_learner_believes_only_the_replay_token_holders_batches(tmp_path):
+    """With the logins off (a plain peer mesh, where anyone may answer `replay/sample`), an impostor's
+    "wait" is dropped and counted; only the token holder's answers reach the prefetcher's state."""
+    keys = Keys("arenaz", RUN)
+    endpoint = free_loopback_endpoint()
+    learner = open_session(ZenohConfig(), listen=[endpoint])
+    replay, impostor = (open_session(ZenohConfig(), connect=[endpoint]) for _ in range(2))
+
+    def wait_reply(reason: str):
+        def payload(query) -> bytes:
+            request = wire.decode(query.payload.to_bytes(), wire.SampleRequest, RUN)
+            return wire.encode(wire.Batches(request.request_id, "wait", [], reason), RUN)
+        return payload
+
+    fake, fake_seen = answer_all(impostor, keys.replay_sample, wait_reply("impostor"))
+    real, _ = answer_all(replay, keys.replay_sample, wait_reply("the replay"))
+    token = replay.liveliness().declare_token(keys.alive("replay", "0", str(replay.zid())))
+    prefetcher = BatchPrefetcher(learner, keys, RUN, 8, 1, 2, query_timeout_s=1.0).start()
+    states = []
+    try:
+        assert wait_for(lambda: states.append(prefetcher.state) or prefetcher.from_strangers >= 5, 30)
+        assert fake_seen[0] >= 5 and "impostor" not in " ".join(states)
+        assert wait_for(lambda: prefetcher.state == "replay says wait (the replay)", 10)
+        print(f"\nimpostor answering replay/sample: {fake_seen[0]} answers, {prefetcher.from_strangers} dropped")
+    finally:
+        prefetcher.stop()
+        for entity in (fake, real, token):
+            entity.undeclare()
+        for s in (impostor, replay, learner):
+            close_session(s)
