@@ -9,9 +9,10 @@
    and actor 0 logs its env 0 into the same recording (it gets the viewer's URL and recording id);
 3. make the run's credentials (`<run_dir>/credentials.json`, kept by --resume; common/trust.py) and
    open the run's zenoh router listening on a loopback endpoint (a free port unless --listen is given):
-   only the replay and actors logging in with them get in, each allowed its role's keys; build the
-   training (learner/loop.py), start `python -m replay` and N x `python -m actors`
-   connected to it (unless --no-spawn: then replay and actors started elsewhere attach);
+   only the replay and actors logging in with them get in, each allowed its role's keys (the learner
+   holds `alive/learner/0/<zid>`, naming this incarnation); build the training (learner/loop.py),
+   start `python -m replay` and N x `python -m actors` connected to it (unless --no-spawn: then
+   replay and actors started elsewhere attach);
 4. run the loop until the schedule's last phase is done, --max-env-steps / --max-minutes, or
    SIGINT/SIGTERM; then stop the children and write a final checkpoint and `model.pt` (the safest
    weights of the safety phase where it ran, learner/selection.py).
@@ -27,7 +28,7 @@ import time
 
 from common.cli import view_requested
 from common.config import ConfigError
-from common.transport import close_session, install_signal_handlers, open_run_session
+from common.transport import close_session, install_signal_handlers, open_run_session, undeclare
 from common.trust import ensure_credentials
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
@@ -73,7 +74,7 @@ def train(args: argparse.Namespace) -> int:
         if view is not None:
             view.close()
         return 2
-    training = children = None
+    training = children = token = None
     try:
         training = Training(setup, session, stop_event)
         children = Children(setup, session, training.keys)
@@ -81,6 +82,8 @@ def train(args: argparse.Namespace) -> int:
             training.attach_view(view)
         if setup.spawn:
             children.start(training.stage, view)
+        # after the orphans' check: the learner's own token names this incarnation (its router's zid)
+        token = session.liveliness().declare_token(training.keys.alive("learner", "0", str(session.zid())))
         training.run()
         children.stop()
         model_path = training.finish(started)
@@ -94,6 +97,7 @@ def train(args: argparse.Namespace) -> int:
             children.stop(clean=False)  # nothing left after a clean end
         if training is not None:
             training.close()
+        undeclare(token)
         close_session(session)
         if view is not None:
             view.close()  # after the children: actor 0 has stopped logging into the viewer

@@ -307,6 +307,8 @@ def test_the_learner_makes_private_credentials_and_its_router_refuses_strangers(
         actor = open_run_session(zcfg, "actor")  # waits for the router
         try:
             assert wait_for(lambda: replies(actor, keys.phase), 30), "no phase from the learner"
+            learner_tokens = list(actor.liveliness().get(keys.alive_of("learner", "0"), timeout=2.0))
+            assert [keys.parse_alive(str(r.ok.key_expr))[0] for r in learner_tokens] == ["learner"]
         finally:
             close_session(actor)
         with pytest.raises(ConfigError, match="Unable to connect"):
