@@ -5,7 +5,8 @@ in-test sender (`actors.sender.ChunkSender`, the actors' own delivery code) whos
 tracked by seq. The replay is killed twice while chunks are in flight and restarted by the test on
 the same storage; the learner waits and resumes. At the end the storage is opened directly: every
 chunk the test sender had acknowledged is there exactly once, no chunk of anyone is there twice, and
-the real actor's acknowledged chunks are all there.
+the real actor's acknowledged chunks are all there. All along an impostor holding the actors'
+credentials serves `replay/insert` and a replay token of its own and answers "stored" to everything.
 """
 
 from __future__ import annotations
@@ -63,7 +64,16 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     stop_sending = threading.Event()
     try:
         with (connected_session(endpoint, credentials=creds) as session,
-              connected_session(endpoint, credentials=creds, role="actor") as tester_session):
+              connected_session(endpoint, credentials=creds, role="actor") as tester_session,
+              connected_session(endpoint, credentials=creds, role="actor") as impostor):
+            impostor_queries = [0]
+
+            def answer_stored(query) -> None:  # a callback: replies at once, nothing else
+                impostor_queries[0] += 1
+                query.reply(query.key_expr, wire.encode(wire.Ack("any", 0, "stored"), RUN))
+
+            impostor_q = impostor.declare_queryable(keys.replay_insert, answer_stored)
+            impostor_token = impostor.liveliness().declare_token(keys.alive("replay", "0", str(impostor.zid())))
             replay_stats = Latest(session, keys.replay_stats, wire.ReplayStats, RUN)
             actor_stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
             replay_holders = TokenHolders(tester_session, keys, "replay", "0")
@@ -103,6 +113,8 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             last_replay = replay_stats.get(keys.replay_stats)
             sender.close(0.0)
             replay_holders.close()
+            impostor_q.undeclare()
+            impostor_token.undeclare()
             replay_stats.close()
             actor_stats.close()
         actor.popen.wait(60)  # it stops by itself after --max-env-steps (a SIGTERM could race its exit)
@@ -114,6 +126,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
         stop_all([*procs, actor])
 
     assert counters.rejected == 0 and counters.unacked == 0
+    assert impostor_queries[0] == 0 and counters.from_strangers == 0  # the router never let it answer
     assert counters.acked == submitted[0]
     with ReplayBuffer.open(run_dir / "replay") as buffer:
         stats = buffer.stats()
@@ -130,4 +143,4 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
           f"actor-0 sent {final_actor.chunks_sent} acked {final_actor.chunks_acked} stored {len(actor_chunks)}; "
           f"buffer {stats.inserted_chunks} chunks stored, {stats.duplicates} duplicates dropped; "
           f"learner updates {[k[1] for k in kills]} at the kills -> {last_updates(run_dir)}; "
-          f"last replay stats {last_replay}")
+          f"last replay stats {last_replay}; the impostor answering replay/insert got {impostor_queries[0]} queries")
