@@ -23,6 +23,8 @@ The messages themselves are declared in `common/wire.py`.
 ('arenaz/run1/replay/insert', 'arenaz/run1/episodes/a0', 'arenaz/run1/alive/actor/a0/1f2e')
 >>> k.alive_of("actor"), k.parse_alive("arenaz/run1/alive/actor/a0/1f2e")
 ('arenaz/run1/alive/actor/*/*', ('actor', 'a0', '1f2e'))
+
+Who may use which key is the role table in `common/trust.py`.
 """
 
 from __future__ import annotations
@@ -114,7 +116,8 @@ class Keys:
     # ---- liveliness ----
     def alive(self, role: str, ident: str, zid: str) -> str:
         """The token of process `ident` of `role` whose zenoh session is `zid` (`str(session.zid())`):
-        the zid tells one incarnation of an ident from the next (a restarted actor keeps its ident)."""
+        the zid tells one incarnation of an ident from the next (a restarted actor keeps its ident), and
+        a receiver pins the role to the peer that holds it (a reply's `replier_id.zid`)."""
         role, ident, zid = _check_chunk(role, "role"), _check_chunk(ident, "ident"), _check_chunk(zid, "zid")
         return f"{self.prefix}/alive/{role}/{ident}/{zid}"
 
@@ -123,12 +126,14 @@ class Keys:
         ident_part = "*" if ident is None else _check_chunk(ident, "ident")
         return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/{ident_part}/*"
 
+    def alive_role(self, role: str) -> str:
+        """The tokens of every process of `role`."""
+        return f"{self.prefix}/alive/{_check_chunk(role, 'role')}/**"
+
     def parse_alive(self, key: str) -> tuple[str, str, str] | None:
         """(role, ident, zid) of a token key of this run, None for any other key."""
         head = f"{self.prefix}/alive/"
-        if not key.startswith(head):
-            return None
-        parts = key[len(head):].split("/")
+        parts = str(key).removeprefix(head).split("/") if str(key).startswith(head) else []
         return (parts[0], parts[1], parts[2]) if len(parts) == 3 and all(parts) else None
 
     @property

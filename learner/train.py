@@ -7,9 +7,12 @@
    `<run_dir>/config.toml` first (children read exactly that file);
 2. with `--view` (`--save FILE.rrd`, `--web`) open the Rerun view: the training dashboards go there,
    and actor 0 logs its env 0 into the same recording (it gets the viewer's URL and recording id);
-3. open a zenoh session listening on a loopback endpoint (a free port unless --listen is given),
-   build the training (learner/loop.py), start `python -m replay` and N x `python -m actors`
-   connected to it (unless --no-spawn: then replay and actors started elsewhere attach);
+3. make the run's credentials (`<run_dir>/credentials.json`, kept by --resume; common/trust.py) and
+   open the run's zenoh router listening on a loopback endpoint (a free port unless --listen is given):
+   only the replay and actors logging in with them get in, each allowed its role's keys (the learner
+   holds `alive/learner/0/<zid>`, naming this incarnation); build the training (learner/loop.py),
+   start `python -m replay` and N x `python -m actors` connected to it (unless --no-spawn: then
+   replay and actors started elsewhere attach);
 4. run the loop until the schedule's last phase is done, --max-env-steps / --max-minutes, or
    SIGINT/SIGTERM; then stop the children and write a final checkpoint and `model.pt` (the safest
    weights of the safety phase where it ran, learner/selection.py).
@@ -25,7 +28,8 @@ import time
 
 from common.cli import view_requested
 from common.config import ConfigError
-from common.transport import close_session, install_signal_handlers, open_session
+from common.transport import close_session, install_signal_handlers, open_run_session, undeclare
+from common.trust import ensure_credentials
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
 from learner.setup import Children, resolve, write_run_config
@@ -37,6 +41,8 @@ def train(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
         setup = resolve(args)
+        if setup.config.zenoh.auth:
+            ensure_credentials(setup.config.zenoh.credentials)
         write_run_config(setup)
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -57,13 +63,13 @@ def train(args: argparse.Namespace) -> int:
             return 2
         print(f"view: {_view_where(view)}", flush=True)
     try:
-        session = open_session(setup.config.zenoh, listen=setup.listen, connect=setup.connect)
+        session = open_run_session(setup.config.zenoh, "learner", listen=setup.listen, connect=setup.connect)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         if view is not None:
             view.close()
         return 2
-    training = children = None
+    training = children = token = None
     try:
         training = Training(setup, session, stop_event)
         children = Children(setup, session, training.keys, on_failure=training.fail)
@@ -71,6 +77,8 @@ def train(args: argparse.Namespace) -> int:
             training.attach_view(view)
         if setup.spawn:
             children.start(training.stage, view)
+        # after the orphans' check: the learner's own token names this incarnation (its router's zid)
+        token = session.liveliness().declare_token(training.keys.alive("learner", "0", str(session.zid())))
         training.run()
         children.stop()
         model_path = training.finish(started)
@@ -88,6 +96,7 @@ def train(args: argparse.Namespace) -> int:
             children.stop(clean=False)  # nothing left after a clean end
         if training is not None:
             training.close()
+        undeclare(token)
         close_session(session)
         if view is not None:
             view.close()  # after the children: actor 0 has stopped logging into the viewer

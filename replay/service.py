@@ -39,7 +39,7 @@ import zenoh
 from common.arena.observation import layout_for
 from common.config import Config, ConfigError
 from common.keys import Keys
-from common.transport import close_session, open_session
+from common.transport import close_session, open_run_session
 from common.wire import (
     MAX_ID_CHARS,
     MAX_MESSAGE_BYTES,
@@ -359,7 +359,7 @@ def serve(config: Config, storage_dir: str | Path, stop_event: threading.Event, 
     session = None
     service = None
     try:
-        session = open_session(config.zenoh, listen=listen, connect=connect)
+        session = open_run_session(config.zenoh, "replay", listen=listen, connect=connect)
         service = ReplayService(config, buffer, session, log_period_s=log_period_s)
         service.start()
         if ready is not None:

@@ -5,7 +5,8 @@ in-test sender (`actors.sender.ChunkSender`, the actors' own delivery code) whos
 tracked by seq. The replay is killed twice while chunks are in flight and restarted by the test on
 the same storage; the learner waits and resumes. At the end the storage is opened directly: every
 chunk the test sender had acknowledged is there exactly once, no chunk of anyone is there twice, and
-the real actor's acknowledged chunks are all there.
+the real actor's acknowledged chunks are all there. All along an impostor holding the actors'
+credentials serves `replay/insert` and a replay token of its own and answers "stored" to everything.
 """
 
 from __future__ import annotations
@@ -18,10 +19,13 @@ import pytest
 from actors.sender import ChunkSender
 from common import wire
 from common.config import Config
+from common.holders import TokenHolders
 from common.keys import Keys
+from common.trust import make_credentials
 from replay.buffer import ReplayBuffer
 from replay.service import obs_size_for
 from tests.faults.harness import (
+    RUN_CONNECT_TIMEOUT_S,
     SMALL,
     Latest,
     Proc,
@@ -44,7 +48,9 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     endpoint = free_loopback_endpoint()
     run_dir = tmp_path / "run"
     keys = Keys("arenaz", RUN)
-    common = ["--run-id", RUN, "--connect", endpoint, *SMALL, "--set", "replay.capacity=400000"]
+    creds = make_credentials(run_dir / "credentials.json").path  # the learner uses the run folder's
+    common = ["--run-id", RUN, "--connect", endpoint, "--credentials", str(creds), *SMALL,
+              "--set", "replay.capacity=400000", "--set", f"zenoh.connect_timeout_s={RUN_CONNECT_TIMEOUT_S}"]
     learner = Proc.start("learner", module(
         "learner", "--no-spawn", "--stage", "static", "--run-dir", str(run_dir), "--run-id", RUN, "--listen", endpoint,
         "--max-env-steps", "2000000", "-v", *SMALL), tmp_path)
@@ -57,11 +63,23 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
     obs_size = obs_size_for(Config())
     stop_sending = threading.Event()
     try:
-        with connected_session(endpoint) as session:
+        with (connected_session(endpoint, credentials=creds) as session,
+              connected_session(endpoint, credentials=creds, role="actor") as tester_session,
+              connected_session(endpoint, credentials=creds, role="actor") as impostor):
+            impostor_queries = [0]
+
+            def answer_stored(query) -> None:  # a callback: replies at once, nothing else
+                impostor_queries[0] += 1
+                query.reply(query.key_expr, wire.encode(wire.Ack("any", 0, "stored"), RUN))
+
+            impostor_q = impostor.declare_queryable(keys.replay_insert, answer_stored)
+            impostor_token = impostor.liveliness().declare_token(keys.alive("replay", "0", str(impostor.zid())))
             replay_stats = Latest(session, keys.replay_stats, wire.ReplayStats, RUN)
             actor_stats = Latest(session, keys.actor_stats_all, wire.ActorStats, RUN)
-            token = announce_actor(session, keys, tester)
-            sender = ChunkSender(session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16)
+            token = announce_actor(tester_session, keys, tester)
+            replay_holders = TokenHolders(tester_session, keys, "replay", "0")
+            sender = ChunkSender(tester_session, keys.replay_insert, RUN, tester, ack_timeout_s=1.0, max_unacked=16,
+                                 replay=replay_holders)
             submitted = [0]
 
             def feed() -> None:
@@ -96,6 +114,9 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
             last_replay = replay_stats.get(keys.replay_stats)
             sender.close(0.0)
             token.undeclare()
+            replay_holders.close()
+            impostor_q.undeclare()
+            impostor_token.undeclare()
             replay_stats.close()
             actor_stats.close()
         actor.popen.wait(60)  # it stops by itself after --max-env-steps (a SIGTERM could race its exit)
@@ -107,6 +128,7 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
         stop_all([*procs, actor])
 
     assert counters.rejected == 0 and counters.unacked == 0
+    assert impostor_queries[0] == 0 and counters.from_strangers == 0  # the router never let it answer
     assert counters.acked == submitted[0]
     with ReplayBuffer.open(run_dir / "replay") as buffer:
         stats = buffer.stats()
@@ -123,4 +145,4 @@ def test_sigkill_replay_loses_no_acknowledged_chunk(tmp_path):
           f"actor-0 sent {final_actor.chunks_sent} acked {final_actor.chunks_acked} stored {len(actor_chunks)}; "
           f"buffer {stats.inserted_chunks} chunks stored, {stats.duplicates} duplicates dropped; "
           f"learner updates {[k[1] for k in kills]} at the kills -> {last_updates(run_dir)}; "
-          f"last replay stats {last_replay}")
+          f"last replay stats {last_replay}; the impostor answering replay/insert got {impostor_queries[0]} queries")

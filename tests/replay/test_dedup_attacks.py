@@ -1,5 +1,8 @@
-"""Attacks 4 and 5 of issue 16 against `python -m replay` over zenoh: a stranger with a zenoh session
+"""Attacks 4 and 5 of issue 16 against `python -m replay` over zenoh: a peer with a session in the run
 can neither poison an actor's dedup window nor fill the dedup table.
+
+A stranger without the run's credentials cannot open a session to it at all (tests/test_trust_auth.py),
+so the "stranger" here is the worst case that remains: a peer logged in with the actor password.
 
 4. Chunks under a real actor's announced incarnation with seq 2^63-1 (or any seq beyond its window):
    refused as implausible ("seq"); the actor's later chunks are still stored and acknowledged.
@@ -18,14 +21,15 @@ import pytest
 import zenoh
 
 from actors.sender import ChunkSender
-from common.config import ZenohConfig
+from common.holders import TokenHolders
 from common.keys import Keys
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, open_run_session
 from common.wire import Ack, decode, encode
 from replay.buffer import ReplayBuffer
 from tests.faults.harness import announce_actor, test_chunk_payload
 from tests.helpers import stored_seqs, wait_for, wait_idle
 from tests.replay.test_service import OBS, RUN, start_replay_process, wait_for_replay
+from tests.run_network import run_hub
 
 KEYS = Keys("arenaz", RUN)
 
@@ -58,6 +62,19 @@ def _replies(session: zenoh.Session, payloads: list[bytes], window: int = 64) ->
     return acks, errors
 
 
+class _Sender(ChunkSender):
+    """An actor's sender, believing acks only from the holder of the replay's token."""
+
+    def __init__(self, session: zenoh.Session, actor: str):
+        self.holders = TokenHolders(session, KEYS, "replay", "0")
+        super().__init__(session, KEYS.replay_insert, RUN, actor, ack_timeout_s=1.0, replay=self.holders)
+
+    def close(self, flush_timeout: float = 2.0) -> int:
+        left = super().close(flush_timeout)
+        self.holders.close()
+        return left
+
+
 def _send(sender: ChunkSender, rng, n: int) -> None:
     for _ in range(n):
         assert sender.submit(test_chunk_payload(rng, OBS, k=10), 0) is not None
@@ -66,20 +83,21 @@ def _send(sender: ChunkSender, rng, n: int) -> None:
 
 @pytest.fixture
 def replay(tmp_path):
-    """`python -m replay` on a fresh run dir, and a session of the test's own actor and one of a stranger."""
-    endpoint = free_loopback_endpoint()
-    proc = start_replay_process(endpoint, tmp_path)
-    sessions = [open_session(ZenohConfig(), connect=[endpoint]) for _ in range(2)]
-    try:
-        for s in sessions:  # each session has seen the replay's declarations
-            wait_for_replay(s, KEYS)
-        yield proc, endpoint, sessions
-    finally:
-        for s in sessions:
-            close_session(s)
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(10)
+    """`python -m replay` on a fresh run dir, and two sessions logged in as actors: the test's own actor
+    and a stranger holding the actor password."""
+    with run_hub(tmp_path, RUN) as hub:
+        proc = start_replay_process(hub, tmp_path)
+        sessions = [open_run_session(hub.zenoh, "actor") for _ in range(2)]
+        try:
+            for s in sessions:  # each session has seen the replay's declarations
+                wait_for_replay(s, KEYS)
+            yield proc, hub, sessions
+        finally:
+            for s in sessions:
+                close_session(s)
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(10)
 
 
 def _stop(proc, storage) -> ReplayBuffer:
@@ -93,7 +111,7 @@ def test_a_far_ahead_seq_under_a_real_incarnation_does_not_poison_it(replay, tmp
     proc, _, (actor, stranger) = replay
     rng = np.random.default_rng(4)
     token = announce_actor(actor, KEYS, "actor-0")
-    sender = ChunkSender(actor, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
+    sender = _Sender(actor, "actor-0")
     _send(sender, rng, 20)
     zid = str(actor.zid())  # anyone who sees the token knows it
     forged_seqs = [2**63 - 1, 20 + 65, 10**12]  # highest stored is 19; an actor has at most 64 chunks in flight
@@ -119,11 +137,11 @@ def test_a_far_ahead_seq_under_a_real_incarnation_does_not_poison_it(replay, tmp
 
 @pytest.mark.timeout(180)
 def test_chunks_under_new_ids_are_refused_and_a_replacement_actor_is_stored(replay, tmp_path):
-    proc, endpoint, (first, stranger) = replay
+    proc, hub, (first, stranger) = replay
     rng = np.random.default_rng(5)
     first_zid = str(first.zid())
     first_token = announce_actor(first, KEYS, "actor-0")  # (a token lives as long as its object)
-    sender = ChunkSender(first, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
+    sender = _Sender(first, "actor-0")
     _send(sender, rng, 10)
     sender.close(0.0)
     close_session(first)  # the actor is gone: its token vanishes, its incarnation is retired
@@ -137,11 +155,11 @@ def test_chunks_under_new_ids_are_refused_and_a_replacement_actor_is_stored(repl
     flood = [_stamped(rng, f"stranger-{i}", f"{i:032x}", 0, k=1) for i in range(4100)]  # > max_actors (4096)
     acks, errors = _replies(stranger, flood)
     assert acks == [] and len(errors) == len(flood) and all(e.startswith(b"unannounced") for e in errors)
-    replacement = open_session(ZenohConfig(), connect=[endpoint])
+    replacement = open_run_session(hub.zenoh, "actor")
     try:
         wait_for_replay(replacement, KEYS)
         token = announce_actor(replacement, KEYS, "actor-0")
-        sender = ChunkSender(replacement, KEYS.replay_insert, RUN, "actor-0", ack_timeout_s=1.0)
+        sender = _Sender(replacement, "actor-0")
         _send(sender, rng, 50)
         counters = sender.counters()
         sender.close(0.0)
