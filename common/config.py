@@ -229,6 +229,10 @@ class ScheduleConfig:
         """The greedy gate's success bound on `stage`."""
         return getattr(self, f"greedy_bound_{stage}")
 
+    def safety_rewards(self) -> dict[str, float]:
+        """The reward values the safety phase plays with instead of the config's (`RewardConfig` fields)."""
+        return {"human_violation": self.safety_human_violation, "human_linger": self.safety_human_linger}
+
 
 @dataclass
 class ZenohConfig:

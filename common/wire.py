@@ -41,6 +41,23 @@ one length; indices lie inside the array they index). Any violation raises `Wire
 | `shape`       | array shape wrong, inconsistent with the other arrays, or below its minimum |
 | `nonfinite`   | NaN or infinity in a float field or array                                |
 | `size`        | payload, string, list, map or array dimension larger than its limit      |
+| `implausible` | well-formed, but a value this run's processes cannot produce (below)     |
+
+Plausible, not only well-formed: an array field may name the range it lies in (``within=``), and
+`decode` given a `Plausibility` (built from the run's config by `Plausibility.for_config`) checks it:
+
+| within         | fields                        | what the run can produce                               |
+|----------------|-------------------------------|--------------------------------------------------------|
+| `observation`  | chunk and batch observations  | each input within `observation_bounds` (common/arena/   |
+|                |                               | observation.py): laser in [range_min, range_max], goal  |
+|                |                               | distance in [0, arena diagonal], angles in [-pi, pi],   |
+|                |                               | semantic clearances within their layout's range         |
+| `nstep_reward` | chunk and batch `reward`      | sum_{j<k} gamma^j r_j, k <= n, each r_j within a reward |
+|                |                               | table of the run (the config's, the safety phase's):    |
+|                |                               | `common.arena.rewards.step_reward_bounds`               |
+| `discount`     | chunk and batch `discount`    | 0, or gamma^k for k in 1..n                             |
+
+Bounds are widened by PLAUSIBLE_TOLERANCE (relative) for float32 rounding of values computed in float64.
 
 Decoded arrays are read-only views into the received payload (zero copy); copy them
 (``np.array(x)``) where a writable array is needed, e.g. before ``torch.from_numpy``.
@@ -62,7 +79,9 @@ import msgspec
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
-from common.config import STAGES, RewardConfig
+from common.arena.observation import ObservationLayout, layout_for, observation_bounds
+from common.arena.rewards import step_reward_bounds
+from common.config import STAGES, Config, RewardConfig
 
 SCHEMA_VERSION = 2  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
@@ -83,6 +102,8 @@ MAX_HIDDEN_WIDTH = 65536
 MAX_REWARD_OVERRIDES = 32
 MAX_ARRAY_NDIM = 8
 MAX_INT = 2**63 - 1
+PLAUSIBLE_TOLERANCE = 1e-4  # relative slack of every plausibility bound (float32 rounding)
+DISCOUNT_TOLERANCE = 1e-6  # a discount this close to 0 or gamma^k is that value in float32
 
 # Array dtypes that may appear on the wire at all (allow-list); each field narrows it further.
 ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "uint8", "bool")
@@ -251,12 +272,14 @@ class Array:
     """A numpy array of ``dtype`` and ``shape``; float arrays must be finite.
 
     ``shape``: a tuple of `Dim`s, or None for any shape of up to MAX_ARRAY_NDIM dimensions.
-    Values must lie in [lo, hi]; ``below`` (a `Dim`) makes them indices into that dimension.
+    Values must lie in [lo, hi]; ``below`` (a `Dim`) makes them indices into that dimension;
+    ``within`` names the `Plausibility` range they must lie in when the receiver checks plausibility.
     """
 
     def __init__(self, dtype: str, shape: tuple[Dim, ...] | None, *, lo: float | None = None,
-                 hi: float | None = None, below: Dim | None = None):
+                 hi: float | None = None, below: Dim | None = None, within: str | None = None):
         self.dtype, self.shape, self.lo, self.hi, self.below = dtype, shape, lo, hi, below
+        self.within = within
         self._float = dtype.startswith("float")
 
     def decode(self, v: Any, name: str, dims: dict) -> np.ndarray:
@@ -315,10 +338,82 @@ class ListOf:
 
     def decode(self, v: Any, name: str, dims: dict) -> list:
         _sized(v, list, name, self.max_len)
-        return [_decode_fields(self.kind, x, dims.get(D)) for x in v]
+        return [_decode_fields(self.kind, x, dims.get(D), plausible=dims.get(_PLAUSIBLE)) for x in v]
 
     def encode(self, v: Any) -> list[dict]:
         return [_encode_fields(x) for x in v]
+
+
+# ---- what the run can produce ----------------------------------------------------------------
+
+_PLAUSIBLE = "plausible"  # the key of the receiver's `Plausibility` in a message's decoding context
+
+
+def _widened(low: Any, high: Any) -> tuple[Any, Any]:
+    """[low, high] widened by PLAUSIBLE_TOLERANCE of each bound's magnitude (at least of 1)."""
+    return (low - PLAUSIBLE_TOLERANCE * np.maximum(1.0, np.abs(low)),
+            high + PLAUSIBLE_TOLERANCE * np.maximum(1.0, np.abs(high)))
+
+
+class Plausibility:
+    """The ranges of the values this run's processes can produce (the `within` table in the module doc).
+
+    Args:
+        obs_low, obs_high: (D,) the least and largest value of each observation input.
+        reward_low, reward_high: the least and largest n-step reward.
+        discounts: every discount a transition can carry (0 and gamma^k).
+    """
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, reward_low: float, reward_high: float,
+                 discounts: list[float]):
+        self.obs_low, self.obs_high = _widened(np.asarray(obs_low, np.float64), np.asarray(obs_high, np.float64))
+        self.reward_low, self.reward_high = _widened(float(reward_low), float(reward_high))
+        self.discounts = np.asarray(sorted(set(discounts)), dtype=np.float64)
+        self._checks = {"observation": self._observation, "nstep_reward": self._reward, "discount": self._discount}
+
+    @classmethod
+    def for_config(cls, config: Config, layout: ObservationLayout | None = None) -> Plausibility:
+        """The ranges of a run of `config` (its observation layout by default the one its arena config gives):
+        observations from `observation_bounds`, rewards from every reward table the run plays with (the
+        config's and the safety phase's) over 1..n steps, discounts gamma^k for k in 1..n and 0."""
+        arena = config.arena
+        layout = layout or layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        low, high = observation_bounds(config, layout)
+        tables = (config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards()))
+        step_low = min(step_reward_bounds(t)[0] for t in tables)
+        step_high = max(step_reward_bounds(t)[1] for t in tables)
+        gamma, n = config.learner.discount, config.actor.n_step
+        sums = [sum(gamma**j for j in range(k)) for k in range(1, n + 1)]  # sum_{j<k} gamma^j
+        return cls(low, high, min(step_low * x for x in sums), max(step_high * x for x in sums),
+                   [0.0] + [gamma**k for k in range(1, n + 1)])
+
+    def check(self, within: str, a: np.ndarray, name: str) -> None:
+        """Raise WireError("implausible") unless every value of `a` lies in the range named `within`."""
+        self._checks[within](a, name)
+
+    def _observation(self, a: np.ndarray, name: str) -> None:
+        if a.shape[-1] != self.obs_low.shape[0]:
+            raise WireError("shape", f"{name} has {a.shape[-1]} values per observation, "
+                                     f"expected {self.obs_low.shape[0]}")
+        bad = (a < self.obs_low) | (a > self.obs_high)
+        if bad.any():
+            row, col = np.argwhere(bad)[0]
+            raise WireError("implausible", f"{name}[{row}, {col}] = {a[row, col]:g} outside "
+                                           f"[{self.obs_low[col]:g}, {self.obs_high[col]:g}]")
+
+    def _reward(self, a: np.ndarray, name: str) -> None:
+        if a.size and (a.min() < self.reward_low or a.max() > self.reward_high):
+            worst = a.min() if a.min() < self.reward_low else a.max()
+            raise WireError("implausible", f"{name} holds {worst:g}, outside the reward table's "
+                                           f"[{self.reward_low:g}, {self.reward_high:g}]")
+
+    def _discount(self, a: np.ndarray, name: str) -> None:
+        if not a.size:
+            return
+        nearest = np.abs(a.astype(np.float64)[:, None] - self.discounts[None, :]).min(axis=1)
+        if nearest.max() > DISCOUNT_TOLERANCE:
+            raise WireError("implausible", f"{name} holds {a[nearest.argmax()]:g}, not one of 0 and gamma^k "
+                                           f"({', '.join(f'{x:g}' for x in self.discounts)})")
 
 
 # ---- arrays -----------------------------------------------------------------------------------
@@ -369,6 +464,7 @@ KIND_OF: dict[type, str] = {}  # message type -> kind
 _SPECS: dict[type, tuple[tuple[str, Any], ...]] = {}  # message type -> ((field name, spec), ...)
 _KEYS: dict[type, frozenset] = {}  # message type -> its exact key set when nested in another message
 _TOP_KEYS: dict[type, frozenset] = {}  # message type -> its exact key set as a whole message
+_WITHIN: dict[type, tuple[tuple[str, str], ...]] = {}  # message type -> ((field name, its `within`), ...)
 _HEADER = frozenset(("v", "kind", "run"))
 
 
@@ -390,6 +486,7 @@ def message(cls: type) -> type:
     _SPECS[cls] = tuple(specs)
     _KEYS[cls] = frozenset(name for name, _ in specs)
     _TOP_KEYS[cls] = _KEYS[cls] | _HEADER
+    _WITHIN[cls] = tuple((name, spec.within) for name, spec in specs if getattr(spec, "within", None))
     return cls
 
 
@@ -404,12 +501,12 @@ class Chunk:
     actor: Annotated[str, Str(nonempty=True)]
     seq: Annotated[int, Int()]
     weights_version: Annotated[int, Int(lo=-1)]
-    obs: Annotated[np.ndarray, Array("float32", (M, D))]
+    obs: Annotated[np.ndarray, Array("float32", (M, D), within="observation")]
     obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
     next_obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
     action: Annotated[np.ndarray, Array("int64", (K,), lo=0, hi=NUM_ACTIONS - 1)]
-    reward: Annotated[np.ndarray, Array("float32", (K,))]
-    discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0)]
+    reward: Annotated[np.ndarray, Array("float32", (K,), within="nstep_reward")]
+    discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0, within="discount")]
 
     def check(self) -> None:
         m, k = self.obs.shape[0], self.obs_index.shape[0]
@@ -440,11 +537,11 @@ class SampleRequest:
 class Batch:
     """B transitions drawn uniformly from the replay; fields as in a chunk, observations gathered."""
 
-    obs: Annotated[np.ndarray, Array("float32", (B, D))]
+    obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
     action: Annotated[np.ndarray, Array("int64", (B,), lo=0, hi=NUM_ACTIONS - 1)]
-    reward: Annotated[np.ndarray, Array("float32", (B,))]
-    discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0)]
-    next_obs: Annotated[np.ndarray, Array("float32", (B, D))]
+    reward: Annotated[np.ndarray, Array("float32", (B,), within="nstep_reward")]
+    discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0, within="discount")]
+    next_obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
 
 
 @message
@@ -558,8 +655,10 @@ def _encode_fields(msg: Any) -> dict:
     return {name: spec.encode(getattr(msg, name)) for name, spec in _SPECS[type(msg)]}
 
 
-def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, frozenset] = _KEYS) -> Any:
-    """A `t` from the map ``m`` (exactly the key set ``keys[t]``), every field validated."""
+def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, frozenset] = _KEYS, *,
+                   plausible: Plausibility | None = None) -> Any:
+    """A `t` from the map ``m`` (exactly the key set ``keys[t]``), every field validated (and, given
+    ``plausible``, every field that names a range checked against it)."""
     expected = keys[t]
     if type(m) is not dict:
         raise WireError("field", f"{KIND_OF[t]} must be a map")
@@ -567,11 +666,16 @@ def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, froze
         missing = sorted(expected - m.keys())
         extra = sorted(str(k) for k in m.keys() - expected)
         raise WireError("field", f"{KIND_OF[t]}: missing keys {missing}, unexpected keys {extra}")
-    dims = {} if obs_size is None else {D: obs_size}
+    dims: dict = {} if obs_size is None else {D: obs_size}
+    if plausible is not None:
+        dims[_PLAUSIBLE] = plausible
     msg = t(*[spec.decode(m[name], name, dims) for name, spec in _SPECS[t]])
     check = getattr(msg, "check", None)
     if check is not None:
         check()
+    if plausible is not None:
+        for name, within in _WITHIN[t]:
+            plausible.check(within, getattr(msg, name), f"{KIND_OF[t]}.{name}")
     return msg
 
 
@@ -591,12 +695,14 @@ def decode(
     run: str,
     *,
     obs_size: int | None = None,
+    plausible: Plausibility | None = None,
     max_bytes: int = MAX_MESSAGE_BYTES,
 ) -> Any:
     """Validate and decode one message of a kind in ``expected`` from the run ``run``.
 
     ``payload`` may also be a ``zenoh.ZBytes`` (``sample.payload``), checked for size before copying.
     ``obs_size``: when given, observations (chunk, batch) must have exactly this many values.
+    ``plausible``: when given, the fields that name a range must lie in it (reason ``implausible``).
     Raises `WireError` (with ``reason``) for anything malformed; never anything else.
     """
     kinds = expected if isinstance(expected, tuple) else (expected,)
@@ -628,7 +734,7 @@ def decode(
     if type(r) is not str or r != run:
         raise WireError("run", f"message of run {str(r)[:130]!r}, this is run {run!r}")
     try:
-        return _decode_fields(t, m, obs_size, _TOP_KEYS)
+        return _decode_fields(t, m, obs_size, _TOP_KEYS, plausible=plausible)
     except WireError:
         raise
     except Exception as e:  # defensive: a validator bug must still not crash a receiver

@@ -77,8 +77,8 @@ def safety_phases(config: Config, last: Phase) -> list[Phase]:
             f"{r.human_violation:g} -> {sc.safety_human_violation:g} per entry and "
             f"{r.human_linger:g} -> {sc.safety_human_linger:g} per avoidable step inside, "
             f"for {sc.safety_env_steps} more env steps")
-    rewards = {"human_violation": sc.safety_human_violation, "human_linger": sc.safety_human_linger}
-    return [Phase(last.stage, last.stage_index, rewards, StopRule(sc.safety_env_steps), safety=True, note=note)]
+    return [Phase(last.stage, last.stage_index, sc.safety_rewards(), StopRule(sc.safety_env_steps), safety=True,
+                  note=note)]
 
 
 def build_schedule(stage: str, config: Config) -> list[Phase]:

@@ -42,6 +42,7 @@ from common.wire import (
     Batches,
     Chunk,
     Control,
+    Plausibility,
     ReplayStats,
     SampleRequest,
     WireError,
@@ -127,6 +128,7 @@ class ReplayService:
         self.keys = Keys(config.zenoh.namespace, config.zenoh.run_id)
         self.run_id = config.zenoh.run_id
         self.obs_size = buffer.geometry.obs_size
+        self.plausible = Plausibility.for_config(config)  # what a chunk must hold to be believed
         rc = config.replay
         self.limiter = SampleToInsertLimiter(rc.samples_per_insert, rc.min_size, rc.samples_per_insert_tolerance)
         self.rejects = RejectLog()
@@ -203,7 +205,7 @@ class ReplayService:
             self.rejects.reject("chunk", "empty", "query without payload")
             return Ack("?", 0, "rejected", "empty: query without payload")
         try:
-            chunk = decode(payload, Chunk, self.run_id, obs_size=self.obs_size)
+            chunk = decode(payload, Chunk, self.run_id, obs_size=self.obs_size, plausible=self.plausible)
         except WireError as e:
             self.rejects.reject("chunk", e.reason, str(e))
             actor, seq = _claimed_sender(payload)

@@ -7,7 +7,7 @@ beam 0 looks straight ahead, beam 90 to the robot's left, beam 180 behind, beam 
 | index                 | input                                   | unit | range                 |
 |-----------------------|-----------------------------------------|------|-----------------------|
 | 0 .. B-1              | laser ranges, beam i at i degrees (CCW) | m    | [range_min, range_max]|
-| B                     | goal distance (robot centre to goal)    | m    | [0, inf)              |
+| B                     | goal distance (robot centre to goal)    | m    | [0, arena diagonal]   |
 | B+1                   | goal angle, relative to the heading     | rad  | (-pi, pi], CCW > 0    |
 | B+2 (semantic only)   | clearance to the nearest human          | m    | NO_DETECTION_DISTANCE if none |
 | B+3 (semantic only)   | angle to the nearest human              | rad  | (-pi, pi], 0 if none  |
@@ -20,12 +20,15 @@ deployed agent) asks this module for sizes, slices and names, and never counts i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from common.config import Config
 from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
+
+DETECTION_NOISE_SIGMAS = 10.0  # the largest detection noise draw, in standard deviations, `observation_bounds` allows
 
 
 @dataclass(frozen=True)
@@ -112,17 +115,27 @@ def layout_for(stage: str, num_beams: int = 360, semantic_observation: bool | No
 
 
 def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) float32 of every observation value, for the Gymnasium spaces (see the tables in this
-    module's and in `env.py`'s docstrings)."""
+    """(low, high) float32 of every observation value the simulation can produce (the tables in this
+    module's and in `env.py`'s docstrings): the Gymnasium spaces, and the ranges a received chunk is
+    checked against (`common.wire.Plausibility`).
+
+    Robot and goal lie inside the square arena, so the goal distance is at most its diagonal. A seen
+    human or robot lies within `detection_range` and the arena; its reported position carries Gaussian
+    noise, bounded here at DETECTION_NOISE_SIGMAS standard deviations (a larger draw has a probability
+    below 1e-20). A clearance is never below minus both radii (the centres coincide).
+    """
     arena = config.arena
+    diagonal = math.sqrt(2.0) * arena.size
     low = np.empty(layout.size, dtype=np.float32)
     high = np.empty(layout.size, dtype=np.float32)
     low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
     low[layout.goal] = (0.0, -np.pi)
-    high[layout.goal] = (1.5 * arena.size, np.pi)
+    high[layout.goal] = (diagonal, np.pi)
     if layout.semantic:
         deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
+        noise = DETECTION_NOISE_SIGMAS * math.sqrt(2.0) * arena.detection_noise
+        farthest = min(arena.detection_range, diagonal) + noise
         for sl in (layout.human, layout.robot):
             low[sl] = (-deepest, -np.pi)
-            high[sl] = (NO_DETECTION_DISTANCE, np.pi)
+            high[sl] = (max(NO_DETECTION_DISTANCE, farthest), np.pi)
     return low, high

@@ -114,3 +114,13 @@ def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearan
         return inside.astype(np.float64)
     entered = inside & (np.asarray(previous_clearance) >= distance)
     return np.where(entered, 1.0, np.where(inside, rewards.violation_stay_share, 0.0))
+
+
+def step_reward_bounds(rewards: RewardConfig) -> tuple[float, float]:
+    """(lowest, highest) reward one step can get under this table: one of the four base rewards (goal,
+    collision, towards, away), plus at most the full violation and linger penalties (a share of a
+    penalty is at most all of it). The bounds a received n-step reward is checked against
+    (`common.wire.Plausibility`)."""
+    base = (rewards.goal, rewards.collision, rewards.towards, rewards.away)
+    extras = (rewards.human_violation, rewards.robot_violation, rewards.human_linger)
+    return min(base) + sum(min(0.0, x) for x in extras), max(base) + sum(max(0.0, x) for x in extras)

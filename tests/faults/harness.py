@@ -249,8 +249,9 @@ def alive_role(keys: Keys, role: str) -> str:
 
 
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:
-    """A valid chunk of K transitions over K+2 observations (what an actor with n=2 sends), not yet stamped."""
-    obs = rng.uniform(0.0, 3.5, size=(k + 2, obs_size)).astype(np.float32)
+    """A valid chunk of K transitions over K+2 observations (what an actor with n=2 sends), not yet stamped.
+    Its values are plausible for the default config (every input's range holds [0.2, 3])."""
+    obs = rng.uniform(0.2, 3.0, size=(k + 2, obs_size)).astype(np.float32)
     return wire.Chunk(
         actor="", seq=0, weights_version=-1, obs=obs, obs_index=np.arange(k, dtype=np.int32),
         next_obs_index=np.arange(2, k + 2, dtype=np.int32),

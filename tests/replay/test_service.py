@@ -19,13 +19,37 @@ import zenoh
 from common.config import Config, ReplayConfig, ZenohConfig
 from common.keys import Keys
 from common.transport import close_session, free_loopback_endpoint, open_session
-from common.wire import Ack, Batches, Chunk, Control, ReplayStats, SampleRequest, decode, encode
+from common.wire import Ack, Batch, Batches, Chunk, Control, ReplayStats, SampleRequest, decode, encode
 from replay.service import obs_size_for, serve
-from tests.replay.test_buffer import check_batch, make_chunk
+from tests.replay.test_buffer import check_batch as check_id_batch
+from tests.replay.test_buffer import make_chunk as id_chunk
 
 RUN = "replaytest"
 REPO = Path(__file__).resolve().parents[2]
 OBS = obs_size_for(Config())
+# test_buffer's chunks carry ids in their values; mapped by x -> ID_OFFSET + ID_SCALE x (exact in float32) they
+# lie in every input's range, and with a discount of gamma^2 the service believes them (common.wire.Plausibility)
+ID_OFFSET, ID_SCALE = 0.125, 2.0**-13
+DISCOUNT = np.float32(Config().learner.discount ** 2)
+
+
+def make_chunk(actor: str, seq: int, k: int = 16, d: int = OBS) -> Chunk:
+    """test_buffer's chunk of k transitions, its values mapped into what a run can produce."""
+    c = id_chunk(actor, seq, k=k, d=d)
+    return dataclasses.replace(c, obs=ID_OFFSET + ID_SCALE * c.obs, reward=ID_OFFSET + ID_SCALE * c.reward,
+                               discount=np.full(k, DISCOUNT))
+
+
+def check_batch(batch: Batch, live_seqs: set[int] | None = None) -> None:
+    """test_buffer's checks on a batch of `make_chunk`'s transitions, mapped back to their ids."""
+    assert (batch.discount == DISCOUNT).all()
+
+    def ids(x: np.ndarray) -> np.ndarray:
+        return (x - np.float32(ID_OFFSET)) / np.float32(ID_SCALE)
+
+    check_id_batch(dataclasses.replace(batch, obs=ids(batch.obs), next_obs=ids(batch.next_obs),
+                                       reward=ids(batch.reward), discount=np.full_like(batch.discount, 0.98)),
+                   live_seqs)
 
 
 def service_config(endpoint: str, storage: Path, **replay) -> Config:
