@@ -145,6 +145,9 @@ class ActorConfig:
     ack_timeout_s: float = setting(2.0, gt=0)  # [s] resend an unacknowledged chunk after this long
     max_unacked_chunks: int = setting(64, ge=1)  # chunks in flight; beyond it the actor waits (backpressure)
     torch_threads: int = setting(1, ge=1)  # torch threads of an actor process
+    # [1/s] per env: more than any machine simulates (docs/benchmarks.md: about 1,700); the learner
+    # refuses actor and replay reports claiming more (learner/reports.py)
+    max_env_steps_per_s: float = setting(20_000.0, gt=0)
 
 
 @dataclass

@@ -11,6 +11,10 @@ the actors, so each transition already carries its discounted reward sum and its
 Truncated episodes (timeouts) keep their discount: the actors bootstrap from the final observation.
 The loss is MSE (the paper's) or Huber between Q_online(s, a) and y, over a batch drawn uniformly
 from the replay.
+
+Non-finite numbers never reach the networks: a batch whose loss or gradient norm is NaN or infinite
+(values the replay should never have held, or a network diverging) is skipped before the optimizer
+step, counted in `DQNLearner.skipped`, and the training goes on with the next batch.
 """
 
 from __future__ import annotations
@@ -118,6 +122,7 @@ class DQNLearner:
         self.grad_clip = grad_clip
         self.target_sync_steps = target_sync_steps
         self.updates = 0  # optimizer steps so far
+        self.skipped = 0  # batches skipped for a non-finite loss or gradient
         self.target_syncs = 0
         # Polyak average of the online weights (average += tau * (online - average) per update): the
         # greedy policy of the averaged net swings far less between updates than the online one's.
@@ -130,8 +135,10 @@ class DQNLearner:
             for p in self.average_net.parameters():
                 p.requires_grad_(False)
 
-    def update(self, batch: TensorBatch) -> dict[str, float]:
-        """One gradient step on `batch`; returns namespaced metrics (floats)."""
+    def update(self, batch: TensorBatch) -> dict[str, float] | None:
+        """One gradient step on `batch`; returns namespaced metrics (floats), or None when the batch is
+        skipped because its loss or gradient norm is not finite (the networks and the optimizer are left
+        as they were, `skipped` counts it)."""
         self.net.train()
         # ALGO LOGIC: TD targets from the target network, no gradient through them
         with torch.no_grad():
@@ -143,9 +150,14 @@ class DQNLearner:
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = (
-            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.grad_clip) if self.grad_clip > 0 else None
-        )
+        if self.grad_clip > 0:
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.grad_clip)
+        else:
+            grad_norm = torch.nn.utils.get_total_norm([p.grad for p in self.net.parameters() if p.grad is not None])
+        if not bool(torch.isfinite(loss.detach() + grad_norm)):  # one check (one device sync) for both
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped += 1
+            return None
         self.optimizer.step()
         if self.average_net is not None:
             with torch.no_grad():
@@ -160,7 +172,7 @@ class DQNLearner:
             "losses/mean_q": float(q_taken.detach().mean()),
             "losses/mean_target": float(target.mean()),
         }
-        if grad_norm is not None:
+        if self.grad_clip > 0:
             metrics["losses/grad_norm"] = float(grad_norm)
         return metrics
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -25,6 +26,9 @@ from common.arena.vector import VectorArena
 from common.config import STAGES, Config, ConfigError, apply_overrides
 from common.policy import Policy
 from common.stats import wilson_interval
+from learner.progress import json_line
+
+log = logging.getLogger("learner")
 
 
 @dataclass
@@ -47,6 +51,16 @@ class GreedyResult:
     mean_length: float
     env_steps: int
     seconds: float
+    error: str = ""  # why no episode could be played (weights that are not finite); empty when they were
+
+    @classmethod
+    def failed(cls, stage: str, error: str) -> GreedyResult:
+        """The result of an evaluation that could not run: no episodes, no success, `error` says why."""
+        return cls(stage=stage, episodes=0, successes=0, success_rate=0.0, success_low=0.0, success_high=0.0,
+                   collision_rate=0.0, timeout_rate=0.0, human_violation_steps_per_episode=0.0,
+                   avoidable_human_steps_per_episode=0.0, robot_violation_steps_per_episode=0.0,
+                   episodes_with_human_violation=0.0, mean_return=0.0, mean_length=0.0, env_steps=0, seconds=0.0,
+                   error=error)
 
 
 def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: int = 12345,
@@ -106,7 +120,8 @@ class GreedyMonitor:
 
     Copies the learner's current weights into a CPU `Policy`, runs `evaluate_greedy` on the stage being
     trained (always the same seeded episodes, `schedule.greedy_seed`), and appends one line per
-    evaluation to `<run_dir>/greedy.jsonl`.
+    evaluation to `<run_dir>/greedy.jsonl`. Weights that cannot be played (NaN or infinity in them) end
+    the evaluation, not the run: a `GreedyResult.failed` that passes no bound, logged and recorded.
     """
 
     def __init__(self, config: Config, layout, run_dir) -> None:
@@ -123,19 +138,27 @@ class GreedyMonitor:
                  reason: str, episodes: int | None = None, seed: int | None = None) -> GreedyResult:
         from common.network import state_to_arrays
 
-        self.policy.load_weights(state_to_arrays(net), version)
-        config = Config.from_dict(self.config.to_dict())
-        config.arena.stage = stage
         sc = self.config.schedule
         seed = sc.greedy_seed if seed is None else seed
-        result = evaluate_greedy(self.policy, config, episodes or sc.greedy_episodes, seed)
+        try:
+            self.policy.load_weights(state_to_arrays(net), version)
+        except ValueError as e:
+            result = GreedyResult.failed(stage, str(e))
+        else:
+            config = Config.from_dict(self.config.to_dict())
+            config.arena.stage = stage
+            result = evaluate_greedy(self.policy, config, episodes or sc.greedy_episodes, seed)
         self.last = result
         evaluation = asdict(result)
         evaluation["evaluation_env_steps"] = evaluation.pop("env_steps")
         record = {**evaluation, "time_s": round(time_s, 3), "env_steps": env_steps, "updates": updates,
                   "weights_version": version, "reason": reason, "seed": seed}
         with open(self.path, "a") as f:
-            f.write(json.dumps(record) + "\n")
+            f.write(json_line(record))
+        if result.error:
+            log.error("greedy evaluation (%s) of weights v%d failed, counted as no success: %s", reason, version,
+                      result.error)
+            return result
         print(f"greedy evaluation ({reason}): {stage} success {result.successes}/{result.episodes} "
               f"= {result.success_rate:.1%}, collisions {result.collision_rate:.1%}, timeouts "
               f"{result.timeout_rate:.1%}, human-zone steps/episode {result.human_violation_steps_per_episode:.2f} "

@@ -4,7 +4,8 @@ Each turn of `Training.run()`:
 
 1. fold in what the actors and the replay service reported (episode results, actor and replay stats);
 2. take a prefetched batch (learner/sampler.py) and update the DQN; every `learner.weights_every`
-   updates broadcast the weights (learner/broadcast.py);
+   updates broadcast the weights (learner/broadcast.py). A batch the DQN skips (a non-finite loss or
+   gradient, learner/dqn.py) is logged and counted (`skipped_batches` in metrics.jsonl);
 3. print and log progress (and the Rerun dashboard with --view); greedy evaluations for the learning
    curve, and in the safety phase the screening of the shipped weights (learner/selection.py);
 4. checkpoint every `learner.checkpoint_every_s`;
@@ -39,6 +40,7 @@ from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
 from learner.latest import LatestPublisher
 from learner.progress import Progress
+from learner.reports import ReportBounds
 from learner.sampler import BatchPrefetcher
 from learner.schedule import CURRICULUM, Schedule
 from learner.selection import GreedyGate, SafetySelection
@@ -69,7 +71,8 @@ class Training:
             lr=lc.learning_rate, double_dqn=lc.double_dqn, loss=lc.loss, grad_clip=lc.grad_clip,
             target_sync_steps=lc.target_sync_steps, average_tau=lc.average_tau, device=lc.device,
         )
-        self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window)
+        self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window,
+                                 bounds=ReportBounds.for_config(config))
         self.checkpointer = PeriodicCheckpointer(setup.run_dir, lc.checkpoint_every_s)
         self.schedule = Schedule(setup.phases)
         self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
@@ -113,7 +116,6 @@ class Training:
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self) -> None:
-        lc = self.config.learner
         self.prefetcher.start()
         self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
         last_patience_note = time.monotonic()
@@ -121,10 +123,7 @@ class Training:
             self._drain_reports()
             batch = self.prefetcher.get(timeout=0.05)
             if batch is not None:
-                self.progress.add_update(self.dqn.update(batch))
-                if self.dqn.updates % lc.weights_every == 0:
-                    self.weights_version += 1
-                    self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
+                self._train(batch)
             elif self.prefetcher.seconds_without_reply > REPLAY_PATIENCE_S:
                 if time.monotonic() - last_patience_note > REPLAY_PATIENCE_S:
                     last_patience_note = time.monotonic()
@@ -142,6 +141,20 @@ class Training:
                 break
         if self.stop_event.is_set() and not self.stop_reason:
             self.stop_reason = "interrupted"
+
+    def _train(self, batch) -> None:
+        """One DQN update on `batch`, and every `learner.weights_every` updates a broadcast."""
+        metrics = self.dqn.update(batch)
+        if metrics is None:
+            self.progress.add_skipped_batch()
+            if self.dqn.skipped <= 10 or self.dqn.skipped % 1000 == 0:
+                log.warning("skipped a batch with a non-finite loss or gradient (%d skipped so far, %d updates)",
+                            self.dqn.skipped, self.dqn.updates)
+            return
+        self.progress.add_update(metrics)
+        if self.dqn.updates % self.config.learner.weights_every == 0:
+            self.weights_version += 1
+            self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
 
     def _should_stop(self) -> bool:
         """Whether the run is over; moves on to the next phase when the current one is done."""
@@ -187,7 +200,7 @@ class Training:
     def _drain_reports(self) -> None:
         for sub, kind, handle in (
             (self.episodes_sub, wire.Episodes, self._on_episodes),
-            (self.actor_stats_sub, wire.ActorStats, self.progress.add_actor_stats),
+            (self.actor_stats_sub, wire.ActorStats, self._on_actor_stats),
             (self.replay_stats_sub, wire.ReplayStats, self.progress.add_replay_stats),
         ):
             for _ in range(1000):  # bounded per loop turn, so updates keep going under a flood
@@ -199,6 +212,9 @@ class Training:
                 except wire.WireError as e:
                     self.rejected += 1
                     log.warning("rejected a message on %s: %s", sample.key_expr, e)
+
+    def _on_actor_stats(self, message: wire.ActorStats) -> None:
+        self.progress.add_actor_stats(message, self.weights_version)
 
     def _on_episodes(self, message: wire.Episodes) -> None:
         for result in message.results:  # an actor that has not switched yet still sends the old phase's

@@ -5,28 +5,52 @@ Inputs (all fed from the learner's main thread, so no locks):
     `window` episodes (the paper's mean success bound is checked on this window);
   - actor stats (`add_actor_stats`): total env steps, env steps/s, the weights version each acts with;
   - replay stats (`add_replay_stats`): size, insert and sample rates;
-  - learner updates (`add_update`): loss, mean Q.
+  - learner updates (`add_update`): loss, mean Q; and the batches the DQN skipped (`add_skipped_batch`).
+
+Actor and replay stats are believed only within what the run can produce (learner/reports.py); a
+report beyond is refused, counted by reason (`refused_reports` in metrics.jsonl) and logged.
 
 Outputs in the run folder: `episodes.jsonl` (one line per episode) and `metrics.jsonl` (one line
 per report window, ~2 s), plus a one-line plain-text display printed every report (works in a
-non-tty log file).
+non-tty log file). Every line is strict JSON (`json_line`: a non-finite number is written as null).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from common.config import Config
+from learner.reports import ReportBounds, ReportRefused
+
+log = logging.getLogger("learner")
+
+
+def json_line(record: dict) -> str:
+    """One strict JSON line (RFC 8259, which has no NaN or infinity): non-finite floats become null."""
+    def finite(value: Any) -> Any:
+        if isinstance(value, float):
+            return value if math.isfinite(value) else None
+        if isinstance(value, dict):
+            return {k: finite(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [finite(v) for v in value]
+        return value
+
+    return json.dumps(finite(record), allow_nan=False) + "\n"
+
 
 @dataclass
 class ActorView:
-    env_steps: int = 0
+    env_steps: int = 0  # the actor's own count in its last believed report
+    counted: int = 0  # the env steps of it the run counts (across the actor's restarts)
     steps_per_s: float = 0.0
     weights_version: int = -1
     seen_at: float = 0.0
@@ -47,7 +71,11 @@ class Progress:
     actors: dict[str, ActorView] = field(default_factory=dict)
     replay: dict[str, Any] = field(default_factory=dict)
     updates: int = 0
-    env_steps_offset: int = 0  # env steps before a --resume, and of actors' earlier lives
+    skipped_batches: int = 0  # batches the DQN skipped for a non-finite loss or gradient
+    env_steps_offset: int = 0  # env steps before a --resume
+    bounds: ReportBounds = field(default_factory=lambda: ReportBounds.for_config(Config()))
+    refused: Counter = field(default_factory=Counter)  # reports refused, by reason
+    _replay_stats: Any = None  # the last believed `wire.ReplayStats`
     _window_updates: int = 0
     _loss_sum: float = 0.0
     _q_sum: float = 0.0
@@ -93,21 +121,36 @@ class Progress:
                 "stage": result.stage or stage,
                 "phase": int(result.phase),
             }
-            self._episodes_file.write(json.dumps(record) + "\n")
+            self._episodes_file.write(json_line(record))
 
-    def add_actor_stats(self, stats: Any) -> None:
-        """One `common.wire.ActorStats` (the latest per actor wins)."""
+    def add_actor_stats(self, stats: Any, latest_version: int) -> None:
+        """One `common.wire.ActorStats` (the latest per actor wins), believed within `bounds` (the learner
+        has published weights up to `latest_version`); its new env steps count, a restart's too."""
+        now = time.monotonic()
         previous = self.actors.get(stats.actor)
-        if previous is not None and int(stats.env_steps) < previous.env_steps:
-            self.env_steps_offset += previous.env_steps  # the actor was restarted: keep its steps
+        counted = previous.counted if previous is not None else 0
+        try:
+            added = self.bounds.actor_steps(stats, previous.env_steps if previous else None, counted,
+                                            now - self._start, latest_version)
+        except ReportRefused as e:
+            self.refuse("actor_stats", e)
+            return
         self.actors[stats.actor] = ActorView(
             env_steps=int(stats.env_steps),
+            counted=counted + added,
             steps_per_s=float(stats.steps_per_s),
             weights_version=int(stats.weights_version),
-            seen_at=time.monotonic(),
+            seen_at=now,
         )
 
     def add_replay_stats(self, stats: Any) -> None:
+        """One `common.wire.ReplayStats`, believed within `bounds`."""
+        try:
+            self.bounds.check_replay(stats, self._replay_stats)
+        except ReportRefused as e:
+            self.refuse("replay_stats", e)
+            return
+        self._replay_stats = stats
         self.replay = {
             "size": int(stats.size),
             "inserted": int(stats.inserted),
@@ -116,6 +159,16 @@ class Progress:
             "sample_rate": float(stats.sample_rate),
             "capacity": int(stats.capacity),
         }
+
+    def refuse(self, what: str, error: ReportRefused) -> None:
+        """Count and log a refused report (the first ten, then every thousandth)."""
+        self.refused[f"{what}/{error.reason}"] += 1
+        n = sum(self.refused.values())
+        if n <= 10 or n % 1000 == 0:
+            log.warning("refused %s (%s), %d refused so far", what, error, n)
+
+    def add_skipped_batch(self) -> None:
+        self.skipped_batches += 1
 
     def add_update(self, metrics: dict[str, float]) -> None:
         self.updates += 1
@@ -135,7 +188,7 @@ class Progress:
 
     @property
     def env_steps(self) -> int:
-        return self.env_steps_offset + sum(a.env_steps for a in self.actors.values())
+        return self.env_steps_offset + sum(a.counted for a in self.actors.values())
 
     @property
     def env_steps_per_s(self) -> float:
@@ -183,9 +236,11 @@ class Progress:
             "actor_versions": {k: v.weights_version for k, v in sorted(self.actors.items())},
             "version_lag": self.version_lag(weights_version),
             "replay": dict(self.replay),
+            "skipped_batches": self.skipped_batches,
+            "refused_reports": dict(sorted(self.refused.items())),
         }
         if self._metrics_file is not None:
-            self._metrics_file.write(json.dumps(record) + "\n")
+            self._metrics_file.write(json_line(record))
         print(format_line(record), file=self.out or sys.stdout, flush=True)
         self._last_report = now
         self._window_updates = 0

@@ -89,7 +89,7 @@ class SafestWeights:
         self.record: dict | None = None
 
     def qualifies(self, result: GreedyResult) -> bool:
-        return result.success_rate >= self.success_bound
+        return not result.error and result.success_rate >= self.success_bound
 
     def better(self, result: GreedyResult) -> bool:
         """Whether `result` beats the kept candidate: it qualifies and has fewer human-zone steps."""
