@@ -47,7 +47,7 @@ import zenoh
 from actors.nstep import NStepBuilder
 from actors.phase import PhaseFollower
 from actors.sender import ChunkSender
-from actors.weights import WeightsFollower
+from actors.weights import WeightsFollower, max_versions_per_s
 from common import wire
 from common.arena.observation import layout_for
 from common.config import Config, ConfigError
@@ -295,7 +295,7 @@ class ActorShell:
                                   a.max_unacked_chunks)
         shapes = {name: tuple(t.shape) for name, t in self.loop.policy.net.state_dict().items()}
         self.follower = WeightsFollower(session, keys, run, self.loop.env.layout, expected_shapes=shapes,
-                                        hidden=list(config.network.hidden))
+                                        hidden=list(config.network.hidden), versions_per_s=max_versions_per_s(config))
         self.pending_results: list[wire.EpisodeResult] = []
         self.recent = deque(maxlen=100)  # (success, return) of the latest episodes, for the progress line
         self.total_episodes = 0

@@ -9,6 +9,15 @@ At start, and every few seconds until the first weights arrive, it also queries 
 
 The actor calls `poll()` between steps: it returns a newer `wire.Weights` if one was accepted since
 the last call, else None, and never blocks. Bad payloads are dropped, counted by reason, and logged.
+
+Versions advance by plausible steps only. Within one learner incarnation a version is adopted when it
+is newer than the newest one and at most VERSION_SLACK + R x (seconds since that one was adopted)
+beyond it, R = `learner.max_updates_per_s / learner.weights_every` (`max_versions_per_s`): the most
+versions a learner can publish. A version beyond is dropped ("version_jump"), so one forged version
+of 2^62 cannot make every real update look stale. An incarnation is the learner's liveliness token
+(`alive/learner/0`, learner/broadcast.py): a new token key, or the token coming back after it
+vanished, is a new learner, whose first version is adopted whatever it is (a resumed run restarts
+from its checkpoint's version), as is the very first version this follower sees.
 """
 
 from __future__ import annotations
@@ -23,12 +32,19 @@ import zenoh
 from actors.latest import LatestFollower
 from common import wire
 from common.arena.observation import ObservationLayout
+from common.config import Config
 from common.keys import Keys
 from common.transport import undeclare
 
 log = logging.getLogger(__name__)
 
 LATEST_RETRY_S = 3.0  # ask weights/latest again this often until some weights arrived
+VERSION_SLACK = 10  # versions beyond the rate bound still adopted: broadcasts queued in transit arrive together
+
+
+def max_versions_per_s(config: Config) -> float:
+    """The most weights versions per second a learner of `config` can publish."""
+    return config.learner.max_updates_per_s / config.learner.weights_every
 
 
 class WeightsFollower(LatestFollower[wire.Weights]):
@@ -42,11 +58,12 @@ class WeightsFollower(LatestFollower[wire.Weights]):
         expected_shapes: state-dict name -> shape of the actor's network; None skips that check.
         hidden: the hidden widths the actor's network has; None skips that check.
         query_latest: ask `weights/latest` at start (late joiner).
+        versions_per_s: the most versions per second the learner publishes (`max_versions_per_s`).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, run: str, layout: ObservationLayout | str,
                  expected_shapes: Mapping[str, tuple[int, ...]] | None = None, hidden: list[int] | None = None,
-                 query_latest: bool = True):
+                 query_latest: bool = True, versions_per_s: float = max_versions_per_s(Config())):
         super().__init__("weights")
         self._session = session
         self._keys = keys
@@ -59,7 +76,14 @@ class WeightsFollower(LatestFollower[wire.Weights]):
         self._stop = threading.Event()
         self._raw: bytes | None = None  # latest undecoded payload from the subscriber
         self._newest_version = -1  # newest version accepted (polled or not)
+        self._newest_at = 0.0  # when it was accepted (monotonic seconds)
+        self._versions_per_s = float(versions_per_s)
+        self._incarnation = 0  # learner incarnations seen so far (new learner tokens)
+        self._adopted_in = -1  # the incarnation the newest version was accepted in
+        self._learner_token: str | None = None  # the key of the learner's token while it is present
         self.stale = 0  # valid, but not newer than what we already have
+        self._tokens = session.liveliness().declare_subscriber(keys.alive("learner", "0") + "/**", self._on_token,
+                                                               history=True)
         self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
         self._thread = threading.Thread(target=self._work, name="weights-follower", daemon=True)
         self._thread.start()
@@ -68,10 +92,20 @@ class WeightsFollower(LatestFollower[wire.Weights]):
         """Undeclare the subscriber and stop the decoding thread (before the session is closed)."""
         self._stop.set()
         self._wake.set()
-        undeclare(self._subscriber)
+        undeclare(self._subscriber, self._tokens)
         self._thread.join(5.0)
 
     # ---- internals ----------------------------------------------------------------------
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        # A zenoh callback: a learner token appeared (a new incarnation unless it is the present one) or went.
+        key = str(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT and key != self._learner_token:
+                self._learner_token = key
+                self._incarnation += 1
+            elif sample.kind == zenoh.SampleKind.DELETE and key == self._learner_token:
+                self._learner_token = None
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # A zenoh callback: only store the bytes and wake the worker, nothing else.
         data = sample.payload.to_bytes()
@@ -111,12 +145,21 @@ class WeightsFollower(LatestFollower[wire.Weights]):
         except wire.WireError as e:
             self.reject(e.reason, str(e))
             return False
+        now = time.monotonic()
         with self._lock:
-            if w.version <= self._newest_version:
+            restart = self._adopted_in != self._incarnation  # a new learner (or the first weights)
+            if not restart and w.version <= self._newest_version:
                 self.stale += 1
                 return False
-            self._newest_version = w.version
-            self._ready = w
+            most = self._newest_version + VERSION_SLACK + self._versions_per_s * (now - self._newest_at)
+            jump = not restart and w.version > most
+            if not jump:
+                self._newest_version, self._newest_at, self._adopted_in = w.version, now, self._incarnation
+                self._ready = w
+        if jump:
+            self.reject("version_jump", f"version {w.version} after {self._newest_version}: at most {most:.0f} "
+                                        f"can have been published since")
+            return False
         return True
 
     def _validate(self, w: wire.Weights) -> None:

@@ -182,6 +182,9 @@ class LearnerConfig:
     grad_clip: float = setting(10.0, ge=0)  # largest gradient norm; 0 = no clipping
     average_tau: float = setting(0.0, ge=0, le=1)  # Polyak weight of the evaluated and shipped average; 0 = off
     weights_every: int = setting(50, ge=1)  # updates between weight broadcasts
+    # [1/s] more updates than any learner makes (docs/benchmarks.md: 340-870 on CPU); actors refuse weights
+    # versions that advance faster than this / weights_every (actors/weights.py)
+    max_updates_per_s: float = setting(10_000.0, gt=0)
     prefetch_batches: int = setting(16, ge=1)  # batches kept ready ahead of the learner
     batches_per_request: int = setting(4, ge=1)  # batches fetched per replay query
     # Stopping: training success over the last success_window episodes >= success_bound, and greedy

@@ -4,12 +4,19 @@
 parameter arrays) and puts it on `weights` with congestion control BLOCK (a weights message must not
 be dropped). The same encoded bytes are kept as "latest" and served on `weights/latest` to late
 joiners (a restarted actor asks once at start-up), by a `LatestPublisher` (learner/latest.py).
+
+The first `publish()` also declares the learner's liveliness token `alive/learner/0`: the actors
+take a new token as a new learner incarnation, whose versions may start anywhere (a resumed run
+restarts from its checkpoint's version); within one incarnation they only believe versions that
+advance as fast as a learner can publish (actors/weights.py). Declared at the first weights, not
+before: a resumed learner first stops the processes left over from the earlier run by their tokens.
 """
 
 from __future__ import annotations
 
 from common import wire
 from common.network import state_to_arrays
+from common.transport import undeclare
 from learner.latest import LatestPublisher
 
 
@@ -17,6 +24,9 @@ class WeightsBroadcaster:
     """Publishes weights and answers `weights/latest` (learner/latest.py). `close()` undeclares both."""
 
     def __init__(self, session, keys, run: str, layout: str, hidden: list[int]) -> None:
+        self.session = session
+        self.keys = keys
+        self._token = None
         self.run = run
         self.layout = layout
         self.hidden = list(hidden)
@@ -43,8 +53,11 @@ class WeightsBroadcaster:
         )
         payload = wire.encode(message, self.run)
         self.version = int(version)
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive("learner", "0"))
         self._latest.publish(payload)
         return len(payload)
 
     def close(self) -> None:
         self._latest.close()
+        undeclare(self._token)
