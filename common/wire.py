@@ -54,7 +54,9 @@ Plausible, not only well-formed: an array field may name the range it lies in (`
 |                |                               | semantic clearances within their layout's range         |
 | `nstep_reward` | chunk and batch `reward`      | sum_{j<k} gamma^j r_j, k <= n, each r_j within a reward |
 |                |                               | table of the run (the config's, the safety phase's):    |
-|                |                               | `common.arena.rewards.step_reward_bounds`               |
+|                |                               | k shaping steps with discount gamma^k, a terminal last  |
+|                |                               | one with discount 0 (`nstep_reward_bounds` in           |
+|                |                               | common/arena/rewards.py)                                |
 | `discount`     | chunk and batch `discount`    | 0, or gamma^k for k in 1..n                             |
 
 Bounds are widened by PLAUSIBLE_TOLERANCE (relative) for float32 rounding of values computed in float64.
@@ -80,7 +82,7 @@ import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
 from common.arena.observation import ObservationLayout, layout_for, observation_bounds
-from common.arena.rewards import step_reward_bounds
+from common.arena.rewards import nstep_reward_bounds
 from common.config import STAGES, Config, RewardConfig
 
 SCHEMA_VERSION = 2  # raised whenever a message changes: peers speaking another version are refused
@@ -360,59 +362,65 @@ class Plausibility:
 
     Args:
         obs_low, obs_high: (D,) the least and largest value of each observation input.
-        reward_low, reward_high: the least and largest n-step reward.
-        discounts: every discount a transition can carry (0 and gamma^k).
+        transitions: each discount a transition can carry (0 and gamma^k) -> the (least, largest) reward
+            a transition with that discount can carry.
     """
 
-    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, reward_low: float, reward_high: float,
-                 discounts: list[float]):
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, transitions: dict[float, tuple[float, float]]):
         self.obs_low, self.obs_high = _widened(np.asarray(obs_low, np.float64), np.asarray(obs_high, np.float64))
-        self.reward_low, self.reward_high = _widened(float(reward_low), float(reward_high))
-        self.discounts = np.asarray(sorted(set(discounts)), dtype=np.float64)
+        merged: dict[float, tuple[float, float]] = {}  # keyed as the wire carries discounts (float32)
+        for discount, (lo, hi) in transitions.items():
+            key = float(np.float32(discount))
+            old = merged.get(key, (lo, hi))
+            merged[key] = (min(lo, old[0]), max(hi, old[1]))
+        self.discounts = np.array(sorted(merged), dtype=np.float32)
+        self.rewards = [(np.float32(d), *_widened(*merged[d])) for d in sorted(merged)]
         self._checks = {"observation": self._observation, "nstep_reward": self._reward, "discount": self._discount}
 
     @classmethod
     def for_config(cls, config: Config, layout: ObservationLayout | None = None) -> Plausibility:
         """The ranges of a run of `config` (its observation layout by default the one its arena config gives):
-        observations from `observation_bounds`, rewards from every reward table the run plays with (the
-        config's and the safety phase's) over 1..n steps, discounts gamma^k for k in 1..n and 0."""
+        observations from `observation_bounds`, the rewards of each discount from every reward table the run
+        plays with (the config's and the safety phase's) by `nstep_reward_bounds`."""
         arena = config.arena
         layout = layout or layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
         low, high = observation_bounds(config, layout)
-        tables = (config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards()))
-        step_low = min(step_reward_bounds(t)[0] for t in tables)
-        step_high = max(step_reward_bounds(t)[1] for t in tables)
-        gamma, n = config.learner.discount, config.actor.n_step
-        sums = [sum(gamma**j for j in range(k)) for k in range(1, n + 1)]  # sum_{j<k} gamma^j
-        return cls(low, high, min(step_low * x for x in sums), max(step_high * x for x in sums),
-                   [0.0] + [gamma**k for k in range(1, n + 1)])
+        tables = [config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards())]
+        return cls(low, high, nstep_reward_bounds(tables, config.learner.discount, config.actor.n_step))
 
-    def check(self, within: str, a: np.ndarray, name: str) -> None:
-        """Raise WireError("implausible") unless every value of `a` lies in the range named `within`."""
-        self._checks[within](a, name)
+    def check(self, within: str, message: Any, name: str) -> None:
+        """Raise WireError("implausible") unless field `name` of `message` lies in the range named `within`
+        (``nstep_reward`` reads the message's ``discount`` too)."""
+        self._checks[within](message, name)
 
-    def _observation(self, a: np.ndarray, name: str) -> None:
+    def _observation(self, message: Any, name: str) -> None:
+        a = getattr(message, name)
         if a.shape[-1] != self.obs_low.shape[0]:
             raise WireError("shape", f"{name} has {a.shape[-1]} values per observation, "
                                      f"expected {self.obs_low.shape[0]}")
-        bad = (a < self.obs_low) | (a > self.obs_high)
-        if bad.any():
-            row, col = np.argwhere(bad)[0]
-            raise WireError("implausible", f"{name}[{row}, {col}] = {a[row, col]:g} outside "
-                                           f"[{self.obs_low[col]:g}, {self.obs_high[col]:g}]")
+        if not a.size or ((a.min(axis=0) >= self.obs_low).all() and (a.max(axis=0) <= self.obs_high).all()):
+            return  # per input, the least and largest values: two passes, no array of the observations' size
+        row, col = np.argwhere((a < self.obs_low) | (a > self.obs_high))[0]
+        raise WireError("implausible", f"{name}[{row}, {col}] = {a[row, col]:g} outside "
+                                       f"[{self.obs_low[col]:g}, {self.obs_high[col]:g}]")
 
-    def _reward(self, a: np.ndarray, name: str) -> None:
-        if a.size and (a.min() < self.reward_low or a.max() > self.reward_high):
-            worst = a.min() if a.min() < self.reward_low else a.max()
-            raise WireError("implausible", f"{name} holds {worst:g}, outside the reward table's "
-                                           f"[{self.reward_low:g}, {self.reward_high:g}]")
+    def _reward(self, message: Any, name: str) -> None:
+        reward, discount = getattr(message, name), message.discount
+        for value, lo, hi in self.rewards:  # n + 1 discounts: a pass each beats a (K, n + 1) table
+            of = np.abs(discount - value) <= DISCOUNT_TOLERANCE
+            bad = of & ((reward < lo) | (reward > hi))
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise WireError("implausible", f"{name}[{i}] = {reward[i]:g} with discount {value:g}: outside "
+                                               f"the reward tables' [{lo:g}, {hi:g}]")
 
-    def _discount(self, a: np.ndarray, name: str) -> None:
-        if not a.size:
-            return
-        nearest = np.abs(a.astype(np.float64)[:, None] - self.discounts[None, :]).min(axis=1)
-        if nearest.max() > DISCOUNT_TOLERANCE:
-            raise WireError("implausible", f"{name} holds {a[nearest.argmax()]:g}, not one of 0 and gamma^k "
+    def _discount(self, message: Any, name: str) -> None:
+        a = getattr(message, name)
+        known = np.zeros(a.shape, dtype=bool)
+        for value in self.discounts:
+            known |= np.abs(a - value) <= DISCOUNT_TOLERANCE
+        if not known.all():
+            raise WireError("implausible", f"{name} holds {a[np.argmin(known)]:g}, not one of 0 and gamma^k "
                                            f"({', '.join(f'{x:g}' for x in self.discounts)})")
 
 
@@ -675,7 +683,7 @@ def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, froze
         check()
     if plausible is not None:
         for name, within in _WITHIN[t]:
-            plausible.check(within, getattr(msg, name), f"{KIND_OF[t]}.{name}")
+            plausible.check(within, msg, name)
     return msg
 
 

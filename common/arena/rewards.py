@@ -116,11 +116,33 @@ def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearan
     return np.where(entered, 1.0, np.where(inside, rewards.violation_stay_share, 0.0))
 
 
-def step_reward_bounds(rewards: RewardConfig) -> tuple[float, float]:
-    """(lowest, highest) reward one step can get under this table: one of the four base rewards (goal,
-    collision, towards, away), plus at most the full violation and linger penalties (a share of a
-    penalty is at most all of it). The bounds a received n-step reward is checked against
-    (`common.wire.Plausibility`)."""
-    base = (rewards.goal, rewards.collision, rewards.towards, rewards.away)
+def step_reward_bounds(rewards: RewardConfig, terminal: bool) -> tuple[float, float]:
+    """(lowest, highest) reward of one step under this table: the shaping term (towards or away), or on a
+    `terminal` step also the goal or collision reward, plus at most the full violation and linger
+    penalties (a share of a penalty is at most all of it)."""
+    base = (rewards.towards, rewards.away) + ((rewards.goal, rewards.collision) if terminal else ())
     extras = (rewards.human_violation, rewards.robot_violation, rewards.human_linger)
     return min(base) + sum(min(0.0, x) for x in extras), max(base) + sum(max(0.0, x) for x in extras)
+
+
+def nstep_reward_bounds(tables: list[RewardConfig], gamma: float, n: int) -> dict[float, tuple[float, float]]:
+    """For each discount an n-step transition can carry (`actors/nstep.py`), the (lowest, highest) reward
+    sum_{j<k} gamma^j r_j it can hold under any of `tables`: with gamma^k (k = 1..n) none of its k steps
+    ended the episode, so all are shaping steps; with 0 the k-th step (k = 1..n) terminated it.
+    The ranges a received transition is checked against (`common.wire.Plausibility`)."""
+    shaping = [step_reward_bounds(t, terminal=False) for t in tables]
+    ending = [step_reward_bounds(t, terminal=True) for t in tables]
+    s_lo, s_hi = min(b[0] for b in shaping), max(b[1] for b in shaping)
+    e_lo, e_hi = min(b[0] for b in ending), max(b[1] for b in ending)
+    bounds: dict[float, tuple[float, float]] = {}
+
+    def widen(discount: float, lo: float, hi: float) -> None:
+        old = bounds.get(discount, (lo, hi))
+        bounds[discount] = (min(lo, old[0]), max(hi, old[1]))
+
+    for k in range(1, n + 1):
+        steps = sum(gamma**j for j in range(k))  # sum_{j<k} gamma^j
+        widen(gamma**k, s_lo * steps, s_hi * steps)
+        before = steps - gamma ** (k - 1)  # the k - 1 shaping steps before the terminal one
+        widen(0.0, s_lo * before + gamma ** (k - 1) * e_lo, s_hi * before + gamma ** (k - 1) * e_hi)
+    return bounds

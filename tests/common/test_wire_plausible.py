@@ -76,6 +76,14 @@ def _set(array: np.ndarray, index, value: float) -> np.ndarray:
     return out
 
 
+def _transitions(chunk: Chunk, *rows: tuple[float, float]) -> dict:
+    """Fields that give the chunk's first transitions these (reward, discount) pairs."""
+    reward, discount = np.array(chunk.reward, copy=True), np.array(chunk.discount, copy=True)
+    for i, (r, d) in enumerate(rows):
+        reward[i], discount[i] = r, d
+    return dict(reward=reward, discount=discount)
+
+
 def test_each_impossible_value_is_refused_as_implausible():
     config = config_for("semantic")
     layout = layout_for("semantic", config.arena.num_beams)
@@ -85,9 +93,17 @@ def test_each_impossible_value_is_refused_as_implausible():
     beam, goal, human = layout.ranges.start, layout.goal.start, layout.human.start
     gamma, n = config.learner.discount, config.actor.n_step
     diagonal = math.sqrt(2) * config.arena.size
-    worst_step = config.rewards.collision + config.schedule.safety_human_violation + config.rewards.robot_violation \
-        + config.schedule.safety_human_linger
-    lowest = worst_step * sum(gamma**j for j in range(n))
+    r, sc = config.rewards, config.schedule
+
+    def steps(k: int) -> float:
+        return sum(gamma**j for j in range(k))
+
+    # by hand, from the reward table: the harshest step is the safety phase's, penalties in full
+    penalties = sc.safety_human_violation + r.robot_violation + sc.safety_human_linger
+    shaping = (r.away + penalties, r.towards)  # a step that does not end the episode
+    ending = (r.collision + penalties, r.goal)  # the step that ends it
+    bootstrapped = (shaping[0] * steps(n), shaping[1] * steps(n))  # discount gamma^n
+    terminal_low = min(shaping[0] * steps(k - 1) + gamma ** (k - 1) * ending[0] for k in range(1, n + 1))
     cases = {
         "observation of 1e30": dict(obs=np.full_like(chunk.obs, 1e30)),
         "laser beyond range_max": dict(obs=_set(chunk.obs, (0, beam + 5), config.arena.range_max * 1.01)),
@@ -97,16 +113,19 @@ def test_each_impossible_value_is_refused_as_implausible():
         "human clearance below minus both radii": dict(obs=_set(chunk.obs, (0, human), -1.0)),
         "human angle below -pi": dict(obs=_set(chunk.obs, (0, human + 1), -3.2)),
         "reward of 1e30": dict(reward=np.full_like(chunk.reward, 1e30)),
-        "reward below n worst steps": dict(reward=_set(chunk.reward, 0, lowest * 1.01)),
-        "reward above n goals": dict(reward=_set(chunk.reward, 0, config.rewards.goal * n * 1.01)),
+        "a goal inside a bootstrapped transition": _transitions(chunk, (r.goal, gamma**n)),
+        "bootstrapped below n harshest steps": _transitions(chunk, (bootstrapped[0] * 1.01, gamma**n)),
+        "terminal below the harshest ending": _transitions(chunk, (terminal_low * 1.01, 0.0)),
+        "terminal above a goal": _transitions(chunk, (r.goal * 1.01, 0.0)),
         "discount not a power of gamma": dict(discount=_set(chunk.discount, 0, 0.5)),
         "discount gamma^(n+1)": dict(discount=_set(chunk.discount, 0, gamma ** (n + 1))),
     }
     reasons = {name: refusal(dataclasses.replace(chunk, **fields), plausible) for name, fields in cases.items()}
     assert reasons == dict.fromkeys(cases, "implausible")
-    edges = dict(reward=_set(_set(chunk.reward, 0, lowest), 1, config.rewards.goal * sum(gamma**j for j in range(n))),
-                 discount=_set(_set(chunk.discount, 0, 0.0), 1, np.float32(gamma**n)),
+    edges = dict(**_transitions(chunk, (terminal_low, 0.0), (r.goal, 0.0), bootstrapped, (bootstrapped[1], gamma**n),
+                                (shaping[0], gamma)),
                  obs=_set(_set(chunk.obs, (0, goal), diagonal), (0, goal + 1), np.float32(np.pi)))
+    edges["discount"][2] = gamma**n
     assert refusal(dataclasses.replace(chunk, **edges), plausible) is None  # the extremes themselves are believed
     assert refusal(dataclasses.replace(chunk, obs=np.full_like(chunk.obs, 1e30)), None) is None  # only well-formed
 

@@ -250,12 +250,13 @@ def alive_role(keys: Keys, role: str) -> str:
 
 def test_chunk_payload(rng: np.random.Generator, obs_size: int, k: int = 50) -> wire.Chunk:
     """A valid chunk of K transitions over K+2 observations (what an actor with n=2 sends), not yet stamped.
-    Its values are plausible for the default config (every input's range holds [0.2, 3])."""
+    Its values are plausible for the default config (every input's range holds [0.2, 3], a bootstrapped
+    2-step transition's reward range [-1, 0])."""
     obs = rng.uniform(0.2, 3.0, size=(k + 2, obs_size)).astype(np.float32)
     return wire.Chunk(
         actor="", seq=0, weights_version=-1, obs=obs, obs_index=np.arange(k, dtype=np.int32),
         next_obs_index=np.arange(2, k + 2, dtype=np.int32),
-        action=rng.integers(0, 7, size=k).astype(np.int64), reward=rng.normal(size=k).astype(np.float32),
+        action=rng.integers(0, 7, size=k).astype(np.int64), reward=rng.uniform(-1.0, 0.0, size=k).astype(np.float32),
         discount=np.full(k, 0.99**2, dtype=np.float32),
     )
 

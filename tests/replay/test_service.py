@@ -28,7 +28,8 @@ RUN = "replaytest"
 REPO = Path(__file__).resolve().parents[2]
 OBS = obs_size_for(Config())
 # test_buffer's chunks carry ids in their values; mapped by x -> ID_OFFSET + ID_SCALE x (exact in float32) they
-# lie in every input's range, and with a discount of gamma^2 the service believes them (common.wire.Plausibility)
+# lie in every input's range, rewards negated into a shaping step's, and with a discount of gamma^2 the service
+# believes them (common.wire.Plausibility)
 ID_OFFSET, ID_SCALE = 0.125, 2.0**-13
 DISCOUNT = np.float32(Config().learner.discount ** 2)
 
@@ -36,7 +37,7 @@ DISCOUNT = np.float32(Config().learner.discount ** 2)
 def make_chunk(actor: str, seq: int, k: int = 16, d: int = OBS) -> Chunk:
     """test_buffer's chunk of k transitions, its values mapped into what a run can produce."""
     c = id_chunk(actor, seq, k=k, d=d)
-    return dataclasses.replace(c, obs=ID_OFFSET + ID_SCALE * c.obs, reward=ID_OFFSET + ID_SCALE * c.reward,
+    return dataclasses.replace(c, obs=ID_OFFSET + ID_SCALE * c.obs, reward=-(ID_OFFSET + ID_SCALE * c.reward),
                                discount=np.full(k, DISCOUNT))
 
 
@@ -48,7 +49,7 @@ def check_batch(batch: Batch, live_seqs: set[int] | None = None) -> None:
         return (x - np.float32(ID_OFFSET)) / np.float32(ID_SCALE)
 
     check_id_batch(dataclasses.replace(batch, obs=ids(batch.obs), next_obs=ids(batch.next_obs),
-                                       reward=ids(batch.reward), discount=np.full_like(batch.discount, 0.98)),
+                                       reward=ids(-batch.reward), discount=np.full_like(batch.discount, 0.98)),
                    live_seqs)
 
 
