@@ -130,6 +130,8 @@ class Progress:
         previous = self.actors.get(stats.actor)
         counted = previous.counted if previous is not None else 0
         try:
+            if previous is None:
+                self.bounds.new_actor(len(self.actors))
             added = self.bounds.actor_steps(stats, previous.env_steps if previous else None, counted,
                                             now - self._start, latest_version)
         except ReportRefused as e:

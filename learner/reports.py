@@ -12,6 +12,7 @@ speed: docs/benchmarks.md measures about 1,700) and E = `actor.num_envs`:
 | an actor's env steps        | what the run counts of one actor id is at most E x S x the       |
 |                             | seconds since the learner started (a restarted actor's count     |
 |                             | starts again from 0; reports drained late in a burst still fit)  |
+| actor ids                   | at most `replay.max_actors` (the replay stores no more)          |
 | an actor's steps per second | at most E x S                                                    |
 | an actor's weights version  | at most the learner's latest broadcast                           |
 | replay capacity             | `replay.capacity`                                                |
@@ -57,6 +58,12 @@ class ReportBounds:
         return cls(actor_steps_per_s=ac.num_envs * ac.max_env_steps_per_s, max_actors=rc.max_actors,
                    replay_capacity=rc.capacity, samples_per_insert=rc.samples_per_insert,
                    sample_tolerance=rc.samples_per_insert_tolerance)
+
+    def new_actor(self, known: int) -> None:
+        """Raise ReportRefused when an actor id beyond the `known` ones cannot exist."""
+        if known >= self.max_actors:
+            raise ReportRefused("actors", f"{known} actors report already, at most {self.max_actors} exist "
+                                          f"(replay.max_actors)")
 
     def actor_steps(self, stats: Any, last_steps: int | None, counted: int, seconds: float,
                     latest_version: int) -> int:

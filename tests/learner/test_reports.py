@@ -70,6 +70,18 @@ def test_attack_7_forged_env_steps_cannot_stop_a_run_on_max_env_steps(tmp_path):
           f"{progress.refused['actor_stats/env_steps']}, accepted 0; env steps {progress.env_steps}")
 
 
+def test_no_more_actor_ids_than_the_run_can_have():
+    bounds = ReportBounds.for_config(Config.from_dict({"replay": {"max_actors": 3}}))
+    progress = Progress(window=3, bounds=bounds)
+    time.sleep(0.01)
+    for i in range(5):
+        progress.add_actor_stats(actor_stats(f"actor-{i}", 1), 0)
+    assert sorted(progress.actors) == ["actor-0", "actor-1", "actor-2"]
+    assert progress.refused == {"actor_stats/actors": 2}
+    progress.add_actor_stats(actor_stats("actor-0", 2), 0)  # the known ones go on
+    assert progress.env_steps == 4
+
+
 def test_forged_weights_versions_do_not_reach_the_version_lag(tmp_path):
     progress = Progress(window=3, bounds=BOUNDS)
     progress.add_actor_stats(actor_stats("actor-0", 0, version=5), 6)
