@@ -206,18 +206,19 @@ def test_fuzz_every_key_against_running_processes(tmp_path):
             assert ok[0].status == "ok" and ok[0].batches[0].obs.shape == (8, obs_size)
             updates = last_updates(run_dir)
             wait_for(lambda: last_updates(run_dir) > updates, 30, "learner updates after the fuzz", procs)
-            # valid weights from here (a version far ahead) are taken by both actors
-            good = wire.decode(example_weights, wire.Weights, RUN)
-            good.version = 10**6
-            good_payload = wire.encode(good, RUN)
+            # valid weights with a version far ahead (the attack 2) are refused: both actors go on
+            # following the learner's versions
+            forged = wire.decode(example_weights, wire.Weights, RUN)
+            forged.version = 10**6
+            forged_payload = wire.encode(forged, RUN)
+            versions_before = {name: s.weights_version for name, s in actor_stats.latest.items()}
 
-            def actors_took_good_weights() -> bool:
-                # the actors keep only the newest payload until decoded (latest-only), so the learner's
-                # next broadcast may overwrite ours before it is read: offer it until both took it
-                session.put(keys.weights, good_payload)
-                return all(s.weights_version == 10**6 for s in actor_stats.latest.values())
+            def actors_follow_the_learner() -> bool:
+                session.put(keys.weights, forged_payload)
+                return all(s.weights_version > versions_before[name] for name, s in actor_stats.latest.items())
 
-            wait_for(actors_took_good_weights, 30, "both actors on the test's weights", procs, interval=0.2)
+            wait_for(actors_follow_the_learner, 30, "both actors on newer weights of the learner", procs, interval=0.2)
+            assert all(s.weights_version < 10**6 for s in actor_stats.latest.values())
             # out-of-limit commands are clamped, never executed as given
             clamped = sim_state[-1]["clamped_commands"]
             for _ in range(5):
