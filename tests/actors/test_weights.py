@@ -141,6 +141,6 @@ def test_a_new_learner_incarnation_may_restart_the_versions(hub, actor):
 
         assert wait_for(adopted_again, 10), actor.adopted
         second.publish(4)
-        assert wait_for(lambda: actor.adopts(4), 10) and actor.adopted == before + [3, 4]
+        assert wait_for(lambda: actor.adopts(4) and actor.adopted == before + [3, 4], 10), actor.adopted
     finally:
         second.close()
