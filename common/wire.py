@@ -374,7 +374,9 @@ class Plausibility:
             old = merged.get(key, (lo, hi))
             merged[key] = (min(lo, old[0]), max(hi, old[1]))
         self.discounts = np.array(sorted(merged), dtype=np.float32)
-        self.rewards = [(np.float32(d), *_widened(*merged[d])) for d in sorted(merged)]
+        self._midpoints = (self.discounts[1:] + self.discounts[:-1]) / 2  # nearest discount = searchsorted
+        bounds = np.array([merged[d] for d in sorted(merged)])  # (discounts, 2): least and largest reward
+        self.reward_low, self.reward_high = _widened(bounds[:, 0], bounds[:, 1])
         self._checks = {"observation": self._observation, "nstep_reward": self._reward, "discount": self._discount}
 
     @classmethod
@@ -404,23 +406,24 @@ class Plausibility:
         raise WireError("implausible", f"{name}[{row}, {col}] = {a[row, col]:g} outside "
                                        f"[{self.obs_low[col]:g}, {self.obs_high[col]:g}]")
 
+    def _nearest(self, discount: np.ndarray) -> np.ndarray:
+        """The index of the allowed discount nearest to each one."""
+        return np.searchsorted(self._midpoints, discount)
+
     def _reward(self, message: Any, name: str) -> None:
-        reward, discount = getattr(message, name), message.discount
-        for value, lo, hi in self.rewards:  # n + 1 discounts: a pass each beats a (K, n + 1) table
-            of = np.abs(discount - value) <= DISCOUNT_TOLERANCE
-            bad = of & ((reward < lo) | (reward > hi))
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise WireError("implausible", f"{name}[{i}] = {reward[i]:g} with discount {value:g}: outside "
-                                               f"the reward tables' [{lo:g}, {hi:g}]")
+        reward, nearest = getattr(message, name), self._nearest(message.discount)
+        low, high = self.reward_low[nearest], self.reward_high[nearest]  # by the transition's discount
+        bad = (reward < low) | (reward > high)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise WireError("implausible", f"{name}[{i}] = {reward[i]:g} with discount {message.discount[i]:g}: "
+                                           f"outside the reward tables' [{low[i]:g}, {high[i]:g}]")
 
     def _discount(self, message: Any, name: str) -> None:
         a = getattr(message, name)
-        known = np.zeros(a.shape, dtype=bool)
-        for value in self.discounts:
-            known |= np.abs(a - value) <= DISCOUNT_TOLERANCE
-        if not known.all():
-            raise WireError("implausible", f"{name} holds {a[np.argmin(known)]:g}, not one of 0 and gamma^k "
+        off = np.abs(a - self.discounts[self._nearest(a)]) > DISCOUNT_TOLERANCE
+        if off.any():
+            raise WireError("implausible", f"{name} holds {a[np.argmax(off)]:g}, not one of 0 and gamma^k "
                                            f"({', '.join(f'{x:g}' for x in self.discounts)})")
 
 
