@@ -82,7 +82,7 @@ import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
 from common.arena.observation import ObservationLayout, layout_for, observation_bounds
-from common.arena.rewards import nstep_reward_bounds
+from common.arena.rewards import nstep_reward_bounds, reward_tables
 from common.config import STAGES, Config, RewardConfig
 
 SCHEMA_VERSION = 2  # raised whenever a message changes: peers speaking another version are refused
@@ -387,8 +387,7 @@ class Plausibility:
         arena = config.arena
         layout = layout or layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
         low, high = observation_bounds(config, layout)
-        tables = [config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards())]
-        return cls(low, high, nstep_reward_bounds(tables, config.learner.discount, config.actor.n_step))
+        return cls(low, high, nstep_reward_bounds(reward_tables(config), config.learner.discount, config.actor.n_step))
 
     def check(self, within: str, message: Any, name: str) -> None:
         """Raise WireError("implausible") unless field `name` of `message` lies in the range named `within`

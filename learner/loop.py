@@ -218,7 +218,8 @@ class Training:
 
     def _on_episodes(self, message: wire.Episodes) -> None:
         for result in message.results:  # an actor that has not switched yet still sends the old phase's
-            self.progress.add_episode(result, stage=self.stage, in_window=result.phase == self.schedule.index)
+            self.progress.add_episode(result, self.weights_version, stage=self.stage,
+                                      in_window=result.phase == self.schedule.index)
 
     def _report(self, force: bool = False) -> None:
         record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,

@@ -7,8 +7,9 @@ Inputs (all fed from the learner's main thread, so no locks):
   - replay stats (`add_replay_stats`): size, insert and sample rates;
   - learner updates (`add_update`): loss, mean Q; and the batches the DQN skipped (`add_skipped_batch`).
 
-Actor and replay stats are believed only within what the run can produce (learner/reports.py); a
-report beyond is refused, counted by reason (`refused_reports` in metrics.jsonl) and logged.
+Episodes, actor and replay stats are believed only within what the run can produce
+(learner/reports.py); a report beyond is refused, counted by reason (`refused_reports` in
+metrics.jsonl) and logged.
 
 Outputs in the run folder: `episodes.jsonl` (one line per episode) and `metrics.jsonl` (one line
 per report window, ~2 s), plus a one-line plain-text display printed every report (works in a
@@ -95,9 +96,15 @@ class Progress:
             self._metrics_file = open(self.run_dir / "metrics.jsonl", "a", buffering=1)
 
     # ---- inputs ---------------------------------------------------------------------------
-    def add_episode(self, result: Any, stage: str = "", in_window: bool = True) -> None:
-        """One `common.wire.EpisodeResult`; `in_window=False` logs and counts it but leaves it out of the
-        success window (an episode of the run's previous phase)."""
+    def add_episode(self, result: Any, latest_version: int, stage: str = "", in_window: bool = True) -> None:
+        """One `common.wire.EpisodeResult`, believed within `bounds` (the learner has published weights up
+        to `latest_version`); `in_window=False` logs and counts it but leaves it out of the success
+        window (an episode of the run's previous phase)."""
+        try:
+            self.bounds.check_episode(result, latest_version)
+        except ReportRefused as e:
+            self.refuse("episode", e)
+            return
         self.episodes += 1
         if in_window:
             self.recent_success.append(1.0 if result.success else 0.0)

@@ -1,11 +1,12 @@
 """What other processes report, believed only within what a run can physically produce.
 
-The actors report their env steps (`wire.ActorStats`) and the replay service its counters
-(`wire.ReplayStats`). The learner sums the env steps into the run's own (they stop a run on
-`learner.max_env_steps` and drive epsilon) and logs both to metrics.jsonl, so a forged report could
-stop a run or fill its metrics with absurd numbers. `ReportBounds` holds what a run of the config
-can produce, with S = `actor.max_env_steps_per_s` (per env, well above any machine's simulation
-speed: docs/benchmarks.md measures about 1,700) and E = `actor.num_envs`:
+The actors report their env steps (`wire.ActorStats`) and episodes (`wire.EpisodeResult`), the
+replay service its counters (`wire.ReplayStats`). The learner sums the env steps into the run's own
+(they stop a run on `learner.max_env_steps` and drive epsilon) and logs all of it to metrics.jsonl
+and episodes.jsonl, so a forged report could stop a run or fill its records with absurd numbers.
+`ReportBounds` holds what a run of the config can produce, with S = `actor.max_env_steps_per_s`
+(per env, well above any machine's simulation speed: docs/benchmarks.md measures about 1,700) and
+E = `actor.num_envs`:
 
 | report                      | bound                                                            |
 |-----------------------------|------------------------------------------------------------------|
@@ -21,6 +22,12 @@ speed: docs/benchmarks.md measures about 1,700) and E = `actor.num_envs`:
 | replay sampled              | at most samples_per_insert x inserted + tolerance (its limiter)  |
 | replay insert rate          | at most `replay.max_actors` x E x S                              |
 | replay sample rate          | at most max(1, samples_per_insert) x that + tolerance            |
+| an episode's length         | 1 .. the steps of `arena.timeout_s`                              |
+| an episode's env            | below E                                                          |
+| an episode's event counts   | collisions, violations: at most its length                      |
+| an episode's return         | L - 1 shaping steps and an ending one of the run's reward tables |
+|                             | (`common.arena.rewards.step_reward_bounds`), L its length        |
+| an episode's weights version| at most the learner's latest broadcast                           |
 
 A report beyond them raises `ReportRefused` (a reason word); the caller counts and logs it and
 keeps what it believed before.
@@ -28,10 +35,14 @@ keeps what it believed before.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
+from common.arena.rewards import reward_tables, step_reward_bounds
 from common.config import Config
+
+RETURN_TOLERANCE = 1e-4  # relative slack of the episode return bounds (rewards summed in float32)
 
 
 class ReportRefused(ValueError):
@@ -51,13 +62,23 @@ class ReportBounds:
     replay_capacity: int
     samples_per_insert: float
     sample_tolerance: float
+    num_envs: int
+    max_episode_steps: int
+    shaping: tuple[float, float]  # (least, largest) reward of a step that does not end an episode
+    ending: tuple[float, float]  # the same of the step that ends one
 
     @classmethod
     def for_config(cls, config: Config) -> ReportBounds:
-        ac, rc = config.actor, config.replay
+        ac, rc, arena = config.actor, config.replay, config.arena
+        tables = reward_tables(config)
+        shaping = [step_reward_bounds(t, terminal=False) for t in tables]
+        ending = [step_reward_bounds(t, terminal=True) for t in tables]
         return cls(actor_steps_per_s=ac.num_envs * ac.max_env_steps_per_s, max_actors=rc.max_actors,
                    replay_capacity=rc.capacity, samples_per_insert=rc.samples_per_insert,
-                   sample_tolerance=rc.samples_per_insert_tolerance)
+                   sample_tolerance=rc.samples_per_insert_tolerance, num_envs=ac.num_envs,
+                   max_episode_steps=max(1, round(arena.timeout_s / arena.dt)),  # as common/arena/vector.py
+                   shaping=(min(b[0] for b in shaping), max(b[1] for b in shaping)),
+                   ending=(min(b[0] for b in ending), max(b[1] for b in ending)))
 
     def new_actor(self, known: int) -> None:
         """Raise ReportRefused when an actor id beyond the `known` ones cannot exist."""
@@ -104,3 +125,22 @@ class ReportBounds:
         max_sample_rate = max(1.0, self.samples_per_insert) * max_insert_rate + self.sample_tolerance
         if stats.sample_rate > max_sample_rate:
             raise ReportRefused("sample_rate", f"{stats.sample_rate:g} sampled/s, at most {max_sample_rate:g}")
+
+    def check_episode(self, result: Any, latest_version: int) -> None:
+        """Raise ReportRefused unless `result` (a `wire.EpisodeResult`) is an episode the run can play."""
+        n = result.length
+        if not 1 <= n <= self.max_episode_steps:
+            raise ReportRefused("length", f"episode of {n} steps; 1..{self.max_episode_steps} are possible")
+        if result.env >= self.num_envs:
+            raise ReportRefused("env", f"env {result.env} of an actor with {self.num_envs}")
+        if max(result.collisions, result.human_violations, result.robot_violations) > n:
+            raise ReportRefused("events", f"more collisions or violations than the {n} steps of the episode")
+        if result.weights_version > latest_version:
+            raise ReportRefused("weights_version", f"played with version {result.weights_version}, the "
+                                                   f"learner has published up to {latest_version}")
+        low = (n - 1) * self.shaping[0] + self.ending[0]
+        high = (n - 1) * self.shaping[1] + self.ending[1]
+        slack = RETURN_TOLERANCE * max(1.0, abs(low), abs(high))
+        if not low - slack <= result.episode_return <= high + slack or not math.isfinite(result.episode_return):
+            raise ReportRefused("return", f"return {result.episode_return:g} in {n} steps; the reward tables "
+                                          f"allow [{low:g}, {high:g}]")

@@ -44,11 +44,12 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from common.config import RewardConfig
+from common.config import Config, RewardConfig
 
 EVENT_NAMES = ("goal", "collision", "timeout", "human_violation", "robot_violation")
 
@@ -114,6 +115,12 @@ def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearan
         return inside.astype(np.float64)
     entered = inside & (np.asarray(previous_clearance) >= distance)
     return np.where(entered, 1.0, np.where(inside, rewards.violation_stay_share, 0.0))
+
+
+def reward_tables(config: Config) -> list[RewardConfig]:
+    """Every reward table a run of `config` plays with: the config's, and the safety phase's
+    (`learner/schedule.py`)."""
+    return [config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards())]
 
 
 def step_reward_bounds(rewards: RewardConfig, terminal: bool) -> tuple[float, float]:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
 import pytest
 
+from actors.actor import build_loop
 from common import wire
 from common.config import Config
 from learner.progress import Progress
@@ -108,3 +110,36 @@ def test_a_forged_replay_stats_does_not_reach_the_metrics(tmp_path, forged, reas
     record = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
     assert record["replay"]["size"] == 700 and record["replay"]["inserted"] == 700
     assert record["refused_reports"] == {f"replay_stats/{reason}": 1}
+
+
+def real_episodes(config: Config, steps: int) -> list[wire.EpisodeResult]:
+    """The episodes an actor of `config` finishes in `steps` vector steps of random play."""
+    loop = build_loop(config, "actor-0", 0)
+    return [received(r) for _ in range(steps) for r in loop.step()[1]]
+
+
+def test_real_episodes_are_believed_and_forged_ones_are_not(tmp_path):
+    config = Config()
+    config.arena = dataclasses.replace(config.arena, stage="semantic", timeout_s=5.0)  # timeouts as well
+    config.actor = dataclasses.replace(config.actor, num_envs=8)
+    config.rewards = dataclasses.replace(config.rewards, **config.schedule.safety_rewards())
+    episodes = real_episodes(config.validate(), 120)
+    assert len(episodes) >= 8 and any(e.timeout for e in episodes) and any(e.human_violations for e in episodes)
+    progress = Progress(run_dir=tmp_path, window=3, bounds=ReportBounds.for_config(config))
+    for e in episodes:
+        progress.add_episode(e, 0)
+    assert progress.episodes == len(episodes) and not progress.refused
+    real = episodes[0]
+    forged = {
+        "length": dataclasses.replace(real, length=10**9),
+        "env": dataclasses.replace(real, env=99),
+        "events": dataclasses.replace(real, collisions=real.length + 1),
+        "return": dataclasses.replace(real, episode_return=1e300),
+        "weights_version": dataclasses.replace(real, weights_version=2**62),
+    }
+    for e in forged.values():
+        progress.add_episode(received(e), 0)
+    progress.close()
+    assert progress.episodes == len(episodes)
+    assert progress.refused == {f"episode/{reason}": 1 for reason in forged}
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == len(episodes)

@@ -38,6 +38,6 @@ def test_the_success_window_counts_only_the_current_phase():
     def result(phase: int, success: bool) -> wire.EpisodeResult:
         return wire.EpisodeResult("actor-0", 0, 1.0, 10, success, 0, False, 0, 0, -1, "semantic", phase)
 
-    progress.add_episode(result(1, True), in_window=True)
-    progress.add_episode(result(0, False), in_window=False)  # an actor still in the previous phase
+    progress.add_episode(result(1, True), 0, in_window=True)
+    progress.add_episode(result(0, False), 0, in_window=False)  # an actor still in the previous phase
     assert progress.episodes == 2 and progress.success_rate == 1.0 and not progress.window_full()
