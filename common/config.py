@@ -150,6 +150,9 @@ class ActorConfig:
     ack_timeout_s: float = setting(2.0, gt=0, le=3600)  # [s] resend an unacknowledged chunk after this long
     max_unacked_chunks: int = setting(64, ge=1, le=512)  # chunks in flight, then the actor waits; <= dedup window
     torch_threads: int = setting(1, ge=1, le=1024)  # torch threads of an actor process
+    # [1/s] per env: more than any machine simulates (docs/benchmarks.md: about 1,700); the learner
+    # refuses actor and replay reports claiming more (learner/reports.py)
+    max_env_steps_per_s: float = setting(20_000.0, gt=0, le=1e9)
 
 
 @dataclass
@@ -184,6 +187,9 @@ class LearnerConfig:
     grad_clip: float = setting(10.0, ge=0, le=1e6)  # largest gradient norm; 0 = no clipping
     average_tau: float = setting(0.0, ge=0, le=1)  # Polyak weight of the evaluated and shipped average; 0 = off
     weights_every: int = setting(50, ge=1, le=1e9)  # updates between weight broadcasts
+    # [1/s] more updates than any learner makes (docs/benchmarks.md: 340-870 on CPU); actors refuse weights
+    # versions that advance faster than this / weights_every (actors/weights.py)
+    max_updates_per_s: float = setting(10_000.0, gt=0, le=1e9)
     prefetch_batches: int = setting(16, ge=1, le=4096)  # batches kept ready ahead of the learner
     batches_per_request: int = setting(4, ge=1, le=1024)  # batches fetched per replay query
     # Stopping: training success over the last success_window episodes >= success_bound, and greedy
@@ -237,6 +243,10 @@ class ScheduleConfig:
     def greedy_bound(self, stage: str) -> float:
         """The greedy gate's success bound on `stage`."""
         return getattr(self, f"greedy_bound_{stage}")
+
+    def safety_rewards(self) -> dict[str, float]:
+        """The reward values the safety phase plays with instead of the config's (`RewardConfig` fields)."""
+        return {"human_violation": self.safety_human_violation, "human_linger": self.safety_human_linger}
 
 
 @dataclass

@@ -43,6 +43,25 @@ one length; indices lie inside the array they index). Any violation raises `Wire
 | `shape`       | array shape wrong, inconsistent with the other arrays, or below its minimum |
 | `nonfinite`   | NaN or infinity in a float field or array                                |
 | `size`        | payload, string, list, map or array dimension larger than its limit      |
+| `implausible` | well-formed, but a value this run's processes cannot produce (below)     |
+
+Plausible, not only well-formed: an array field may name the range it lies in (``within=``), and
+`decode` given a `Plausibility` (built from the run's config by `Plausibility.for_config`) checks it:
+
+| within         | fields                        | what the run can produce                               |
+|----------------|-------------------------------|--------------------------------------------------------|
+| `observation`  | chunk and batch observations  | each input within `observation_bounds` (common/arena/   |
+|                |                               | observation.py): laser in [range_min, range_max], goal  |
+|                |                               | distance in [0, arena diagonal], angles in [-pi, pi],   |
+|                |                               | semantic clearances within their layout's range         |
+| `nstep_reward` | chunk and batch `reward`      | sum_{j<k} gamma^j r_j, k <= n, each r_j within a reward |
+|                |                               | table of the run (the config's, the safety phase's):    |
+|                |                               | k shaping steps with discount gamma^k, a terminal last  |
+|                |                               | one with discount 0 (`nstep_reward_bounds` in           |
+|                |                               | common/arena/rewards.py)                                |
+| `discount`     | chunk and batch `discount`    | 0, or gamma^k for k in 1..n                             |
+
+Bounds are widened by PLAUSIBLE_TOLERANCE (relative) for float32 rounding of values computed in float64.
 
 Decoded arrays are read-only views into the received payload (zero copy); copy them
 (``np.array(x)``) where a writable array is needed, e.g. before ``torch.from_numpy``.
@@ -64,7 +83,9 @@ import msgspec
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
-from common.config import STAGES, RewardConfig
+from common.arena.observation import ObservationLayout, layout_for, observation_bounds
+from common.arena.rewards import nstep_reward_bounds, reward_tables
+from common.config import STAGES, Config, RewardConfig
 
 SCHEMA_VERSION = 3  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
@@ -87,6 +108,8 @@ MAX_ARRAY_NDIM = 8
 MAX_INT = 2**63 - 1
 MAX_ZID_CHARS = 32  # a zenoh id (`str(session.zid())`): up to 16 bytes in lowercase hex
 _ZID = re.compile(r"[0-9a-f]{1,32}")
+PLAUSIBLE_TOLERANCE = 1e-4  # relative slack of every plausibility bound (float32 rounding)
+DISCOUNT_TOLERANCE = 1e-6  # a discount this close to 0 or gamma^k is that value in float32
 
 # Array dtypes that may appear on the wire at all (allow-list); each field narrows it further.
 ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "uint8", "bool")
@@ -255,12 +278,14 @@ class Array:
     """A numpy array of ``dtype`` and ``shape``; float arrays must be finite.
 
     ``shape``: a tuple of `Dim`s, or None for any shape of up to MAX_ARRAY_NDIM dimensions.
-    Values must lie in [lo, hi]; ``below`` (a `Dim`) makes them indices into that dimension.
+    Values must lie in [lo, hi]; ``below`` (a `Dim`) makes them indices into that dimension;
+    ``within`` names the `Plausibility` range they must lie in when the receiver checks plausibility.
     """
 
     def __init__(self, dtype: str, shape: tuple[Dim, ...] | None, *, lo: float | None = None,
-                 hi: float | None = None, below: Dim | None = None):
+                 hi: float | None = None, below: Dim | None = None, within: str | None = None):
         self.dtype, self.shape, self.lo, self.hi, self.below = dtype, shape, lo, hi, below
+        self.within = within
         self._float = dtype.startswith("float")
 
     def decode(self, v: Any, name: str, dims: dict) -> np.ndarray:
@@ -319,10 +344,90 @@ class ListOf:
 
     def decode(self, v: Any, name: str, dims: dict) -> list:
         _sized(v, list, name, self.max_len)
-        return [_decode_fields(self.kind, x, dims.get(D)) for x in v]
+        return [_decode_fields(self.kind, x, dims.get(D), plausible=dims.get(_PLAUSIBLE)) for x in v]
 
     def encode(self, v: Any) -> list[dict]:
         return [_encode_fields(x) for x in v]
+
+
+# ---- what the run can produce ----------------------------------------------------------------
+
+_PLAUSIBLE = "plausible"  # the key of the receiver's `Plausibility` in a message's decoding context
+
+
+def _widened(low: Any, high: Any) -> tuple[Any, Any]:
+    """[low, high] widened by PLAUSIBLE_TOLERANCE of each bound's magnitude (at least of 1)."""
+    return (low - PLAUSIBLE_TOLERANCE * np.maximum(1.0, np.abs(low)),
+            high + PLAUSIBLE_TOLERANCE * np.maximum(1.0, np.abs(high)))
+
+
+class Plausibility:
+    """The ranges of the values this run's processes can produce (the `within` table in the module doc).
+
+    Args:
+        obs_low, obs_high: (D,) the least and largest value of each observation input.
+        transitions: each discount a transition can carry (0 and gamma^k) -> the (least, largest) reward
+            a transition with that discount can carry.
+    """
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, transitions: dict[float, tuple[float, float]]):
+        self.obs_low, self.obs_high = _widened(np.asarray(obs_low, np.float64), np.asarray(obs_high, np.float64))
+        merged: dict[float, tuple[float, float]] = {}  # keyed as the wire carries discounts (float32)
+        for discount, (lo, hi) in transitions.items():
+            key = float(np.float32(discount))
+            old = merged.get(key, (lo, hi))
+            merged[key] = (min(lo, old[0]), max(hi, old[1]))
+        self.discounts = np.array(sorted(merged), dtype=np.float32)
+        self._midpoints = (self.discounts[1:] + self.discounts[:-1]) / 2  # nearest discount = searchsorted
+        bounds = np.array([merged[d] for d in sorted(merged)])  # (discounts, 2): least and largest reward
+        self.reward_low, self.reward_high = _widened(bounds[:, 0], bounds[:, 1])
+        self._checks = {"observation": self._observation, "nstep_reward": self._reward, "discount": self._discount}
+
+    @classmethod
+    def for_config(cls, config: Config, layout: ObservationLayout | None = None) -> Plausibility:
+        """The ranges of a run of `config` (its observation layout by default the one its arena config gives):
+        observations from `observation_bounds`, the rewards of each discount from every reward table the run
+        plays with (the config's and the safety phase's) by `nstep_reward_bounds`."""
+        arena = config.arena
+        layout = layout or layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        low, high = observation_bounds(config, layout)
+        return cls(low, high, nstep_reward_bounds(reward_tables(config), config.learner.discount, config.actor.n_step))
+
+    def check(self, within: str, message: Any, name: str) -> None:
+        """Raise WireError("implausible") unless field `name` of `message` lies in the range named `within`
+        (``nstep_reward`` reads the message's ``discount`` too)."""
+        self._checks[within](message, name)
+
+    def _observation(self, message: Any, name: str) -> None:
+        a = getattr(message, name)
+        if a.shape[-1] != self.obs_low.shape[0]:
+            raise WireError("shape", f"{name} has {a.shape[-1]} values per observation, "
+                                     f"expected {self.obs_low.shape[0]}")
+        if not a.size or ((a.min(axis=0) >= self.obs_low).all() and (a.max(axis=0) <= self.obs_high).all()):
+            return  # per input, the least and largest values: two passes, no array of the observations' size
+        row, col = np.argwhere((a < self.obs_low) | (a > self.obs_high))[0]
+        raise WireError("implausible", f"{name}[{row}, {col}] = {a[row, col]:g} outside "
+                                       f"[{self.obs_low[col]:g}, {self.obs_high[col]:g}]")
+
+    def _nearest(self, discount: np.ndarray) -> np.ndarray:
+        """The index of the allowed discount nearest to each one."""
+        return np.searchsorted(self._midpoints, discount)
+
+    def _reward(self, message: Any, name: str) -> None:
+        reward, nearest = getattr(message, name), self._nearest(message.discount)
+        low, high = self.reward_low[nearest], self.reward_high[nearest]  # by the transition's discount
+        bad = (reward < low) | (reward > high)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise WireError("implausible", f"{name}[{i}] = {reward[i]:g} with discount {message.discount[i]:g}: "
+                                           f"outside the reward tables' [{low[i]:g}, {high[i]:g}]")
+
+    def _discount(self, message: Any, name: str) -> None:
+        a = getattr(message, name)
+        off = np.abs(a - self.discounts[self._nearest(a)]) > DISCOUNT_TOLERANCE
+        if off.any():
+            raise WireError("implausible", f"{name} holds {a[np.argmax(off)]:g}, not one of 0 and gamma^k "
+                                           f"({', '.join(f'{x:g}' for x in self.discounts)})")
 
 
 # ---- arrays -----------------------------------------------------------------------------------
@@ -373,6 +478,7 @@ KIND_OF: dict[type, str] = {}  # message type -> kind
 _SPECS: dict[type, tuple[tuple[str, Any], ...]] = {}  # message type -> ((field name, spec), ...)
 _KEYS: dict[type, frozenset] = {}  # message type -> its exact key set when nested in another message
 _TOP_KEYS: dict[type, frozenset] = {}  # message type -> its exact key set as a whole message
+_WITHIN: dict[type, tuple[tuple[str, str], ...]] = {}  # message type -> ((field name, its `within`), ...)
 _HEADER = frozenset(("v", "kind", "run"))
 
 
@@ -394,6 +500,7 @@ def message(cls: type) -> type:
     _SPECS[cls] = tuple(specs)
     _KEYS[cls] = frozenset(name for name, _ in specs)
     _TOP_KEYS[cls] = _KEYS[cls] | _HEADER
+    _WITHIN[cls] = tuple((name, spec.within) for name, spec in specs if getattr(spec, "within", None))
     return cls
 
 
@@ -408,12 +515,12 @@ class Chunk:
     actor: Annotated[str, Str(nonempty=True)]
     seq: Annotated[int, Int()]
     weights_version: Annotated[int, Int(lo=-1)]
-    obs: Annotated[np.ndarray, Array("float32", (M, D))]
+    obs: Annotated[np.ndarray, Array("float32", (M, D), within="observation")]
     obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
     next_obs_index: Annotated[np.ndarray, Array("int32", (K,), lo=0, below=M)]
     action: Annotated[np.ndarray, Array("int64", (K,), lo=0, hi=NUM_ACTIONS - 1)]
-    reward: Annotated[np.ndarray, Array("float32", (K,))]
-    discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0)]
+    reward: Annotated[np.ndarray, Array("float32", (K,), within="nstep_reward")]
+    discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0, within="discount")]
     incarnation: Annotated[str, Str(MAX_ZID_CHARS)] = ""
 
     def check(self) -> None:
@@ -447,11 +554,11 @@ class SampleRequest:
 class Batch:
     """B transitions drawn uniformly from the replay; fields as in a chunk, observations gathered."""
 
-    obs: Annotated[np.ndarray, Array("float32", (B, D))]
+    obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
     action: Annotated[np.ndarray, Array("int64", (B,), lo=0, hi=NUM_ACTIONS - 1)]
-    reward: Annotated[np.ndarray, Array("float32", (B,))]
-    discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0)]
-    next_obs: Annotated[np.ndarray, Array("float32", (B, D))]
+    reward: Annotated[np.ndarray, Array("float32", (B,), within="nstep_reward")]
+    discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0, within="discount")]
+    next_obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
 
 
 @message
@@ -565,8 +672,10 @@ def _encode_fields(msg: Any) -> dict:
     return {name: spec.encode(getattr(msg, name)) for name, spec in _SPECS[type(msg)]}
 
 
-def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, frozenset] = _KEYS) -> Any:
-    """A `t` from the map ``m`` (exactly the key set ``keys[t]``), every field validated."""
+def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, frozenset] = _KEYS, *,
+                   plausible: Plausibility | None = None) -> Any:
+    """A `t` from the map ``m`` (exactly the key set ``keys[t]``), every field validated (and, given
+    ``plausible``, every field that names a range checked against it)."""
     expected = keys[t]
     if type(m) is not dict:
         raise WireError("field", f"{KIND_OF[t]} must be a map")
@@ -574,11 +683,16 @@ def _decode_fields(t: type, m: Any, obs_size: int | None, keys: dict[type, froze
         missing = sorted(expected - m.keys())
         extra = sorted(str(k) for k in m.keys() - expected)
         raise WireError("field", f"{KIND_OF[t]}: missing keys {missing}, unexpected keys {extra}")
-    dims = {} if obs_size is None else {D: obs_size}
+    dims: dict = {} if obs_size is None else {D: obs_size}
+    if plausible is not None:
+        dims[_PLAUSIBLE] = plausible
     msg = t(*[spec.decode(m[name], name, dims) for name, spec in _SPECS[t]])
     check = getattr(msg, "check", None)
     if check is not None:
         check()
+    if plausible is not None:
+        for name, within in _WITHIN[t]:
+            plausible.check(within, msg, name)
     return msg
 
 
@@ -598,12 +712,14 @@ def decode(
     run: str,
     *,
     obs_size: int | None = None,
+    plausible: Plausibility | None = None,
     max_bytes: int = MAX_MESSAGE_BYTES,
 ) -> Any:
     """Validate and decode one message of a kind in ``expected`` from the run ``run``.
 
     ``payload`` may also be a ``zenoh.ZBytes`` (``sample.payload``), checked for size before copying.
     ``obs_size``: when given, observations (chunk, batch) must have exactly this many values.
+    ``plausible``: when given, the fields that name a range must lie in it (reason ``implausible``).
     Raises `WireError` (with ``reason``) for anything malformed; never anything else.
     """
     kinds = expected if isinstance(expected, tuple) else (expected,)
@@ -635,7 +751,7 @@ def decode(
     if type(r) is not str or r != run:
         raise WireError("run", f"message of run {str(r)[:130]!r}, this is run {run!r}")
     try:
-        return _decode_fields(t, m, obs_size, _TOP_KEYS)
+        return _decode_fields(t, m, obs_size, _TOP_KEYS, plausible=plausible)
     except WireError:
         raise
     except Exception as e:  # defensive: a validator bug must still not crash a receiver

@@ -28,7 +28,7 @@ import time
 
 from common.cli import view_requested
 from common.config import ConfigError
-from common.transport import close_session, install_signal_handlers, open_run_session, undeclare
+from common.transport import close_session, install_signal_handlers, open_run_session
 from common.trust import ensure_credentials
 from learner.checkpoint import CheckpointError
 from learner.loop import Training
@@ -69,7 +69,7 @@ def train(args: argparse.Namespace) -> int:
         if view is not None:
             view.close()
         return 2
-    training = children = token = None
+    training = children = None
     try:
         training = Training(setup, session, stop_event)
         children = Children(setup, session, training.keys, on_failure=training.fail)
@@ -77,8 +77,6 @@ def train(args: argparse.Namespace) -> int:
             training.attach_view(view)
         if setup.spawn:
             children.start(training.stage, view)
-        # after the orphans' check: the learner's own token names this incarnation (its router's zid)
-        token = session.liveliness().declare_token(training.keys.alive("learner", "0", str(session.zid())))
         training.run()
         children.stop()
         model_path = training.finish(started)
@@ -96,7 +94,6 @@ def train(args: argparse.Namespace) -> int:
             children.stop(clean=False)  # nothing left after a clean end
         if training is not None:
             training.close()
-        undeclare(token)
         close_session(session)
         if view is not None:
             view.close()  # after the children: actor 0 has stopped logging into the viewer

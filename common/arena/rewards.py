@@ -44,11 +44,12 @@ The precise rules (all evaluated on the state *after* the step, as the paper say
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from common.config import RewardConfig
+from common.config import Config, RewardConfig
 
 EVENT_NAMES = ("goal", "collision", "timeout", "human_violation", "robot_violation")
 
@@ -114,3 +115,41 @@ def _violation_share(rewards: RewardConfig, inside: np.ndarray, previous_clearan
         return inside.astype(np.float64)
     entered = inside & (np.asarray(previous_clearance) >= distance)
     return np.where(entered, 1.0, np.where(inside, rewards.violation_stay_share, 0.0))
+
+
+def reward_tables(config: Config) -> list[RewardConfig]:
+    """Every reward table a run of `config` plays with: the config's, and the safety phase's
+    (`learner/schedule.py`)."""
+    return [config.rewards, dataclasses.replace(config.rewards, **config.schedule.safety_rewards())]
+
+
+def step_reward_bounds(rewards: RewardConfig, terminal: bool) -> tuple[float, float]:
+    """(lowest, highest) reward of one step under this table: the shaping term (towards or away), or on a
+    `terminal` step also the goal or collision reward, plus at most the full violation and linger
+    penalties (a share of a penalty is at most all of it)."""
+    base = (rewards.towards, rewards.away) + ((rewards.goal, rewards.collision) if terminal else ())
+    extras = (rewards.human_violation, rewards.robot_violation, rewards.human_linger)
+    return min(base) + sum(min(0.0, x) for x in extras), max(base) + sum(max(0.0, x) for x in extras)
+
+
+def nstep_reward_bounds(tables: list[RewardConfig], gamma: float, n: int) -> dict[float, tuple[float, float]]:
+    """For each discount an n-step transition can carry (`actors/nstep.py`), the (lowest, highest) reward
+    sum_{j<k} gamma^j r_j it can hold under any of `tables`: with gamma^k (k = 1..n) none of its k steps
+    ended the episode, so all are shaping steps; with 0 the k-th step (k = 1..n) terminated it.
+    The ranges a received transition is checked against (`common.wire.Plausibility`)."""
+    shaping = [step_reward_bounds(t, terminal=False) for t in tables]
+    ending = [step_reward_bounds(t, terminal=True) for t in tables]
+    s_lo, s_hi = min(b[0] for b in shaping), max(b[1] for b in shaping)
+    e_lo, e_hi = min(b[0] for b in ending), max(b[1] for b in ending)
+    bounds: dict[float, tuple[float, float]] = {}
+
+    def widen(discount: float, lo: float, hi: float) -> None:
+        old = bounds.get(discount, (lo, hi))
+        bounds[discount] = (min(lo, old[0]), max(hi, old[1]))
+
+    for k in range(1, n + 1):
+        steps = sum(gamma**j for j in range(k))  # sum_{j<k} gamma^j
+        widen(gamma**k, s_lo * steps, s_hi * steps)
+        before = steps - gamma ** (k - 1)  # the k - 1 shaping steps before the terminal one
+        widen(0.0, s_lo * before + gamma ** (k - 1) * e_lo, s_hi * before + gamma ** (k - 1) * e_hi)
+    return bounds
