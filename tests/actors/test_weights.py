@@ -2,7 +2,9 @@
 shape) is not adopted and real updates keep coming; a new learner incarnation may restart the versions.
 
 Real zenoh sessions on loopback; the learner side is the real `WeightsBroadcaster` (which holds the
-learner's liveliness token), the stranger a plain session putting on the weights key.
+learner's liveliness token), the stranger a plain session putting on the weights key. The sessions
+form a plain peer mesh (a run with `zenoh.auth = false`), where anyone may put weights: the version
+check is what stands then, and what stands behind the access control of a run with logins.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from common.config import Config, NetworkConfig, ZenohConfig
 from common.keys import Keys
 from common.network import state_to_arrays
 from common.policy import Policy
-from common.transport import close_session, open_session
+from common.transport import close_session, free_loopback_endpoint, open_session
 from learner.broadcast import WeightsBroadcaster
 from tests.helpers import wait_for
 
@@ -69,6 +71,17 @@ class Learner:
     def close(self) -> None:
         self.broadcaster.close()
         close_session(self.session)
+
+
+@pytest.fixture
+def hub():
+    """A plain peer mesh: (endpoint, the stranger's session listening on it)."""
+    endpoint = free_loopback_endpoint()
+    session = open_session(ZenohConfig(), listen=[endpoint])
+    try:
+        yield endpoint, session
+    finally:
+        close_session(session)
 
 
 @pytest.fixture

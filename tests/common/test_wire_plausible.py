@@ -11,6 +11,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +22,11 @@ from actors.actor import build_loop
 from common.arena.observation import layout_for
 from common.config import Config
 from common.keys import Keys
-from common.transport import close_session, free_loopback_endpoint, open_session
+from common.transport import close_session, open_run_session
 from common.wire import Ack, Batch, Batches, Chunk, Plausibility, ReplayStats, SampleRequest, WireError, decode, encode
+from tests.faults.harness import announce_actor
 from tests.helpers import wait_for
+from tests.run_network import run_hub
 
 RUN = "plausible-test"
 REPO = Path(__file__).resolve().parents[2]
@@ -42,7 +45,7 @@ def real_chunks(config: Config, steps: int, seed: int = 0) -> list[Chunk]:
     chunks = []
     for _ in range(steps):
         chunks += [chunk for _, chunk in loop.step()[0]]
-    return [dataclasses.replace(c, actor="actor-0", seq=i) for i, c in enumerate(chunks)]
+    return [dataclasses.replace(c, actor="actor-0", seq=i, incarnation="1f2e") for i, c in enumerate(chunks)]
 
 
 def refusal(chunk: Chunk, plausible: Plausibility) -> str | None:
@@ -162,18 +165,46 @@ def test_attack_1_absurd_chunks_are_refused_by_the_real_replay_service(tmp_path)
               for i in range(3)]
     forged += [dataclasses.replace(good[0], actor="stranger", seq=3 + i, obs=np.full_like(good[0].obs, 1e30))
                for i in range(3)]
-    endpoint = free_loopback_endpoint()
     keys = Keys(config.zenoh.namespace, RUN)
-    cmd = [sys.executable, "-m", "replay", "--run-id", RUN, "--run-dir", str(tmp_path), "--listen", endpoint,
-           "--set", "replay.capacity=5000", "--set", "replay.min_size=1", "--log-period", "1"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    client = open_session(config.zenoh, connect=[endpoint])
+    with run_hub(tmp_path, RUN) as hub:
+        cmd = [sys.executable, "-m", "replay", "--run-id", RUN, "--run-dir", str(tmp_path), "--connect", hub.endpoint,
+               "--credentials", hub.credentials, "--set", "replay.capacity=5000", "--set", "replay.min_size=1",
+               "--log-period", "1"]
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        # a stranger without the credentials cannot connect at all: the forger is a peer holding the actor
+        # password, sending the forged chunks beside a real actor's, under its own announced incarnation
+        client = open_run_session(hub.zenoh, "actor")
+        try:
+            _attack_1(hub.session, client, keys, config, forged, good)
+        finally:
+            close_session(client)
+            proc.terminate()
+            assert proc.wait(20) == 0, proc.stderr.read()[-2000:]
+
+
+def _insert_until_answered(client: zenoh.Session, keys: Keys, chunk: Chunk, timeout_s: float = 20.0) -> bytes:
+    deadline = time.monotonic() + timeout_s
+    while (raw := _query(client, keys.replay_insert, encode(chunk, RUN))) is None:
+        assert time.monotonic() < deadline, "no ack"
+        time.sleep(0.05)  # a sender's resend backoff
+    return raw
+
+
+def _attack_1(learner: zenoh.Session, client: zenoh.Session, keys: Keys, config: Config, forged: list[Chunk],
+              good: list[Chunk]) -> None:
+    token = announce_actor(client, keys, "actor-0")
+    incarnation = str(client.zid())
+    forged = [dataclasses.replace(c, incarnation=incarnation) for c in forged]
+    good = [dataclasses.replace(c, incarnation=incarnation) for c in good]
     try:
-        stats_sub = client.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(4))
-        assert wait_for(lambda: any(r.ok is not None for r in client.liveliness().get(keys.alive_all, timeout=1.0)),
-                        30), "the replay service did not come up"
-        acks = [decode(_query(client, keys.replay_insert, encode(c, RUN)), Ack, RUN) for c in forged + good]
+        stats_sub = learner.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(4))
+        replay_up = lambda: any(r.ok is not None for r in client.liveliness().get(keys.alive_of("replay", "0"),  # noqa: E731
+                                                                                    timeout=1.0))
+        assert wait_for(replay_up, 30), "the replay service did not come up"
+        acks = [decode(_query(client, keys.replay_insert, encode(c, RUN)), Ack, RUN) for c in forged]
+        for c in good:  # an error reply until the replay has seen the actor's token: retried as a sender does
+            acks.append(decode(_insert_until_answered(client, keys, c), Ack, RUN))
         refused = [a for a in acks[: len(forged)] if a.status == "rejected" and a.reason.startswith("implausible")]
         stored = [a for a in acks[len(forged):] if a.status == "stored"]
         assert len(refused) == len(forged) and len(stored) == len(good), acks
@@ -186,7 +217,7 @@ def test_attack_1_absurd_chunks_are_refused_by_the_real_replay_service(tmp_path)
             return bool(stats) and stats[-1].rejected == len(forged)
 
         assert wait_for(rejected_six, 10), stats[-1:]
-        reply = decode(_query(client, keys.replay_sample, encode(SampleRequest(64, 4, 1), RUN)), Batches, RUN)
+        reply = decode(_query(learner, keys.replay_sample, encode(SampleRequest(64, 4, 1), RUN)), Batches, RUN)
         assert reply.status == "ok"
         sampled_rewards = np.concatenate([b.reward for b in reply.batches])
         assert np.abs(sampled_rewards).max() <= config.rewards.goal * config.actor.n_step
@@ -195,6 +226,4 @@ def test_attack_1_absurd_chunks_are_refused_by_the_real_replay_service(tmp_path)
         print(f"\nattack 1: sent {len(forged)} absurd chunks (rewards / observations 1e30): refused "
               f"{len(refused)} (implausible), accepted 0; {len(stored)} real chunks stored beside them")
     finally:
-        close_session(client)
-        proc.terminate()
-        assert proc.wait(20) == 0, proc.stderr.read()[-2000:]
+        token.undeclare()
