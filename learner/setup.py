@@ -91,6 +91,8 @@ def resolve(args: argparse.Namespace) -> RunSetup:
         check_run_dir(run_dir)
     else:
         run_dir = Path(args.resume)
+        if config.zenoh.credentials == str(Path(learner.run_dir) / CREDENTIALS_FILE):
+            config.zenoh.credentials = ""  # the run's own file, written relative to where it was started
     learner.run_dir = str(run_dir)
     run_id = config.zenoh.run_id or new_run_id()
     config.zenoh.run_id = run_id

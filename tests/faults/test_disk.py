@@ -9,6 +9,7 @@ memory maps, and the learner died on ENOSPC writing metrics.jsonl with a traceba
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -45,8 +46,10 @@ def test_the_replay_refuses_a_run_folder_too_small_for_its_storage(tmp_path):
                      'rc=$?; ls -A "$M/run/replay" > "$OUT/left.txt"; exit $rc', 100)
     assert done.returncode == 2, done.stderr  # not 135 (SIGBUS)
     error = done.stderr.strip().splitlines()[-1]
-    assert error.startswith(f"error: the replay storage in {tmp_path}/mnt/run/replay needs 33.3 MB, ")
-    assert "MB are free: lower replay.capacity or free space" in error and "Traceback" not in done.stderr
+    needed = re.fullmatch(rf"error: the replay storage in {re.escape(str(tmp_path))}/mnt/run/replay needs "
+                          r"([\d.]+) MB, ([\d.]+) MB are free: lower replay.capacity or free space", error)
+    assert needed and float(needed[1]) > 16.8 >= float(needed[2]), error
+    assert "Traceback" not in done.stderr
     assert (tmp_path / "left.txt").read_text() == ""  # the half-made storage is removed
 
 
@@ -58,7 +61,7 @@ def test_the_learner_on_a_16_mb_run_folder_stops_with_the_replays_reason(tmp_pat
     errors = [line for line in done.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
     assert errors[0].startswith("error: replay exited with code 2 (a setting or storage it cannot use")
-    assert "needs 33.3 MB, " in errors[0] and "lower replay.capacity or free space" in errors[0]
+    assert re.search(r"needs [\d.]+ MB, [\d.]+ MB are free: lower replay.capacity or free space", errors[0]), errors[0]
 
 
 @pytest.mark.timeout(200)

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -116,3 +117,17 @@ def test_the_learner_command_resumes_past_a_damaged_checkpoint_and_its_counters_
     assert len(records) > 1
     assert all(b["env_steps"] >= a["env_steps"] and b["episodes"] >= a["episodes"] and b["time_s"] >= a["time_s"]
                for a, b in zip(records, records[1:], strict=False))
+
+
+
+def test_a_resume_from_another_working_directory_keeps_the_runs_own_credentials(tmp_path, monkeypatch):
+    """The run folder's config names its credentials relative to where the run was started; a resume
+    given the folder by another path uses the folder's own file (orphans log back in with it)."""
+    monkeypatch.chdir(tmp_path)
+    _write_run(Path("runs/a"), {100: {"episodes": 10, "env_steps": 5000}})
+    config = Config()
+    config.learner.run_dir, config.zenoh.credentials = "runs/a", "runs/a/credentials.json"  # as the first start wrote
+    Path("runs/a/config.toml").write_text(config.to_toml())
+    monkeypatch.chdir(tmp_path / "runs")
+    setup = resolve(build_parser().parse_args(["--resume", "a"]))
+    assert setup.config.zenoh.credentials == str(Path("a") / "credentials.json")
