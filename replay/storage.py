@@ -90,8 +90,11 @@ class Geometry:
             raise ReplayStorageError(f"{directory} holds no replay buffer (no meta.json)") from None
         except (OSError, ValueError) as e:
             raise ReplayStorageError(f"{directory}/meta.json is unreadable: {e}") from None
-        if meta.pop("storage_version", None) != STORAGE_VERSION:
-            raise ReplayStorageError(f"{directory}: storage version is not {STORAGE_VERSION}")
+        version = meta.pop("storage_version", None)
+        if version != STORAGE_VERSION:
+            raise ReplayStorageError(f"{directory} holds replay storage of version {version!r}, this replay reads "
+                                     f"version {STORAGE_VERSION}: move it aside (or set replay.storage_dir) to start "
+                                     "an empty buffer")
         try:
             return cls(**meta)
         except TypeError as e:

@@ -80,7 +80,7 @@ def test_a_child_exiting_with_a_usage_error_is_restarted_once_only(tmp_path):
         sup.stop()
         close_session(session)
     assert failures[0].startswith("replay exited with code 2 (a setting or storage it cannot use")
-    assert "storage version is not 1" in failures[0]
+    assert "holds replay storage of version 999, this replay reads version" in failures[0]
 
 
 @pytest.mark.timeout(120)
@@ -95,4 +95,4 @@ def test_the_learner_whose_replay_cannot_work_exits_1_saying_why(tmp_path):
     errors = [line for line in done.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
     assert errors[0].startswith("error: replay exited with code 2 (a setting or storage it cannot use")
-    assert "storage version is not 1" in errors[0] and "model written to" in errors[0]
+    assert "holds replay storage of version 999" in errors[0] and "model written to" in errors[0]
