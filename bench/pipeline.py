@@ -53,6 +53,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         "replay.samples_per_insert=1000000.0",  # the bench measures transport, not the rate limiter
         f"actor.num_envs={args.num_envs}",
         f"network.hidden=[{args.hidden}]",
+        *args.set,
     ]
 
 
@@ -132,6 +133,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--hidden", default="64,64")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override, e.g. zenoh.auth=false (a plain peer mesh, no logins)")
     return parser.parse_args(argv)
 
 

@@ -266,12 +266,12 @@ class ZenohConfig:
     tls_mutual: bool = True  # peers must present a certificate signed by tls_root_ca
     shared_memory: bool = True  # zenoh shared memory between processes of one machine
     listen_beyond_loopback: bool = False  # allow listening on a non-loopback address
-    link_lease_ms: int = setting(3000, ge=1)  # [ms] a silent peer is declared dead after this long
+    link_lease_ms: int = setting(3000, ge=1, le=600_000)  # [ms] a silent peer is declared dead after this long
     # A training run's network (common/trust.py): the learner is a router that checks every login and
     # applies the role table; the replay, actors and tools are clients logging in with their role.
     auth: bool = True  # false = no logins, no access control: anyone who reaches the endpoint joins
     credentials: str = ""  # the run's credentials file; empty = <run_dir>/credentials.json, made by the learner
-    connect_timeout_s: float = setting(30.0, ge=0)  # [s] a run's client keeps trying to reach the router this long
+    connect_timeout_s: float = setting(30.0, ge=0, le=3600)  # [s] how long a run client tries to reach the router
     # Deployment (a robot's zenoh-bridge-ros2dds, the bridge): used only when set
     username: str = ""  # user name to log in with (zenoh usrpwd), with password_file
     password_file: str = ""  # file holding the password of `username` (one line)

@@ -2,7 +2,7 @@
 
 Each turn of `Training.run()`:
 
-1. fold in what the actors and the replay service reported (episode results, actor and replay stats);
+1. fold in what the actors and the replay service reported (learner/intake.py);
 2. take a prefetched batch (learner/sampler.py) and update the DQN; every `learner.weights_every`
    updates broadcast the weights (learner/broadcast.py). A batch the DQN skips (a non-finite loss or
    gradient, learner/dqn.py) is logged and counted (`skipped_batches` in metrics.jsonl);
@@ -31,18 +31,17 @@ import time
 from pathlib import Path
 
 import torch
-import zenoh
 
 from common import wire
 from common.arena.observation import layout_for
 from common.keys import Keys
 from common.network import build_q_network, save_model
 from common.policy import linear_epsilon
-from common.transport import undeclare
 from learner.broadcast import WeightsBroadcaster
 from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, disk_full_message, git_commit, out_of_space
 from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
+from learner.intake import ReportIntake
 from learner.latest import LatestPublisher
 from learner.progress import Progress
 from learner.reports import ReportBounds
@@ -99,10 +98,8 @@ class Training:
             session, keys, self.run_id, lc.batch_size, lc.batches_per_request, lc.prefetch_batches,
             obs_size=self.layout.size, device=lc.device,
         )
-        self.episodes_sub = session.declare_subscriber(keys.episodes_all, zenoh.handlers.FifoChannel(4096))
-        self.actor_stats_sub = session.declare_subscriber(keys.actor_stats_all, zenoh.handlers.RingChannel(256))
-        self.replay_stats_sub = session.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(16))
-        self.rejected = 0
+        self.reports = ReportIntake(session, keys, self.run_id, self.progress, version=lambda: self.weights_version,
+                                    phase=lambda: self.schedule.index, stage=lambda: self.stage)
         self.dashboard = None  # a common.view.TrainingDashboard with --view
 
     @property
@@ -140,7 +137,7 @@ class Training:
         self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
         last_patience_note = time.monotonic()
         while not self.stop_event.is_set():
-            self._drain_reports()
+            self.reports.drain()
             batch = self.prefetcher.get(timeout=0.05)
             if batch is not None:
                 self._train(batch)
@@ -217,30 +214,6 @@ class Training:
         )
 
     # ---- reports ----------------------------------------------------------------------------
-    def _drain_reports(self) -> None:
-        for sub, kind, handle in (
-            (self.episodes_sub, wire.Episodes, self._on_episodes),
-            (self.actor_stats_sub, wire.ActorStats, self._on_actor_stats),
-            (self.replay_stats_sub, wire.ReplayStats, self.progress.add_replay_stats),
-        ):
-            for _ in range(1000):  # bounded per loop turn, so updates keep going under a flood
-                sample = sub.try_recv()
-                if sample is None:
-                    break
-                try:
-                    handle(wire.decode(sample.payload.to_bytes(), kind, self.run_id))
-                except wire.WireError as e:
-                    self.rejected += 1
-                    log.warning("rejected a message on %s: %s", sample.key_expr, e)
-
-    def _on_actor_stats(self, message: wire.ActorStats) -> None:
-        self.progress.add_actor_stats(message, self.weights_version)
-
-    def _on_episodes(self, message: wire.Episodes) -> None:
-        for result in message.results:  # an actor that has not switched yet still sends the old phase's
-            self.progress.add_episode(result, self.weights_version, stage=self.stage,
-                                      in_window=result.phase == self.schedule.index)
-
     def _report(self, force: bool = False) -> None:
         record = self.progress.maybe_report(epsilon=self.epsilon, weights_version=self.weights_version,
                                             stage=self.schedule.current.label, force=force)
@@ -298,7 +271,7 @@ class Training:
             return None
 
     def _write_final(self, started: float) -> Path:
-        self._drain_reports()
+        self.reports.drain()
         self._report(force=True)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
         model_path = self.setup.run_dir / MODEL_FILE
@@ -332,7 +305,7 @@ class Training:
 
     def close(self) -> None:
         self.prefetcher.stop()
-        undeclare(self.episodes_sub, self.actor_stats_sub, self.replay_stats_sub)
+        self.reports.close()
         self.phase_publisher.close()
         self.broadcaster.close()
         try:

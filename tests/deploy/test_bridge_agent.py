@@ -87,8 +87,8 @@ def run_to_exit(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
 class Probe:
     """The test's own zenoh session: latest sim/state, scans, odometry, and a cmd_vel publisher."""
 
-    def __init__(self, endpoint: str):
-        self.session = open_session(ZenohConfig(connect=[endpoint]))
+    def __init__(self, endpoint: str, **zenoh_fields):
+        self.session = open_session(ZenohConfig(connect=[endpoint], **zenoh_fields))
         self.lock = threading.Lock()
         self.states: list[dict] = []
         self.scans: list[bytes] = []

@@ -20,7 +20,7 @@ def _numeric_fields():
     for section in dataclasses.fields(Config):
         for f in dataclasses.fields(section.default_factory):
             value = getattr(section.default_factory(), f.name)
-            if section.name != "zenoh" and type(value) in (int, float):  # zenoh: transport settings, not ranges
+            if type(value) in (int, float):
                 yield section.name, f, type(value)
 
 
