@@ -43,10 +43,11 @@ def hub(tmp_path):
 
 class Heard:
     """Every sample a session of `role` receives on the keys its role may subscribe to (the learner: every
-    key of the run), counted by key (callback: no zenoh calls)."""
+    key of the run), counted by key, and those whose payload is `b"forged"` (callback: no zenoh calls)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, role: str):
         self.keys: list[str] = []
+        self.forged: list[str] = []
         self._lock = threading.Lock()
         allowed = ["**"] if role == "learner" else ROLE_TABLE[role]["subscribe"]
         self._subs = [session.declare_subscriber(f"{keys.prefix}/{key}", self._on) for key in allowed]
@@ -54,6 +55,8 @@ class Heard:
     def _on(self, sample: zenoh.Sample) -> None:
         with self._lock:
             self.keys.append(str(sample.key_expr))
+            if sample.payload.to_bytes() == b"forged":
+                self.forged.append(str(sample.key_expr))
 
     def count(self, key: str) -> int:
         with self._lock:
@@ -146,26 +149,29 @@ def test_actor_credentials_cannot_serve_replay_nor_speak_for_the_learner_or_repl
         assert tokens == [keys.alive("replay", "0", str(replay.zid()))]
 
         # puts only the learner or the replay may make: none reaches the learner, the replay or another actor
+        forged = [keys.weights, keys.control, keys.phase, keys.replay_stats, keys.weights_latest]
         listeners = {"learner": Heard(hub.session, keys, "learner"), "replay": Heard(replay, keys, "replay"),
                      "actor": Heard(actor, keys, "actor")}
-        hub.session.put(keys.weights, b"the learner's")
-        hub.session.put(keys.control, b"the learner's")
-        assert wait_for(lambda: listeners["actor"].count(keys.control) == 1 == listeners["replay"].count(keys.control),
-                        10)
-        forged = [keys.weights, keys.control, keys.phase, keys.replay_stats, keys.weights_latest]
+        def learner_heard() -> bool:  # put again until the listeners' subscriptions have reached the router
+            hub.session.put(keys.weights, b"the learner's")
+            hub.session.put(keys.control, b"the learner's")
+            return (listeners["actor"].count(keys.weights) > 0 and listeners["actor"].count(keys.control) > 0
+                    and listeners["replay"].count(keys.control) > 0)
+
+        assert wait_for(learner_heard, 10)
         sent = 30
         for key in forged:
             for _ in range(sent):
                 impostor.put(key, b"forged")
         impostor.put(keys.episodes("a0"), b"allowed: an actor's episodes")  # the one put here an actor may make
         assert wait_for(lambda: listeners["learner"].count(keys.episodes("a0")) == 1, 10)
-        reached = {who: sum(h.count(k) for k in forged) for who, h in listeners.items()}
-        assert reached == {"learner": 2, "replay": 1, "actor": 2}  # the learner's own puts only, nothing forged
+        reached = {who: len(h.forged) for who, h in listeners.items()}
+        assert reached == {"learner": 0, "replay": 0, "actor": 0}
         # an actor never receives batches: its replay/sample query reaches no queryable
         assert replies(actor, keys.replay_sample) == []
         print(f"\nimpostor with actor credentials: {2 * asked} replay/insert queries answered only by the replay "
               f"(impostor saw {fake_seen[0]} queries); {sent * len(forged)} forged weights/control/phase/"
-              f"replay-stats puts, reached (besides the learner's own 2) {reached}")
+              f"replay-stats puts, reached none of {sorted(listeners)}")
         fake_token.undeclare()
         real_token.undeclare()
     finally:

@@ -68,6 +68,14 @@ class Learner:
     def publish(self, version: int) -> None:
         self.broadcaster.publish(self.net, version, 0.1, 0)
 
+    def publish_until_adopted(self, actor: Actor, version: int, timeout: float = 10.0) -> bool:
+        """Publish `version` again until `actor` adopted it: a put made before the actor's subscription
+        reached this session is lost, and a repeat of an adopted version is only stale."""
+        def adopted() -> bool:
+            self.publish(version)
+            return actor.adopts(version)
+        return wait_for(adopted, timeout)
+
     def close(self) -> None:
         self.broadcaster.close()
         close_session(self.session)
@@ -98,7 +106,8 @@ def test_attack_2_a_huge_version_is_not_adopted_and_real_updates_go_on(hub, acto
     endpoint, stranger = hub
     learner = Learner(endpoint)
     try:
-        for version in (0, 1, 2):
+        assert learner.publish_until_adopted(actor, 0), actor.adopted
+        for version in (1, 2):
             learner.publish(version)
             assert wait_for(lambda v=version: actor.adopts(v), 10), actor.adopted
         forged = [2**62, 2**62 + 1, 10**9, 2 + VERSION_SLACK + 1000]
@@ -121,8 +130,7 @@ def test_a_gap_allows_what_the_learner_can_have_published_in_it(hub):
     actor = Actor(endpoint, versions_per_s=100.0)
     learner = Learner(endpoint)
     try:
-        learner.publish(0)
-        assert wait_for(lambda: actor.adopts(0), 10)
+        assert learner.publish_until_adopted(actor, 0)
         started = time.monotonic()
         time.sleep(0.2)  # the learner goes on publishing meanwhile, the actor misses it (a partition)
         learner.publish(VERSION_SLACK + 10)  # 10 more than the slack: 0.1 s at 100 versions/s
@@ -137,7 +145,8 @@ def test_a_new_learner_incarnation_may_restart_the_versions(hub, actor):
     within one incarnation an older version stays stale."""
     endpoint, _ = hub
     first = Learner(endpoint)
-    for version in range(0, 6):
+    assert first.publish_until_adopted(actor, 0), actor.adopted
+    for version in range(1, 6):
         first.publish(version)
     assert wait_for(lambda: actor.adopts(5), 10), actor.adopted
     first.publish(3)

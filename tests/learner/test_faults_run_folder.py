@@ -1,9 +1,11 @@
 """A run folder the learner cannot write, and an --init-model file that is no model: one clear line, exit 2.
 
-Each case runs `python -m learner` as a process. Permissions are not checked for root, so a
-read-only folder is tried as an unprivileged user (`unshare --map-user`, a user namespace) when the
-tests run as root; a read-only mount is a tmpfs mounted read-only in a user and mount namespace
-(`unshare -rm`). Cases that need what the machine does not allow are skipped, saying why.
+The cases that need another user or a mount namespace run `python -m learner` as a process; the
+others call the learner's `main` in this process (one of them also as a command). Permissions are
+not checked for root, so a read-only folder is tried as an unprivileged user (`unshare --map-user`,
+a user namespace) when the tests run as root; a read-only mount is a tmpfs mounted read-only in a
+user and mount namespace (`unshare -rm`). Cases that need what the machine does not allow are
+skipped, saying why.
 """
 
 from __future__ import annotations
@@ -45,6 +47,13 @@ def _learner(*argv: str, wrap: tuple[str, ...] = (), shell: str | None = None) -
                           env={**os.environ, "PYTHONPATH": os.getcwd()})
 
 
+def _in_process(capsys, *argv: str) -> subprocess.CompletedProcess:
+    """The learner's `main` called here: its exit code and what it printed."""
+    code = main(["--num-actors", "1", *argv])
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(argv, code, captured.out, captured.err)
+
+
 def _one_clear_line(done: subprocess.CompletedProcess, *expected: str) -> None:
     assert done.returncode == 2, done.stdout + done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
@@ -66,20 +75,21 @@ def test_a_file_as_run_folder(tmp_path):
     _one_clear_line(_learner("--run-dir", str(tmp_path / "run")), f"run folder {tmp_path / 'run'} is a file")
 
 
-def test_a_run_folder_below_a_file(tmp_path):
+def test_a_run_folder_below_a_file(tmp_path, capsys):
     (tmp_path / "file").write_text("")
-    _one_clear_line(_learner("--run-dir", str(tmp_path / "file" / "run")), "cannot be written: Not a directory")
+    _one_clear_line(_in_process(capsys, "--run-dir", str(tmp_path / "file" / "run")),
+                    "cannot be written: Not a directory")
 
 
-def test_a_file_where_the_checkpoints_go(tmp_path):
+def test_a_file_where_the_checkpoints_go(tmp_path, capsys):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "checkpoints").write_text("")
-    _one_clear_line(_learner("--run-dir", str(tmp_path / "run")), "checkpoints is a file, not a folder")
+    _one_clear_line(_in_process(capsys, "--run-dir", str(tmp_path / "run")), "checkpoints is a file, not a folder")
 
 
-def test_resume_of_a_file(tmp_path):
+def test_resume_of_a_file(tmp_path, capsys):
     (tmp_path / "run").write_text("")
-    _one_clear_line(_learner("--resume", str(tmp_path / "run")), "no config.toml there")
+    _one_clear_line(_in_process(capsys, "--resume", str(tmp_path / "run")), "no config.toml there")
 
 
 @needs_user
