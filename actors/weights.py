@@ -15,7 +15,7 @@ is newer than the newest one and at most VERSION_SLACK + R x (seconds since that
 beyond it, R = `learner.max_updates_per_s / learner.weights_every` (`max_versions_per_s`): the most
 versions a learner can publish. A version beyond is dropped ("version_jump"), so one forged version
 of 2^62 cannot make every real update look stale. An incarnation is the learner's liveliness token
-(`alive/learner/0`, learner/broadcast.py): a new token key, or the token coming back after it
+(`alive/learner/0/<zid>`, learner/broadcast.py): a new token key, or the token coming back after it
 vanished, is a new learner, whose first version is adopted whatever it is (a resumed run restarts
 from its checkpoint's version), as is the very first version this follower sees.
 """

@@ -5,7 +5,7 @@ parameter arrays) and puts it on `weights` with congestion control BLOCK (a weig
 be dropped). The same encoded bytes are kept as "latest" and served on `weights/latest` to late
 joiners (a restarted actor asks once at start-up), by a `LatestPublisher` (learner/latest.py).
 
-The first `publish()` also declares the learner's liveliness token `alive/learner/0`: the actors
+The first `publish()` also declares the learner's liveliness token `alive/learner/0/<zid>`: the actors
 take a new token as a new learner incarnation, whose versions may start anywhere (a resumed run
 restarts from its checkpoint's version); within one incarnation they only believe versions that
 advance as fast as a learner can publish (actors/weights.py). Declared at the first weights, not

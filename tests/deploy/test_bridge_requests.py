@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from common.config import BridgeConfig
 from common.transport import free_loopback_endpoint
@@ -175,7 +176,10 @@ def test_a_handler_that_raises_is_answered_and_the_queries_keep_serving():
             while reply is None:
                 assert time.monotonic() < deadline, f"no answer to {payload[:20]!r}"
                 queries.serve_pending(handler)  # what the bridge's main loop does every tick
-                reply = receiver.try_recv()
+                try:
+                    reply = receiver.try_recv()
+                except zenoh.ZError:  # closed without a reply: asked before the queryable reached the client
+                    receiver = client.get("t/sim/reset", payload=payload, timeout=10.0)
                 time.sleep(0.005)
             if expected is None:
                 assert json.loads(reply.ok.payload.to_bytes()) == {"kind": "reset"}

@@ -33,7 +33,10 @@ def test_a_late_actor_gets_the_current_phase_and_then_each_announcement():
         publisher.publish(wire.encode(wire.Phase(0, "static", {}, 0), RUN))
         publisher.publish(wire.encode(wire.Phase(1, "dynamic", {"goal": 50.0}, 17), RUN))
         follower = PhaseFollower(actor, keys, RUN)  # starts late: asks
-        assert follower.poll() == wire.Phase(1, "dynamic", {"goal": 50.0}, 17) and publisher.served == 1
+        first = []  # its answer may come a moment later
+        assert _wait(lambda: first.append(follower.poll()) or any(p is not None for p in first))
+        assert [p for p in first if p is not None] == [wire.Phase(1, "dynamic", {"goal": 50.0}, 17)]
+        assert publisher.served == 1
         publisher.publish(wire.encode(wire.Phase(2, "semantic", {}, 34), RUN))
         got = []
         assert _wait(lambda: got.append(follower.poll()) or any(p is not None for p in got))
