@@ -6,6 +6,7 @@ test hands it its own world through `sim/reset` and reads the truth back from `s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -149,8 +150,10 @@ class Probe:
         close_session(self.session)
 
 
-@pytest.fixture(scope="module")
-def bridge():
+@contextlib.contextmanager
+def running_bridge():
+    """A bridge process on a free loopback endpoint and a probe that has seen its first state:
+    (endpoint, process, probe). On exit both are stopped; `process.result` is (returncode, stdout, stderr)."""
     endpoint = free_loopback_endpoint()
     proc = spawn("deploy.bridge", "--listen", endpoint, "--namespace", NAMESPACE, "--time-factor", str(TIME_FACTOR),
                  "--seed", "1", "--progress-every", "1")
@@ -158,14 +161,20 @@ def bridge():
     try:
         probe = Probe(endpoint)
         probe.wait_state(lambda s: True, timeout=60.0, what="the bridge's first state")
-        yield endpoint, probe
+        yield endpoint, proc, probe
     finally:
         if probe is not None:
             probe.close()
-        rc, out, err = finish(proc)
-        assert rc == 0, err[-3000:]
-        summary = json.loads(out.strip().splitlines()[-1])
-        print("bridge summary:", summary)
+        proc.result = finish(proc)
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    with running_bridge() as (endpoint, proc, probe):
+        yield endpoint, probe
+    rc, out, err = proc.result
+    assert rc == 0, err[-3000:]
+    print("bridge summary:", json.loads(out.strip().splitlines()[-1]))
 
 
 def agent(endpoint: str, *args: str) -> subprocess.Popen:

@@ -18,7 +18,7 @@ import zenoh
 
 from common.config import BridgeConfig
 from common.transport import free_loopback_endpoint
-from tests.deploy.test_bridge_agent import NAMESPACE, TIME_FACTOR, TOPICS, Probe, empty_world, finish, spawn
+from tests.deploy.test_bridge_agent import TOPICS, Probe, empty_world, running_bridge
 
 MAX_BYTES = BridgeConfig().max_request_bytes
 BAD_VALUES = [None, "x", [], {}, [[[]]], 1e308, -1e308, 10**400, -(10**30), True, 2**64, "1e400", [1e308] * 3]
@@ -26,20 +26,11 @@ BAD_VALUES = [None, "x", [], {}, [[[]]], 1e308, -1e308, 10**400, -(10**30), True
 
 @pytest.fixture(scope="module")
 def bridge():
-    endpoint = free_loopback_endpoint()
-    proc = spawn("deploy.bridge", "--listen", endpoint, "--namespace", NAMESPACE, "--time-factor", str(TIME_FACTOR),
-                 "--seed", "1", "--progress-every", "1")
-    probe = None
-    try:
-        probe = Probe(endpoint)
-        probe.wait_state(lambda s: True, timeout=60.0, what="the bridge's first state")
+    with running_bridge() as (_, proc, probe):
         yield proc, probe
-    finally:
-        if probe is not None:
-            probe.close()
-        rc, out, err = finish(proc)
-        assert rc == 0, err[-3000:]
-        assert "Traceback" not in err, err[-3000:]
+    rc, _, err = proc.result
+    assert rc == 0, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
 
 
 def ask(probe: Probe, key: str, payload: bytes) -> tuple[bool, dict]:
