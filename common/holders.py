@@ -15,6 +15,7 @@ import time
 import zenoh
 
 from common.keys import Keys
+from common.transport import undeclare
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +83,4 @@ class TokenHolders:
         return found
 
     def close(self) -> None:
-        try:
-            self._subscriber.undeclare()
-        except Exception as e:  # the session is already closed
-            log.debug("undeclaring the %s subscriber: %s", self._pattern, e)
+        undeclare(self._subscriber)
