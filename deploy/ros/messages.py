@@ -1,5 +1,8 @@
 """ROS 2 messages over zenoh: CDR encoding with rosbags, and the key expressions of the topics.
 
+Odometry, TFMessage, PoseArray, Clock and the commands, published at 10-20 Hz, are written by hand
+(`deploy.ros.cdr`, the same bytes as rosbags'); everything else and every decoder is rosbags'.
+
 The bridge and the agent speak the ROS 2 message types a Turtlebot3 speaks, with the raw CDR
 payloads (4-byte encapsulation header `00 01 00 00`, little endian) that zenoh-bridge-ros2dds
 forwards, so a real robot behind that bridge could stand in for the simulated one.
@@ -20,8 +23,11 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import msgspec
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
+
+from deploy.ros import cdr
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -113,6 +119,33 @@ class Topics:
     sim_snapshot: str
 
 
+def _plain(value):
+    """msgspec's hook for what it does not encode itself: numpy scalars as Python numbers."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise NotImplementedError(f"{type(value).__name__} is not JSON")
+
+
+_JSON_ENCODER = msgspec.json.Encoder(enc_hook=_plain)
+_JSON_DECODER = msgspec.json.Decoder()
+
+
+def encode_json(body: dict) -> bytes:
+    """A sim/* JSON payload (sim/state at 10 Hz: msgspec's encoder, several times json's)."""
+    return _JSON_ENCODER.encode(body)
+
+
+def decode_json(payload: bytes) -> dict:
+    """A sim/* JSON payload as a dict; `RosDecodeError` for anything else (not JSON, not an object)."""
+    try:
+        body = _JSON_DECODER.decode(payload)
+    except msgspec.DecodeError as e:
+        raise RosDecodeError(f"not JSON: {e}") from None
+    if not isinstance(body, dict):
+        raise RosDecodeError(f"a JSON object expected, not {type(body).__name__}")
+    return body
+
+
 def topics(namespace: str = "", ros2dds_namespace: str = "") -> Topics:
     """The keys of one robot: `[ns/]scan`, `[ns/]odom`, `[ns/]cmd_vel`, `clock`, `tf` (absolute), ...
 
@@ -199,25 +232,17 @@ def encode_scan(ranges: np.ndarray, stamp: int, range_min: float, range_max: flo
 def encode_odometry(pose: tuple[float, float, float], velocity: tuple[float, float], stamp: int,
                     frame_id: str = ODOM_FRAME, child_frame_id: str = BASE_FRAME) -> bytes:
     """nav_msgs/Odometry: planar pose (x, y, yaw) in the odom frame, body-frame twist (v, w)."""
-    ts = typestore().types
     x, y, theta = pose
     v, w = velocity
-    pose_cov = np.zeros(36, dtype=np.float64)
-    msg = ts[ODOMETRY](
-        header=_header(stamp, frame_id),
-        child_frame_id=child_frame_id,
-        pose=ts["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(x, y, theta), covariance=pose_cov),
-        twist=ts["geometry_msgs/msg/TwistWithCovariance"](twist=_twist(v, w), covariance=pose_cov.copy()),
-    )
-    return bytes(typestore().serialize_cdr(msg, ODOMETRY))
+    return cdr.odometry(stamp, frame_id, child_frame_id, (float(x), float(y), 0.0, *quaternion_of_yaw(theta)),
+                        (float(v), 0.0, 0.0, 0.0, 0.0, float(w)))
 
 
 def encode_twist(v: float, w: float, stamp: int | None = None, frame_id: str = BASE_FRAME) -> bytes:
     """geometry_msgs/Twist, or TwistStamped when a stamp is given."""
     if stamp is None:
-        return bytes(typestore().serialize_cdr(_twist(v, w), TWIST))
-    msg = typestore().types[TWIST_STAMPED](header=_header(stamp, frame_id), twist=_twist(v, w))
-    return bytes(typestore().serialize_cdr(msg, TWIST_STAMPED))
+        return cdr.twist(float(v), float(w))
+    return cdr.twist_stamped(stamp, frame_id, float(v), float(w))
 
 
 def encode_cmd_vel(v: float, w: float, cmd_vel_type: str, stamp: int) -> bytes:
@@ -233,7 +258,7 @@ def announced_cmd_vel_type(cmd_vel_type: str) -> str:
 
 def encode_clock(stamp: int) -> bytes:
     """rosgraph_msgs/Clock."""
-    return bytes(typestore().serialize_cdr(typestore().types[CLOCK](clock=time_msg(stamp)), CLOCK))
+    return cdr.clock(stamp)
 
 
 def encode_point(x: float, y: float, stamp: int, frame_id: str = BASE_FRAME) -> bytes:
@@ -245,10 +270,8 @@ def encode_point(x: float, y: float, stamp: int, frame_id: str = BASE_FRAME) -> 
 
 def encode_pose_array(points: np.ndarray, stamp: int, frame_id: str = BASE_FRAME) -> bytes:
     """geometry_msgs/PoseArray of planar positions (N, 2) with identity orientation."""
-    ts = typestore().types
-    poses = [_pose(float(p[0]), float(p[1]), 0.0) for p in np.asarray(points, dtype=np.float64).reshape(-1, 2)]
-    msg = ts[POSE_ARRAY](header=_header(stamp, frame_id), poses=poses)
-    return bytes(typestore().serialize_cdr(msg, POSE_ARRAY))
+    xy = np.asarray(points, dtype=np.float64).reshape(-1, 2).tolist()
+    return cdr.pose_array(stamp, frame_id, [(x, y, 0.0, 0.0, 0.0, 0.0, 1.0) for x, y in xy])
 
 
 @dataclass(frozen=True)
@@ -281,14 +304,8 @@ def burger_static_transforms(stamp: int, laser_x: float) -> list[Transform]:
 
 def encode_tf(transforms: list[Transform]) -> bytes:
     """tf2_msgs/TFMessage, what /tf and /tf_static carry."""
-    ts = typestore().types
-    V, Q = ts["geometry_msgs/msg/Vector3"], ts["geometry_msgs/msg/Quaternion"]
-    msgs = [ts["geometry_msgs/msg/TransformStamped"](
-        header=_header(t.stamp_ns, t.parent), child_frame_id=t.child,
-        transform=ts["geometry_msgs/msg/Transform"](translation=V(*map(float, t.translation)),
-                                                     rotation=Q(*map(float, t.rotation))))
-        for t in transforms]
-    return bytes(typestore().serialize_cdr(ts[TF_MESSAGE](transforms=msgs), TF_MESSAGE))
+    return cdr.tf_message([(t.stamp_ns, t.parent, t.child, (*map(float, t.translation), *map(float, t.rotation)))
+                           for t in transforms])
 
 
 def encode_pose_stamped(x: float, y: float, yaw: float, stamp: int, frame_id: str = ODOM_FRAME) -> bytes:
@@ -314,12 +331,6 @@ def _pose(x: float, y: float, theta: float):
         position=ts["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
         orientation=ts["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
     )
-
-
-def _twist(v: float, w: float):
-    ts = typestore().types
-    V = ts["geometry_msgs/msg/Vector3"]
-    return ts[TWIST](linear=V(x=float(v), y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=float(w)))
 
 
 # ---- decoding ---------------------------------------------------------------------------------

@@ -190,3 +190,82 @@ def test_non_finite_values_are_rejected():
         ros.decode_tf(ros.encode_tf([ros.planar_transform("odom", "", 0.0, 0.0, 0.0, 0)]))
     with pytest.raises(ros.RosDecodeError, match="distinct frame names"):
         ros.decode_tf(ros.encode_tf([ros.planar_transform("odom", "/odom", 0.0, 0.0, 0.0, 0)]))
+
+
+# ---- the hand-written CDR (deploy.ros.cdr) against rosbags' serializer --------------------------
+def _rosbags(msg, msgtype: str) -> bytes:
+    return bytes(ros.typestore().serialize_cdr(msg, msgtype))
+
+
+def _rosbags_pose(x: float, y: float, yaw: float):
+    ts = ros.typestore().types
+    qx, qy, qz, qw = ros.quaternion_of_yaw(yaw)
+    return ts["geometry_msgs/msg/Pose"](position=ts["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                        orientation=ts["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+
+
+def _rosbags_header(stamp: int, frame_id: str):
+    ts = ros.typestore().types
+    return ts["std_msgs/msg/Header"](stamp=ros.time_msg(stamp), frame_id=frame_id)
+
+
+# frame names of every length modulo 8 (each pads the doubles after it differently), and non-ASCII
+FRAMES = ["", "o", "ab", "odo", "odom", "tb3_0", "base_f", "base_sc", "base_footprint", "räder"]
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_odometry_bytes_are_rosbags_bytes(frame_id):
+    ts = ros.typestore().types
+    rng = np.random.default_rng(len(frame_id))
+    for child in FRAMES:
+        x, y, yaw, v, w = rng.normal(size=5) * 10
+        stamp = int(rng.integers(0, 2**31 * 10**9))
+        twist = ts[ros.TWIST](linear=ts["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
+                              angular=ts["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=w))
+        expected = _rosbags(ts[ros.ODOMETRY](
+            header=_rosbags_header(stamp, frame_id), child_frame_id=child,
+            pose=ts["geometry_msgs/msg/PoseWithCovariance"](pose=_rosbags_pose(x, y, yaw), covariance=np.zeros(36)),
+            twist=ts["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36))), ros.ODOMETRY)
+        assert ros.encode_odometry((x, y, yaw), (v, w), stamp, frame_id, child) == expected
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_pose_array_bytes_are_rosbags_bytes(frame_id):
+    ts = ros.typestore().types
+    rng = np.random.default_rng(len(frame_id))
+    for n in (0, 1, 2, 7):
+        xy = rng.normal(size=(n, 2)) * 5
+        stamp = int(rng.integers(0, 2**31 * 10**9))
+        expected = _rosbags(ts[ros.POSE_ARRAY](header=_rosbags_header(stamp, frame_id),
+                                               poses=[_rosbags_pose(x, y, 0.0) for x, y in xy]), ros.POSE_ARRAY)
+        assert ros.encode_pose_array(xy, stamp, frame_id) == expected
+
+
+def test_tf_and_clock_bytes_are_rosbags_bytes():
+    ts = ros.typestore().types
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 3):
+        transforms = [ros.planar_transform(*rng.choice(FRAMES, 2), *rng.normal(size=3),
+                                           int(rng.integers(0, 2**31 * 10**9)), z=float(rng.normal()))
+                      for _ in range(n)]
+        V, Q = ts["geometry_msgs/msg/Vector3"], ts["geometry_msgs/msg/Quaternion"]
+        expected = _rosbags(ts[ros.TF_MESSAGE](transforms=[ts["geometry_msgs/msg/TransformStamped"](
+            header=_rosbags_header(t.stamp_ns, t.parent), child_frame_id=t.child,
+            transform=ts["geometry_msgs/msg/Transform"](translation=V(*t.translation), rotation=Q(*t.rotation)))
+            for t in transforms]), ros.TF_MESSAGE)
+        assert ros.encode_tf(transforms) == expected
+    for stamp in (0, 1, 999_999_999, 1_000_000_000, 1_765_000_000_123_456_789):
+        assert ros.encode_clock(stamp) == _rosbags(ts[ros.CLOCK](clock=ros.time_msg(stamp)), ros.CLOCK)
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_command_bytes_are_rosbags_bytes(frame_id):
+    ts = ros.typestore().types
+    V = ts["geometry_msgs/msg/Vector3"]
+    rng = np.random.default_rng(len(frame_id) + 100)
+    v, w = rng.normal(size=2)
+    stamp = int(rng.integers(0, 2**31 * 10**9))
+    twist = ts[ros.TWIST](linear=V(x=v, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=w))
+    assert ros.encode_twist(v, w) == _rosbags(twist, ros.TWIST)
+    assert ros.encode_twist(v, w, stamp, frame_id) == _rosbags(
+        ts[ros.TWIST_STAMPED](header=_rosbags_header(stamp, frame_id), twist=twist), ros.TWIST_STAMPED)
