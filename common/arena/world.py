@@ -208,17 +208,25 @@ class ArenaWorld:
             "world": scenario.world if scenario else "arena",
             "walls": self.static_segments[: self.wall_count].tolist(),
             "obstacles": [o.to_dict() for o in scenario.obstacles] if scenario else [],
-            "movers": [
-                {
-                    "class": spec.kind,
-                    "radius": float(self.mover_circles[k, 2]),
-                    "position": [float(self.mover_circles[k, 0]), float(self.mover_circles[k, 1])],
-                    "velocity": [float(self.mover_velocities[k, 0]), float(self.mover_velocities[k, 1])],
-                    **({"behaviour": BEHAVIOURS[int(self.mover_state.behaviour[0, k])], "group": spec.group}
-                       if spec.model == "social_force" and spec.kind == "human" else {}),
-                }
-                for k, spec in enumerate(scenario.movers)
-            ],
+            "movers": self.movers(),
             "robot": {"x": self.x, "y": self.y, "theta": self.theta, "radius": self.robot_radius},
             "goal": {"x": self.goal_x, "y": self.goal_y, "radius": self.config.arena.goal_radius},
         }
+
+    def movers(self) -> list[dict]:
+        """The movers of `snapshot()` alone (the bridge's sim/state carries them at 10 Hz)."""
+        scenario = self.scenario
+        if scenario is None:
+            return []
+        circles, velocities = self.mover_circles.tolist(), self.mover_velocities.tolist()  # floats, not numpy's
+        return [
+            {
+                "class": spec.kind,
+                "radius": circles[k][2],
+                "position": circles[k][:2],
+                "velocity": velocities[k][:2],
+                **({"behaviour": BEHAVIOURS[int(self.mover_state.behaviour[0, k])], "group": spec.group}
+                   if spec.model == "social_force" and spec.kind == "human" else {}),
+            }
+            for k, spec in enumerate(scenario.movers)
+        ]

@@ -28,7 +28,6 @@ types are accepted whatever it announces.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -142,6 +141,7 @@ class Bridge:
         self.episode_start_ns = self.clock.now_ns
         self.goal_reached_at_ns: int | None = None
         self.min_clearance = {"human": math.inf, "robot": math.inf}
+        self._nearest: tuple[int | None, dict] = (None, {})  # (time [ns], nearest of each kind then), per tick
         self._was_colliding = self.world.robot_in_collision()
         log.info("episode %d: robot at (%.2f, %.2f, %.2f), goal at (%.2f, %.2f), %d obstacles, %d movers",
                  self.counters.episode, *self.world.robot_pose, *self.world.goal, len(scenario.obstacles),
@@ -227,8 +227,9 @@ class Bridge:
             self.goal_reached_at_ns = now
             log.info("goal reached (true position) at t=%.2f s, episode time %.2f s", now / NS_PER_S,
                      (now - self.episode_start_ns) / NS_PER_S)
-        for kind in ("human", "robot"):
-            self.min_clearance[kind] = min(self.min_clearance[kind], self.world.nearest(kind)[0])
+        self._nearest = (now, {kind: self.world.nearest(kind) for kind in ("human", "robot")})
+        for kind, (clearance, _) in self._nearest[1].items():
+            self.min_clearance[kind] = min(self.min_clearance[kind], clearance)
 
         tick = self.counters.ticks
         t = self.topics
@@ -240,7 +241,7 @@ class Bridge:
                                                                     *self.odometry.pose, now)]), now)
         if tick % self.camera_every == 0:
             self._publish_camera(now)
-            self.wire.publish(t.sim_state, json.dumps(self.state(now)).encode(), now)
+            self.wire.publish(t.sim_state, ros.encode_json(self.state(now)), now)
         if self.clock.use_sim_time:
             self.wire.publish(t.clock, ros.encode_clock(now), now)
 
@@ -291,7 +292,10 @@ class Bridge:
         """The true world state and episode outcome (published on sim/state)."""
         x, y, theta = self.world.robot_pose
         gd, _ = self.world.goal_distance_angle()
-        human, robot = self.world.nearest("human"), self.world.nearest("robot")
+        at, nearest = self._nearest
+        if at != now:  # not this tick's (the world was reset or stepped since)
+            nearest = {kind: self.world.nearest(kind) for kind in ("human", "robot")}
+        human, robot = nearest["human"], nearest["robot"]
         c = self.counters
         return {
             "time_ns": now,
@@ -311,7 +315,7 @@ class Bridge:
             "collisions": c.collisions,
             "human_clearance": human[0],
             "robot_clearance": robot[0],
-            "movers": self.world.snapshot()["movers"],  # class, radius, position, velocity (the metrics read people)
+            "movers": self.world.movers(),  # class, radius, position, velocity (the metrics read people)
             "min_human_clearance": _finite_or_none(self.min_clearance["human"]),
             "min_robot_clearance": _finite_or_none(self.min_clearance["robot"]),
             "commands": c.commands,

@@ -103,7 +103,7 @@ class PlannerNode:
             t.scan: (ros.decode_scan, self.packer.on_scan),
             t.odom: (ros.decode_odometry, self.packer.on_odom),
             t.goal: (ros.decode_point, self.packer.on_goal),
-            t.sim_state: (lambda b: json.loads(b.decode("utf-8")), self._on_state),
+            t.sim_state: (ros.decode_json, self._on_state),
         }
         self._subs = [session.declare_subscriber(k, self._callback(k, *h)) for k, h in handlers.items()]
 

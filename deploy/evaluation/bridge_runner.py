@@ -40,6 +40,7 @@ from deploy.evaluation.direct import out_of_arena
 from deploy.evaluation.protocol import EvalCase
 from deploy.evaluation.report import planner_label
 from deploy.evaluation.trajectory import Trajectory, contact_code, people_from_movers
+from deploy.ros import messages as ros
 
 log = logging.getLogger("deploy.evaluate")
 REPO = Path(__file__).resolve().parents[2]
@@ -65,13 +66,6 @@ def _finish(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     stop_children([proc], [(signal.SIGINT, timeout)])
     proc.log_file.close()
     return proc.returncode
-
-def model_stage(path: str) -> str:
-    """The stage whose layout a model has (semantic inputs or not), for `deploy.agent --stage`."""
-    from common.network import load_model
-
-    _, meta = load_model(path)
-    return "semantic" if meta.get("layout", {}).get("semantic") else "static"
 
 
 def check_clock(config: Config) -> None:
@@ -180,8 +174,8 @@ class BridgeRunner:
                 time.sleep(0.002)
                 continue
             try:
-                self._last_state = json.loads(sample.payload.to_bytes())
-            except ValueError:
+                self._last_state = ros.decode_json(sample.payload.to_bytes())
+            except ros.RosDecodeError:
                 continue
             return self._last_state
         return None
@@ -213,8 +207,8 @@ class BridgeRunner:
         log_path = self.out_dir / f"planner_{safe}{self.tag}.log"
         if planner in CLASSIC_KINDS:
             return _spawn(["-m", "deploy.planner", "--kind", planner, *common], log_path)
-        return _spawn(["-m", "deploy.agent", "--model", planner, "--stage", model_stage(planner), "--goal-tolerance",
-                       "0", *common], log_path)
+        # no --stage: the agent packs the layout its model file names
+        return _spawn(["-m", "deploy.agent", "--model", planner, "--goal-tolerance", "0", *common], log_path)
 
     def _wait_driving(self, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
         """Until the planner process sends commands (model loaded, loop running)."""
