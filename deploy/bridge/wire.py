@@ -56,9 +56,14 @@ class RosWire:
 
     def advertise(self, key: str, msgtype: str, encoding: zenoh.Encoding = zenoh.Encoding.APPLICATION_CDR,
                   qos: Qos | None = DEFAULT_QOS) -> None:
-        """Declare the publisher of `key` (BLOCK: nothing is lost on the way; express: no batching
-        delay) and announce it with `qos`; `qos=None` for a key that is not a ROS topic (no token)."""
-        options = dict(encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+        """Declare the publisher of `key` (BLOCK: nothing is lost on the way) and announce it with
+        `qos`; `qos=None` for a key that is not a ROS topic (no token).
+
+        Not `express`: zenoh batches what is put while its link is busy (a bridge tick's odom, tf,
+        clock and camera samples) into one write. On loopback that took a third of the CPU per put
+        of express publishing (about 21 against 62 us, a burst of 5 per millisecond to another
+        process) at the same round-trip latency (291 against 295 us median); docs/benchmarks.md."""
+        options = dict(encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK,
                        reliability=zenoh.Reliability.RELIABLE)
         if qos is not None and qos.transient_local:
             depth = qos.history[1] if qos.history is not None else 1
