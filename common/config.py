@@ -170,6 +170,20 @@ class ArenaConfig:
     # Observation layout: None = the stage's own (semantic inputs only on `semantic`); True = the semantic
     # layout on every stage (the curriculum); False = never the semantic inputs
     semantic_observation: bool | None = None
+    # Motion inputs (issue 19; common/arena/observation.py's table): one scan cannot tell which way anything
+    # moves. The defaults are the paper's layout (one nearest human and robot, no velocities, no history), so
+    # its models and every shipped one keep their inputs. The counts and velocities apply to semantic layouts.
+    observed_humans: int = setting(1, ge=1, le=16)  # nearest seen humans given to the network (ARENA2D: 3)
+    observed_robots: int = setting(1, ge=1, le=16)  # nearest seen other robots given to the network
+    # each given mover's velocity in the robot frame, estimated from consecutive detections (detection.py)
+    observed_velocities: bool = False
+    # [m/s] fastest mover a detection is matched to the previous frame's for: within this speed times the
+    # frame interval; above a walker's 1 m/s plus the detection noise's jitter (0.05 m per axis, per frame)
+    velocity_gate_speed: float = setting(3.0, gt=0, le=50)
+    # share of the previous estimate a matched detection's velocity keeps (exponential smoothing), against
+    # the noise of a difference of two noisy positions; 0 = the raw difference
+    velocity_smoothing: float = setting(0.5, ge=0, lt=1)
+    scan_history: int = setting(0, ge=0, le=16)  # past scans given, as differences to the current one
 
     def stage_size(self) -> float:
         """[m] side of the square room of the configured stage (crowd: `crowd_size`, else `size`)."""

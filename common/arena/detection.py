@@ -10,11 +10,32 @@ A mover is seen when its centre lies within `arena.detection_range` of the robot
 within half of `arena.detection_fov_deg` of the heading (360 = all around). Its reported position is
 the true centre in the robot frame plus Gaussian noise of `arena.detection_noise` [m] per axis.
 Rewards and metrics never use detections: they use the true clearances.
+
+What the network gets of a frame's detections of one class (the observation table,
+`common/arena/observation.py`) is made by two compiled functions that the simulator's kernel and the
+deployed packer (`deploy/control/packer.py`) both call, so training and deployment agree bit for bit:
+
+- `track_velocities`: each detection's velocity, from the previous frame's detections of its class (the
+  camera reports positions only, unlabelled). The rule: both frames go into the world (odom) frame with
+  the robot's pose at each, so the robot's own motion drops out; detections pair one to one, nearest pair
+  first, only within `gate_speed * dt` of each other (a pair farther apart is two different movers); a
+  paired detection's velocity is its displacement over `dt`, smoothed with the previous detection's
+  velocity when that one was paired too (`v = s * v_prev + (1 - s) * v_raw`), then turned into the
+  current robot frame; an unpaired one (just seen, or the first frame: `dt` <= 0 or no previous
+  detections) has velocity 0 and is not `tracked`. Then this frame becomes the previous one.
+- `nearest_detections`: the K nearest detections by clearance (centre distance minus both radii),
+  nearest first, ties to the earlier detection, as a table of `observation.DETECTION_COLUMNS` rows
+  (clearance, angle, vx, vy, tracked), missing rows `observation.NO_DETECTION_ROW`.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
+
+from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
 
 
 def in_view(relative: np.ndarray, fov_deg: float, range_m: float) -> np.ndarray:
@@ -38,3 +59,80 @@ def detect(relative: np.ndarray, candidates: np.ndarray, fov_deg: float, range_m
     """
     seen = candidates & in_view(relative, fov_deg, range_m)
     return seen, relative if noise is None else relative + noise
+
+
+@njit(cache=True)
+def track_velocities(previous, previous_velocity, previous_tracked, previous_count, reported, pose, dt, gate_speed,
+                     smoothing):
+    """Velocities of one frame's detections of one class (the rule: the module docstring).
+
+    `previous` (P, 2), `previous_velocity` (P, 2), `previous_tracked` (P,): the previous frame's detections,
+    world (odom) frame, of which the first `previous_count` count; `reported` (M, 2): this frame's, in the
+    robot frame of `pose` (x, y, theta) (the world frame); `dt` [s] since the previous frame.
+    Returns (world (M, 2), world velocity (M, 2), tracked (M,) bool, robot-frame velocity (M, 2)): the
+    first three are the next call's previous frame.
+    """
+    m = reported.shape[0]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    world = np.empty((m, 2))
+    world_velocity = np.zeros((m, 2))
+    tracked = np.zeros(m, dtype=np.bool_)
+    for j in range(m):  # geometry.to_world_frame's arithmetic
+        world[j, 0] = pose[0] + c * reported[j, 0] - s * reported[j, 1]
+        world[j, 1] = pose[1] + s * reported[j, 0] + c * reported[j, 1]
+    taken = np.zeros(previous_count, dtype=np.bool_)
+    gate = gate_speed * dt
+    for _ in range(min(m, previous_count) if dt > 0.0 else 0):
+        best, bi, bj = gate, -1, -1
+        for j in range(m):
+            if tracked[j]:
+                continue
+            for i in range(previous_count):
+                if taken[i]:
+                    continue
+                d = math.hypot(world[j, 0] - previous[i, 0], world[j, 1] - previous[i, 1])
+                if d <= gate and (bj < 0 or d < best):
+                    best, bi, bj = d, i, j
+        if bj < 0:
+            break
+        tracked[bj] = taken[bi] = True
+        for a in range(2):
+            raw = (world[bj, a] - previous[bi, a]) / dt
+            if previous_tracked[bi]:
+                raw = smoothing * previous_velocity[bi, a] + (1.0 - smoothing) * raw
+            world_velocity[bj, a] = raw
+    velocity = np.empty((m, 2))
+    for j in range(m):  # geometry.to_robot_frame's rotation
+        velocity[j, 0] = c * world_velocity[j, 0] + s * world_velocity[j, 1]
+        velocity[j, 1] = -s * world_velocity[j, 0] + c * world_velocity[j, 1]
+    return world, world_velocity, tracked, velocity
+
+
+@njit(cache=True)
+def nearest_detections(reported, radii, robot_radius, velocity, tracked, k):
+    """(k, 5) float64: the `k` nearest of the detections `reported` (M, 2) (robot frame, radii (M,)) as
+    DETECTION_COLUMNS rows (clearance, angle, vx, vy, tracked), nearest first, ties to the earlier
+    detection; `velocity` (M, 2) and `tracked` (M,) from `track_velocities` (zeros without velocities).
+    Rows beyond M read NO_DETECTION_ROW."""
+    m = reported.shape[0]
+    out = np.zeros((k, 5))
+    gaps = np.empty(m)
+    for j in range(m):
+        gaps[j] = math.hypot(reported[j, 0], reported[j, 1]) - radii[j] - robot_radius
+    taken = np.zeros(m, dtype=np.bool_)
+    for row in range(k):
+        best, bj = np.inf, -1
+        for j in range(m):
+            if not taken[j] and gaps[j] < best:
+                best, bj = gaps[j], j
+        if bj < 0:
+            out[row, 0] = NO_DETECTION_DISTANCE
+            out[row, 1] = NO_DETECTION_ANGLE
+            continue
+        taken[bj] = True
+        out[row, 0] = gaps[bj]
+        out[row, 1] = math.atan2(reported[bj, 1], reported[bj, 0])
+        out[row, 2] = velocity[bj, 0]
+        out[row, 3] = velocity[bj, 1]
+        out[row, 4] = 1.0 if tracked[bj] else 0.0
+    return out

@@ -26,6 +26,9 @@ The semantic inputs are the onboard camera's detections (`common/arena/detection
 half of `arena.detection_fov_deg` (360 deg: all around) of the heading and `arena.detection_range`
 (3.5 m), with noisy positions (`arena.detection_noise`, 0.05 m); 10 m and 0 rad mean "none seen". Laser noise
 (`arena.noise`: none, low, medium, high) and detection noise come from the env's seeded generator.
+These are the paper's inputs, the default; the motion inputs (issue 19: more nearest movers, their
+velocities, past scans; `arena.observed_humans`, `observed_robots`, `observed_velocities`, `scan_history`)
+are appended after them, as observation.py's table says, and start afresh with every episode.
 
 ## Rewards
 The paper's table with this project's departures; the table and its rules: `common/arena/rewards.py`.
@@ -65,7 +68,7 @@ import gymnasium as gym
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS, action_velocities
-from common.arena.observation import layout_for, observation_bounds
+from common.arena.observation import arena_layout, observation_bounds
 from common.arena.physics import CONTACTS
 from common.arena.rewards import EVENT_NAMES
 from common.arena.vector import VectorArena, fresh_seed
@@ -86,7 +89,7 @@ class ArenaEnv(gym.Env):
             raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None (use world snapshots to view)")
         self.render_mode = None
         self.config = config
-        self.layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
+        self.layout = arena_layout(config.arena)
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         low, high = observation_bounds(config, self.layout)
         self.observation_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)

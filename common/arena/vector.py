@@ -29,16 +29,17 @@ from numba import njit
 
 from common.arena import physics
 from common.arena.actions import NUM_ACTIONS, action_velocities
+from common.arena.detection import nearest_detections, track_velocities
 from common.arena.laser import cast_scans, laser_poses
 from common.arena.noise import apply_noise, noise_parameters, report_no_return_as_zero
-from common.arena.observation import layout_for, observation_bounds
+from common.arena.observation import arena_layout, observation_bounds
 from common.arena.readings import observed_ranges
 from common.arena.rewards import EVENT_NAMES, avoidable_human_violation, compute_rewards
 from common.arena.scenario import Scenario, stage_movers, stage_static_obstacles
 from common.arena.scene import SceneBuffers
 from common.arena.world import ArenaWorld
 from common.config import Config
-from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
+from common.geometry import NO_DETECTION_DISTANCE
 
 EPISODE_COUNTS = ("episode_collisions", "episode_human_violations", "episode_avoidable_human_violations",
                   "episode_robot_violations")
@@ -91,7 +92,7 @@ class VectorArena(gym.vector.VectorEnv):
         self.on_episode_end = on_episode_end
         arena = config.arena
         self.num_envs = n = int(num_envs)
-        self.layout = layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        self.layout = arena_layout(arena)
         low, high = observation_bounds(config, self.layout)
         self.single_observation_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
         self.single_action_space = gym.spaces.Discrete(NUM_ACTIONS)
@@ -122,6 +123,15 @@ class VectorArena(gym.vector.VectorEnv):
         self._half_fov = math.radians(arena.detection_fov_deg) / 2 if arena.detection_fov_deg < 360.0 else math.inf
         self._noise_buffers: dict[tuple, np.ndarray] = {}
         self._no_noise = np.zeros((1, 1, 2))
+        # The motion inputs' per-env memory (observation.py's table), emptied at every episode start:
+        # the previous frame of each class's detections (`detection.track_velocities`; a 1-slot dummy
+        # without velocities), and the last `layout.history` observations' ranges, the last first.
+        self._mover_at, self._velocity_at = self.layout.starts()
+        slots = self._scene.circles.shape[1] if self.layout.velocities else 1
+        self._tracks = (np.zeros((2, n, slots, 2)), np.zeros((2, n, slots, 2)), np.zeros((2, n, slots), dtype=bool),
+                        np.zeros((2, n), dtype=np.int64))
+        self._past = np.zeros((n, self.layout.history, arena.num_beams), dtype=np.float32)
+        self._fresh = np.ones(n, dtype=bool)  # envs whose next observation is an episode's first
 
     # ---- episode starts ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -164,6 +174,8 @@ class VectorArena(gym.vector.VectorEnv):
         self._returns[i] = 0.0
         self._counts[:, i] = 0
         self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
+        self._tracks[3][:, i] = 0  # no previous detections
+        self._fresh[i] = True  # no past scans
 
     # ---- the step ----------------------------------------------------------------------
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -272,10 +284,23 @@ class VectorArena(gym.vector.VectorEnv):
         _observe_kernel(
             envs, self._poses, self._goals, ranges, scene.circles, scene.human_mask, scene.robot_mask, noise,
             semantic, noise is not self._no_noise, arena.detection_noise, self._half_fov, arena.detection_range,
-            arena.robot_radius, layout.goal.start, layout.human.start if layout.semantic else -1,
-            layout.robot.start if layout.semantic else -1, obs, outputs,
+            arena.robot_radius, layout.goal.start, self._mover_at, self._velocity_at, self._tracks, self.dt,
+            arena.velocity_gate_speed, arena.velocity_smoothing, obs, outputs,
         )
+        if layout.history:
+            self._add_history(envs, ranges, obs)
         return obs, *outputs
+
+    def _add_history(self, envs: np.ndarray, ranges: np.ndarray, obs: np.ndarray) -> None:
+        """Write the past scans' differences into `obs` (rows of `envs`), then make `ranges` the last past scan;
+        an episode's first observation takes its own scan as its past (differences 0)."""
+        past = self._past[envs]
+        fresh = self._fresh[envs]
+        past[fresh] = ranges[fresh, None]
+        obs[:, self.layout.history_slice] = (past - ranges[:, None]).reshape(len(envs), -1)
+        self._past[envs, 1:] = past[:, :-1]
+        self._past[envs, 0] = ranges
+        self._fresh[envs] = False
 
     def _detection_noise(self, envs: np.ndarray) -> np.ndarray:
         """(len(envs), C, 2) standard normal draws, row by row from each env's generator (the stream of
@@ -295,7 +320,8 @@ class VectorArena(gym.vector.VectorEnv):
 
 @njit(cache=True)
 def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, semantic, noisy, sigma, half_fov,
-                    detection_range, robot_radius, goal_at, human_at, robot_at, obs, outputs):
+                    detection_range, robot_radius, goal_at, mover_at, velocity_at, tracks, dt, gate_speed, smoothing,
+                    obs, outputs):
     """The per-step observation arithmetic of envs `envs`, compiled (on the actors' hot path this
     replaced ~300 us of numpy calls per step of 16 envs), exactly as the numpy functions it stands for
     compute it (`tests/arena/test_vector.py` checks it against them):
@@ -303,15 +329,27 @@ def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, 
     - goal distance and angle: `geometry.range_and_bearing`;
     - `semantic`: each mover's centre in the robot frame (`geometry.to_robot_frame`), the camera's view
       (`detection.detect`: within `detection_range`, within `half_fov` of the heading (inf: all around),
-      the report `noisy` with `sigma` times the standard normal draws `noise`), the nearest seen
-      human and robot (clearance, angle) and the true nearest clearances (`geometry.nearest_clearance`);
+      the report `noisy` with `sigma` times the standard normal draws `noise`), the true nearest
+      clearances (`geometry.nearest_clearance`), and of each class's seen reports (in slot order, as the
+      bridge publishes them) the velocities (`detection.track_velocities`, where the layout has them) and
+      the nearest rows (`detection.nearest_detections`);
     - the clearance a robot standing on its goal would have to the nearest human (`rewards.human_linger`);
-    - the observation rows (`observation.ObservationLayout.pack`): the `ranges` of row r, then the goal at
-      index `goal_at`, the seen human at `human_at` and robot at `robot_at` (-1: not in the layout).
+    - the observation rows (`observation.ObservationLayout.pack`, but for the history, which `_observe`
+      adds): the `ranges` of row r, the goal at index `goal_at`, class c's j-th nearest seen mover at
+      `mover_at[c, j]`, its velocity at `velocity_at[c, j]` (-1: not in the layout).
 
+    `tracks` (previous, previous velocity, previous tracked, previous count), indexed [class, env, ...]:
+    each env's previous frame for `track_velocities` (count 0: an episode's first frame), replaced here
+    by this one's where the layout has velocities.
     `outputs` (5, len(envs)) gets the true human and robot clearances, goal distances, goal angles and
     the goal's human clearances."""
     two_pi = 2.0 * math.pi
+    previous, previous_velocity, previous_tracked, previous_count = tracks
+    slots = circles.shape[1]
+    seen = np.empty((2, slots, 2))
+    seen_radii = np.empty((2, slots))
+    counts = np.zeros(2, dtype=np.int64)
+    k = mover_at.shape[1]
     for row in range(envs.shape[0]):
         i = envs[row]
         x, y, theta = poses[i, 0], poses[i, 1], poses[i, 2]
@@ -320,16 +358,15 @@ def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, 
         distance = math.hypot(dx, dy)
         angle = math.pi - ((math.pi - (math.atan2(dy, dx) - theta)) % two_pi)  # geometry.wrap_angle
         human = robot = goal_human = NO_DETECTION_DISTANCE
-        seen_human = seen_robot = NO_DETECTION_DISTANCE
-        seen_human_angle = seen_robot_angle = NO_DETECTION_ANGLE
+        counts[:] = 0
         if semantic:
             c, s = math.cos(theta), math.sin(theta)
-            best_human = best_robot = best_seen_human = best_seen_robot = best_goal = np.inf
-            for k in range(circles.shape[1]):
-                is_human, is_robot = humans[i, k], robots[i, k]
+            best_human = best_robot = best_goal = np.inf
+            for slot in range(slots):
+                is_human, is_robot = humans[i, slot], robots[i, slot]
                 if not (is_human or is_robot):
                     continue
-                cx, cy, radius = circles[i, k, 0], circles[i, k, 1], circles[i, k, 2]
+                cx, cy, radius = circles[i, slot, 0], circles[i, slot, 1], circles[i, slot, 2]
                 ox, oy = cx - x, cy - y
                 rx, ry = c * ox + s * oy, -s * ox + c * oy
                 gap = math.hypot(rx, ry) - radius - robot_radius
@@ -337,34 +374,49 @@ def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, 
                 if visible and half_fov < math.inf:
                     visible = abs(math.atan2(ry, rx)) <= half_fov
                 if noisy:
-                    rx += noise[row, k, 0] * sigma
-                    ry += noise[row, k, 1] * sigma
-                seen_gap = math.hypot(rx, ry) - radius - robot_radius
+                    rx += noise[row, slot, 0] * sigma
+                    ry += noise[row, slot, 1] * sigma
+                cls = 0 if is_human else 1
+                if visible:
+                    seen[cls, counts[cls], 0] = rx
+                    seen[cls, counts[cls], 1] = ry
+                    seen_radii[cls, counts[cls]] = radius
+                    counts[cls] += 1
                 if is_human:
                     if gap < best_human:
                         best_human = human = gap
                     goal_gap = math.hypot(cx - gx, cy - gy) - radius - robot_radius
                     if goal_gap < best_goal:
                         best_goal = goal_human = goal_gap
-                    if visible and seen_gap < best_seen_human:
-                        best_seen_human = seen_human = seen_gap
-                        seen_human_angle = math.atan2(ry, rx)
-                if is_robot:
-                    if gap < best_robot:
-                        best_robot = robot = gap
-                    if visible and seen_gap < best_seen_robot:
-                        best_seen_robot = seen_robot = seen_gap
-                        seen_robot_angle = math.atan2(ry, rx)
+                elif gap < best_robot:
+                    best_robot = robot = gap
         for b in range(ranges.shape[1]):
             obs[row, b] = ranges[row, b]
         obs[row, goal_at] = distance
         obs[row, goal_at + 1] = angle
-        if human_at >= 0:
-            obs[row, human_at] = seen_human
-            obs[row, human_at + 1] = seen_human_angle
-        if robot_at >= 0:
-            obs[row, robot_at] = seen_robot
-            obs[row, robot_at + 1] = seen_robot_angle
+        for cls in range(2):
+            if mover_at[cls, 0] < 0:
+                continue
+            m = counts[cls]
+            reported = seen[cls, :m]
+            if velocity_at[cls, 0] >= 0:
+                world, world_velocity, tracked, velocity = track_velocities(
+                    previous[cls, i], previous_velocity[cls, i], previous_tracked[cls, i], previous_count[cls, i],
+                    reported, poses[i], dt, gate_speed, smoothing)
+                previous[cls, i, :m] = world
+                previous_velocity[cls, i, :m] = world_velocity
+                previous_tracked[cls, i, :m] = tracked
+                previous_count[cls, i] = m
+            else:
+                velocity, tracked = np.zeros((m, 2)), np.zeros(m, dtype=np.bool_)
+            table = nearest_detections(reported, seen_radii[cls, :m], robot_radius, velocity, tracked, k)
+            for j in range(k):
+                if mover_at[cls, j] >= 0:
+                    obs[row, mover_at[cls, j]] = table[j, 0]
+                    obs[row, mover_at[cls, j] + 1] = table[j, 1]
+                if velocity_at[cls, j] >= 0:
+                    for col in range(3):
+                        obs[row, velocity_at[cls, j] + col] = table[j, 2 + col]
         outputs[0, row] = human
         outputs[1, row] = robot
         outputs[2, row] = distance

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from common.arena.detection import detect
+from common.arena.detection import detect, nearest_detections, track_velocities
 from common.arena.env import ArenaEnv
 from common.arena.laser import cast_scan, laser_poses
 from common.arena.vector import VectorArena, _observe_kernel
@@ -177,13 +177,18 @@ def test_lds01_zeros_leave_the_observations_as_they_were():
     assert saw_no_return
 
 
-def test_the_compiled_observation_is_the_numpy_functions_arithmetic():
-    """`_observe_kernel` computes what range_and_bearing, to_robot_frame, detect, nearest_clearance and
-    the layout's pack compute, bit for bit (a narrow, noisy camera, so every branch counts)."""
+@pytest.mark.parametrize("motion", [False, True])
+def test_the_compiled_observation_is_the_numpy_functions_arithmetic(motion):
+    """`_observe_kernel` computes what range_and_bearing, to_robot_frame, detect, nearest_clearance,
+    track_velocities, nearest_detections and the layout's pack compute, bit for bit (a narrow, noisy
+    camera, so every branch counts); with the motion inputs, on each env's own previous frame."""
     config = Config()
     config.arena.stage = "semantic"
     config.arena.detection_fov_deg = 120.0
     config.arena.detection_range = 2.5
+    if motion:
+        config.arena.observed_humans, config.arena.observed_robots = 3, 2
+        config.arena.observed_velocities = True
     arena = config.arena
     env = VectorArena(config, 8, seed=3)
     env.reset()
@@ -194,19 +199,37 @@ def test_the_compiled_observation_is_the_numpy_functions_arithmetic():
     noise = np.random.default_rng(2).standard_normal((8, scene.circles.shape[1], 2))
     obs = np.empty((8, layout.size), dtype=np.float32)
     outputs = np.empty((5, 8))
+    before = tuple(a.copy() for a in env._tracks)
     _observe_kernel(np.arange(8), env._poses, env._goals, env._ranges, scene.circles, scene.human_mask,
                     scene.robot_mask, noise, True, True, arena.detection_noise, env._half_fov, arena.detection_range,
-                    arena.robot_radius, layout.goal.start, layout.human.start, layout.robot.start, obs, outputs)
+                    arena.robot_radius, layout.goal.start, env._mover_at, env._velocity_at, env._tracks, env.dt,
+                    arena.velocity_gate_speed, arena.velocity_smoothing, obs, outputs)
 
     humans, robots, radii = scene.human_mask, scene.robot_mask, scene.circles[:, :, 2]
     distance, angle = range_and_bearing(env._poses, env._goals)
     relative = to_robot_frame(env._poses, scene.circles[:, :, :2])
     visible, reported = detect(relative, humans | robots, arena.detection_fov_deg, arena.detection_range,
                                noise * arena.detection_noise)
-    seen_human = nearest_clearance(reported, visible & humans, radii, arena.robot_radius)
-    seen_robot = nearest_clearance(reported, visible & robots, radii, arena.robot_radius)
-    assert np.array_equal(obs, layout.pack(env._ranges, distance, angle, seen_human, seen_robot))
-    assert (seen_human[0] < NO_DETECTION_DISTANCE).any() and (~visible & (humans | robots)).any()
+    if not motion:
+        seen_human = nearest_clearance(reported, visible & humans, radii, arena.robot_radius)
+        seen_robot = nearest_clearance(reported, visible & robots, radii, arena.robot_radius)
+        assert np.array_equal(obs, layout.pack(env._ranges, distance, angle, seen_human, seen_robot))
+        assert (seen_human[0] < NO_DETECTION_DISTANCE).any()
+    else:
+        tracked_any = False
+        for i in range(8):
+            tables = []
+            for c, mask in enumerate((visible[i] & humans[i], visible[i] & robots[i])):
+                previous = [a[c, i] for a in before[:3]]
+                _, _, tracked, velocity = track_velocities(*previous, before[3][c, i], reported[i][mask], env._poses[i],
+                                                           env.dt, arena.velocity_gate_speed, arena.velocity_smoothing)
+                tracked_any |= tracked.any()
+                tables.append(nearest_detections(reported[i][mask], radii[i][mask], arena.robot_radius, velocity,
+                                                 tracked, 3 if c == 0 else 2))
+            expected = layout.pack(env._ranges[i], distance[i], angle[i], tables[0], tables[1])
+            assert np.array_equal(obs[i], expected)
+        assert tracked_any
+    assert (~visible & (humans | robots)).any()
     goal = nearest_clearance(scene.circles[:, :, :2] - env._goals[:, None, :], humans, radii, arena.robot_radius)[0]
     expected = [nearest_clearance(relative, humans, radii, arena.robot_radius)[0],
                 nearest_clearance(relative, robots, radii, arena.robot_radius)[0], distance, angle, goal]
