@@ -14,13 +14,24 @@ As in the paper's deployment, the network's inputs come from several sources:
   Either is stored in the odom frame and re-projected into the robot frame with the latest odometry
   pose, so the goal stays up to date between marker detections (they drop out) and a goal pose,
   sent once, is tracked as the robot drives;
-- the nearest human and nearest other robot from the pose-estimation module (PoseArray per class,
+- the nearest humans and other robots from the pose-estimation module (PoseArray per class,
   robot frame), turned into (clearance, angle) with clearance = distance minus both radii; nothing
   detected (or a detection older than `detection_timeout_s`) reads NO_DETECTION_DISTANCE, 0.
 
+The motion inputs (issue 19; `common/arena/observation.py`'s table) come from the same functions the
+simulator's kernel calls: the layout's nearest movers from `detection.nearest_detections`, their
+velocities from `detection.track_velocities`, run once per new detection message of a class (a frame)
+with the odometry pose and the stamps' interval (a stale class is an empty frame: its movers start
+untracked again), and the past scans' differences from the ranges of the last `layout.history`
+`observation()` calls. One `observation()` call is one control step, as one `VectorArena.step` is in
+training: the agent calls it once per control instant; the packer's first observation has no past (as an
+episode's first: differences 0, nothing tracked). So the deployed inputs are training's when the camera
+and the laser publish once per control step, as the bridge's do by default.
+
 The vector itself is built by `ObservationLayout.pack`, the same function training uses. `pack`
 is the entry for values sensed elsewhere (the evaluation's direct mode: ranges, goal and nearest
-movers from the simulated robot), with the same checks and clean-up of the ranges.
+movers from the simulated robot), with the same checks and clean-up of the ranges; it packs the
+paper's layouts only (the motion inputs need the detections themselves and a history).
 Bad input raises `PackerError` (the caller counts and logs it); the packer state is then unchanged.
 """
 
@@ -31,10 +42,11 @@ from collections.abc import Callable
 
 import numpy as np
 
+from common.arena.detection import nearest_detections, track_velocities
 from common.arena.observation import ObservationLayout
 from common.arena.readings import observed_ranges
 from common.config import ArenaConfig
-from common.geometry import nearest_clearance, point_to_world_frame, range_and_bearing
+from common.geometry import point_to_world_frame, range_and_bearing
 from deploy.control.scan import ScanResampler
 from deploy.ros import messages as ros
 
@@ -51,7 +63,8 @@ class ObservationPacker:
 
     def __init__(self, layout: ObservationLayout, range_min: float, range_max: float, robot_radius: float,
                  human_radius: float, other_robot_radius: float, detection_timeout_s: float = 1.0,
-                 frame_prefix: str = ""):
+                 frame_prefix: str = "", velocity_gate_speed: float = ArenaConfig.velocity_gate_speed,
+                 velocity_smoothing: float = ArenaConfig.velocity_smoothing):
         self.layout = layout
         self.frame_prefix = frame_prefix  # a namespaced robot's frames: tb3_0/base_footprint (ros.frame_matches)
         self.range_min = range_min
@@ -69,12 +82,18 @@ class ObservationPacker:
         self.goal_poses = 0  # goal poses accepted: a new one is a new goal
         self.markers_ignored = 0  # marker detections after a goal pose (it wins)
         self.detections: dict[str, tuple[int, np.ndarray]] = {}  # class -> (stamp, (N, 2) robot frame)
+        self.velocity_gate_speed = velocity_gate_speed
+        self.velocity_smoothing = velocity_smoothing
+        # class -> (frame stamp, previous frame for track_velocities, this frame's (velocity, tracked))
+        self.tracks: dict[str, tuple[int, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray]]] = {}
+        self.past_ranges: np.ndarray | None = None  # (H, B): the last observations' ranges, the last first
 
     @classmethod
     def for_arena(cls, layout: ObservationLayout, arena: ArenaConfig, frame_prefix: str = "") -> ObservationPacker:
         """A packer with the arena's laser limits and body radii."""
         return cls(layout, arena.range_min, arena.range_max, arena.robot_radius, arena.human_radius,
-                   arena.other_robot_radius, frame_prefix=frame_prefix)
+                   arena.other_robot_radius, frame_prefix=frame_prefix, velocity_gate_speed=arena.velocity_gate_speed,
+                   velocity_smoothing=arena.velocity_smoothing)
 
     # ---- inputs ---------------------------------------------------------------------------
     def on_scan(self, scan: ros.Scan) -> None:
@@ -163,29 +182,71 @@ class ObservationPacker:
 
     def nearest(self, cls: str, now_ns: int) -> tuple[float, float] | None:
         """(clearance, angle) of the nearest detection of a class, None if nothing (recent) seen."""
-        entry = self.detections.get(cls)
-        if entry is None or now_ns - entry[0] > self.detection_timeout_ns or len(entry[1]) == 0:
+        stamp, xy = self._frame(cls, now_ns)
+        if stamp is None or len(xy) == 0:
             return None
-        xy = entry[1]
-        clearance, bearing = nearest_clearance(xy[None], np.ones((1, len(xy)), dtype=bool), self.radius[cls],
-                                               self.robot_radius)
-        return float(clearance[0]), float(bearing[0])
+        row = nearest_detections(xy, np.full(len(xy), self.radius[cls]), self.robot_radius, np.zeros((len(xy), 2)),
+                                 np.zeros(len(xy), dtype=bool), 1)[0]
+        return float(row[0]), float(row[1])
+
+    def detected(self, cls: str, now_ns: int) -> np.ndarray:
+        """The layout's table of a class's nearest detections (`detection.nearest_detections`), their
+        velocities tracked where the layout has them (a new frame advances the track: module docstring)."""
+        stamp, xy = self._frame(cls, now_ns)
+        velocity, tracked = np.zeros((len(xy), 2)), np.zeros(len(xy), dtype=bool)
+        if self.layout.velocities:
+            velocity, tracked = self._track(cls, stamp, xy)
+        return nearest_detections(xy, np.full(len(xy), self.radius[cls]), self.robot_radius, velocity, tracked,
+                                  self.layout.count(cls))
+
+    def _frame(self, cls: str, now_ns: int) -> tuple[int | None, np.ndarray]:
+        """(stamp, (N, 2) float64 positions) of a class's latest detections; (None, none) if stale or none."""
+        entry = self.detections.get(cls)
+        if entry is None or now_ns - entry[0] > self.detection_timeout_ns:
+            return None, np.zeros((0, 2))
+        return entry[0], np.ascontiguousarray(entry[1], dtype=np.float64).reshape(-1, 2)
+
+    def _track(self, cls: str, stamp: int | None, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(velocity, tracked) of the frame `stamp` of a class: `track_velocities` once per new frame."""
+        last = self.tracks.get(cls)
+        if stamp is not None and last is not None and last[0] == stamp:
+            return last[2]
+        if last is None or last[0] is None or stamp is None:
+            previous, dt = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=bool)), 0.0
+        else:
+            previous, dt = last[1], (stamp - last[0]) / 1e9
+        pose = np.array([self.odom.x, self.odom.y, self.odom.theta], dtype=np.float64)
+        world, world_velocity, tracked, velocity = track_velocities(
+            *previous, len(previous[0]), xy, pose, dt, self.velocity_gate_speed, self.velocity_smoothing)
+        self.tracks[cls] = (stamp, (world, world_velocity, tracked), (velocity, tracked))
+        return velocity, tracked
 
     def observation(self, now_ns: int) -> np.ndarray:
-        """The observation in the model's layout; raises PackerError until scan, odom and goal exist."""
+        """The observation in the model's layout (one control step: it advances the motion inputs' memory);
+        raises PackerError until scan, odom and goal exist."""
         if not self.ready:
             raise PackerError(f"not ready: no {', '.join(self.missing())} yet")
         distance, angle = self.goal_relative()
         human = robot = None
         if self.layout.semantic:
-            human = self.nearest("human", now_ns)
-            robot = self.nearest("robot", now_ns)
-        return self.layout.pack(self.ranges, distance, angle, human=human, robot=robot)
+            human = self.detected("human", now_ns)
+            robot = self.detected("robot", now_ns)
+        obs = self.layout.pack(self.ranges, distance, angle, human=human, robot=robot, past_ranges=self.past_ranges)
+        if self.layout.history:
+            past = self.past_ranges
+            if past is None:
+                past = np.repeat(self.ranges[None], self.layout.history, axis=0)
+            self.past_ranges = np.concatenate((self.ranges[None], past[:-1])).astype(np.float32)
+        return obs
 
     def pack(self, ranges: np.ndarray, goal_distance: float, goal_angle: float,
              human: tuple[float, float] | None = None, robot: tuple[float, float] | None = None) -> np.ndarray:
         """The observation from values sensed elsewhere: (B,) ranges (cleaned as a scan's), the goal's
-        distance and angle, the nearest human's and robot's (clearance, angle) or None (nothing seen)."""
+        distance and angle, the nearest human's and robot's (clearance, angle) or None (nothing seen).
+        The paper's layouts only: the motion inputs need detections and a history (`observation`)."""
+        if self.layout != ObservationLayout(self.layout.num_beams, self.layout.semantic):
+            raise PackerError(f"layout {self.layout.name} has motion inputs, which need the detections and the "
+                              f"past scans: drive it through the bridge (observation()), not with sensed values")
         ranges = np.asarray(ranges)
         if ranges.shape != (self.layout.num_beams,):
             raise PackerError(f"ranges of shape {ranges.shape}, the model's layout needs ({self.layout.num_beams},)")
