@@ -167,6 +167,24 @@ class ObservationLayout:
                     velocities[row, j] = self.velocity(cls, j).start
         return pairs, velocities
 
+    def inputs(self) -> list[str]:
+        """What each index holds, by name (`range[i]`, `goal.distance`, `human[j].vx`, `history[k][i]`, ...)."""
+        names = [f"range[{i}]" for i in range(self.num_beams)] + ["goal.distance", "goal.angle"]
+        names += [""] * (self.size - len(names))
+        for cls in MOVER_CLASSES:
+            for j in range(self.count(cls)):
+                names[self.mover(cls, j)] = (f"{cls}[{j}].clearance", f"{cls}[{j}].angle")
+                if self.velocities:
+                    names[self.velocity(cls, j)] = (f"{cls}[{j}].vx", f"{cls}[{j}].vy", f"{cls}[{j}].tracked")
+        start = self.history_slice.start
+        names[start:] = [f"history[{k + 1}][{i}]" for k in range(self.history) for i in range(self.num_beams)]
+        return names
+
+    def extends(self, other: ObservationLayout) -> bool:
+        """Whether `other`'s inputs are this layout's first ones, each where `other` has it: then a network
+        of `other` starts one of this layout with zero weights on the rest (`common.network.widen_inputs`)."""
+        return other.size <= self.size and self.inputs()[: other.size] == other.inputs()
+
     def _require(self, cls: str, j: int) -> None:
         if not self.semantic:
             raise ValueError(f"layout {self.name} has no semantic inputs")

@@ -56,6 +56,18 @@ def test_every_setting_is_in_the_name_and_appended_after_the_papers_inputs(human
     assert low.shape == high.shape == (size,) and (low <= high).all()
 
 
+def test_a_layout_extends_another_when_the_others_inputs_come_first():
+    static, semantic = ObservationLayout(360, False), ObservationLayout(360, True)
+    motion = ObservationLayout(360, True, humans=3, velocities=True)
+    assert semantic.extends(static) and motion.extends(semantic) and motion.extends(static)
+    assert not static.extends(semantic) and not semantic.extends(motion)
+    # the history comes after the semantic inputs: a static model with history does not start a semantic one
+    assert not ObservationLayout(360, True, history=1).extends(ObservationLayout(360, False, history=1))
+    assert motion.inputs()[366:369] == ["human[1].clearance", "human[1].angle", "human[2].clearance"]
+    everything = ObservationLayout(8, True, 2, 2, True, 2)
+    assert len(set(everything.inputs())) == everything.size  # one name each, none left blank
+
+
 def test_a_layout_that_cannot_be_is_refused():
     with pytest.raises(ValueError, match="semantic"):
         ObservationLayout(360, False, humans=3)
