@@ -38,8 +38,8 @@ Motion inputs, and what an episode's first observation holds:
   differences give the past scans back), but a difference is 0 wherever nothing moved and the robot did
   not turn, and non-zero exactly where something did: the network need not learn to subtract two 360-beam
   vectors before it can see motion. An episode's first observation has no past: its differences are 0
-  (the past scans read as the current one). In deployment a step is one `observation()` call, a control
-  step, as in training one `VectorArena.step`.
+  (the past scans read as the current one). A step of this memory is a sensor frame: one
+  `VectorArena.step` in training, a new scan (history) or detection message (velocities) in deployment.
 
 Clearance is centre distance minus both radii. Everything else (actors, replay, learner, the
 deployed agent) asks this module for sizes, slices and names, and never counts indices itself.

@@ -22,11 +22,12 @@ The motion inputs (issue 19; `common/arena/observation.py`'s table) come from th
 simulator's kernel calls: the layout's nearest movers from `detection.nearest_detections`, their
 velocities from `detection.track_velocities`, run once per new detection message of a class (a frame)
 with the odometry pose and the stamps' interval (a stale class is an empty frame: its movers start
-untracked again), and the past scans' differences from the ranges of the last `layout.history`
-`observation()` calls. One `observation()` call is one control step, as one `VectorArena.step` is in
-training: the agent calls it once per control instant; the packer's first observation has no past (as an
-episode's first: differences 0, nothing tracked). So the deployed inputs are training's when the camera
-and the laser publish once per control step, as the bridge's do by default.
+untracked again), and the past scans' differences from the `layout.history` scans before the latest.
+The memory advances per sensor frame (a new scan, a new detection message), as in training, where each
+step brings one of each; the packer's first frames have no past (as an episode's first observation:
+differences 0, nothing tracked). Deployed inputs are training's when laser and camera publish once per
+control step; the bridge's 10 Hz camera does, its 5 Hz laser (the LDS-01's) does not: against a 10 Hz
+control its past scans are twice as old as in training (still past scans, never the current one again).
 
 The vector itself is built by `ObservationLayout.pack`, the same function training uses. `pack`
 is the entry for values sensed elsewhere (the evaluation's direct mode: ranges, goal and nearest
@@ -86,7 +87,7 @@ class ObservationPacker:
         self.velocity_smoothing = velocity_smoothing
         # class -> (frame stamp, previous frame for track_velocities, this frame's (velocity, tracked))
         self.tracks: dict[str, tuple[int, tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray]]] = {}
-        self.past_ranges: np.ndarray | None = None  # (H, B): the last observations' ranges, the last first
+        self.past_ranges: np.ndarray | None = None  # (H, B): the scans before the latest, the last first
 
     @classmethod
     def for_arena(cls, layout: ObservationLayout, arena: ArenaConfig, frame_prefix: str = "") -> ObservationPacker:
@@ -98,7 +99,12 @@ class ObservationPacker:
     # ---- inputs ---------------------------------------------------------------------------
     def on_scan(self, scan: ros.Scan) -> None:
         """A LaserScan of any geometry: resampled onto the layout's beams (`deploy/control/scan.py`)."""
-        self.ranges = self.resampler(scan)
+        ranges = self.resampler(scan)
+        if self.layout.history and self.ranges is not None:  # the scan it replaces is the last past one
+            past = self.past_ranges if self.past_ranges is not None else np.repeat(
+                self.ranges[None], self.layout.history, axis=0)
+            self.past_ranges = np.concatenate((self.ranges[None], past[:-1])).astype(np.float32)
+        self.ranges = ranges
         self.scan_stamp_ns = scan.stamp_ns
 
     def _clean_ranges(self, ranges: np.ndarray) -> np.ndarray:
@@ -222,8 +228,7 @@ class ObservationPacker:
         return velocity, tracked
 
     def observation(self, now_ns: int) -> np.ndarray:
-        """The observation in the model's layout (one control step: it advances the motion inputs' memory);
-        raises PackerError until scan, odom and goal exist."""
+        """The observation in the model's layout; raises PackerError until scan, odom and goal exist."""
         if not self.ready:
             raise PackerError(f"not ready: no {', '.join(self.missing())} yet")
         distance, angle = self.goal_relative()
@@ -231,13 +236,7 @@ class ObservationPacker:
         if self.layout.semantic:
             human = self.detected("human", now_ns)
             robot = self.detected("robot", now_ns)
-        obs = self.layout.pack(self.ranges, distance, angle, human=human, robot=robot, past_ranges=self.past_ranges)
-        if self.layout.history:
-            past = self.past_ranges
-            if past is None:
-                past = np.repeat(self.ranges[None], self.layout.history, axis=0)
-            self.past_ranges = np.concatenate((self.ranges[None], past[:-1])).astype(np.float32)
-        return obs
+        return self.layout.pack(self.ranges, distance, angle, human=human, robot=robot, past_ranges=self.past_ranges)
 
     def pack(self, ranges: np.ndarray, goal_distance: float, goal_angle: float,
              human: tuple[float, float] | None = None, robot: tuple[float, float] | None = None) -> np.ndarray:

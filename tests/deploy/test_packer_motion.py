@@ -67,7 +67,7 @@ def test_the_packer_makes_the_simulators_motion_inputs_bit_for_bit():
     assert (obs[0, layout.history_slice] != 0).any()
 
 
-def test_the_history_and_the_tracks_of_the_packer_advance_once_per_observation():
+def test_the_history_and_the_tracks_of_the_packer_advance_once_per_sensor_frame():
     layout = ObservationLayout(4, True, velocities=True, history=2)
     packer = ObservationPacker(layout, 0.12, 3.5, robot_radius=0.11, human_radius=0.2, other_robot_radius=0.11)
     packer.on_odom(ros.Odom(0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -79,8 +79,8 @@ def test_the_history_and_the_tracks_of_the_packer_advance_once_per_observation()
         obs = packer.observation(k * STEP_NS)
     assert obs[layout.history_slice].tolist() == pytest.approx([-1.0] * 4 + [-2.0] * 4)
     assert obs[human] == pytest.approx([1.0, 0.0, 1.0])  # 0.1 m per 0.1 s frame, twice
-    again = packer.observation(2 * STEP_NS + 1)  # no new detections: the same frame, the same velocity
-    assert again[human] == pytest.approx([1.0, 0.0, 1.0])
+    again = packer.observation(2 * STEP_NS + 1)  # no new scan, no new detections: the same frames
+    assert again[human] == pytest.approx([1.0, 0.0, 1.0]) and np.array_equal(again, obs)
     stale = packer.observation(4 * STEP_NS + int(1.5e9))  # detections gone stale: nothing, nothing tracked
     assert stale[layout.mover("human", 0).start] == 10.0 and stale[human].tolist() == [0.0, 0.0, 0.0]
 
