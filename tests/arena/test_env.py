@@ -23,6 +23,28 @@ def test_gymnasium_check_env(env_id):
     env.close()
 
 
+def test_the_motion_inputs_pass_the_check_and_stay_within_their_bounds():
+    """Issue 19's inputs (more movers, velocities, past scans) on the crowd stage's fast walkers."""
+    config = Config()
+    config.arena.stage = "crowd"
+    config.arena.observed_humans, config.arena.observed_robots = 3, 2
+    config.arena.observed_velocities, config.arena.scan_history = True, 2
+    made = gym.make("arenaz/Arena-Crowd-v0", config=config)
+    env = made.unwrapped
+    assert env.observation_space.shape == (env.layout.size,) and env.layout.name.endswith("+velocities+history2")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # not even a warning
+        check_env(env)
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(7)))
+        assert env.observation_space.contains(obs)
+        if terminated or truncated:
+            env.reset()
+    made.close()
+
+
 def _rollout(env: ArenaEnv, seed: int, steps: int):
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(99)
