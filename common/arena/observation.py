@@ -251,11 +251,13 @@ def _detection_table(seen, n: int) -> np.ndarray:
     """`pack`'s `human`/`robot` argument as an (N, K, 5) table of DETECTION_COLUMNS rows."""
     if seen is None:
         return np.empty((n, 0, 5))
-    if isinstance(seen, tuple) and len(seen) == 2:  # (clearance, angle): the nearest, scalars or (N,) arrays
-        table = np.zeros((n, 1, 5))
-        table[:, 0, 0], table[:, 0, 1] = seen
-        return table
-    table = np.asarray(seen, dtype=np.float64)
+    table = None if isinstance(seen, tuple) else np.asarray(seen, dtype=np.float64)
+    if table is None or table.shape == (2,):  # (clearance, angle): the nearest, scalars or (N,) arrays
+        if len(seen) != 2:
+            raise ValueError(f"expected a (clearance, angle) pair or a (K, 5) table, got {len(seen)} values")
+        pair = np.zeros((n, 1, 5))
+        pair[:, 0, 0], pair[:, 0, 1] = seen
+        return pair
     if table.ndim != 2 or table.shape[1] != len(DETECTION_COLUMNS):
         raise ValueError(f"expected a (clearance, angle) pair or a (K, 5) table, got shape {table.shape}")
     return np.broadcast_to(table, (n, *table.shape))

@@ -2,8 +2,8 @@
 
 The actors' workhorse. Per step, a few compiled calls over the whole batch: one moves every world's
 movers and robot (`physics.step`, on the padded per-env state of `SceneBuffers`, `scene.py`), one casts
-the lasers (`laser.cast_scans`), one does the goal geometry, the camera's detections (semantic inputs),
-the true clearances and the observation packing (`_observe_kernel`), one the rewards
+the lasers (`laser.cast_scans`), one does the goal geometry, the camera's detections (semantic inputs)
+and their velocities, the true clearances and the observation packing (`_observe_kernel`), one the rewards
 (`rewards.compute_rewards`) and one the episode totals. Python runs per env only for the draws of sensor
 noise and for episode starts (`docs/benchmarks.md`, "Simulator speed": where the time goes).
 
@@ -125,7 +125,7 @@ class VectorArena(gym.vector.VectorEnv):
         self._no_noise = np.zeros((1, 1, 2))
         # The motion inputs' per-env memory (observation.py's table), emptied at every episode start:
         # the previous frame of each class's detections (`detection.track_velocities`; a 1-slot dummy
-        # without velocities), and the last `layout.history` observations' ranges, the last first.
+        # without velocities), and the last `layout.history` steps' observed ranges, the last first.
         self._mover_at, self._velocity_at = self.layout.starts()
         slots = self._scene.circles.shape[1] if self.layout.velocities else 1
         self._tracks = (np.zeros((2, n, slots, 2)), np.zeros((2, n, slots, 2)), np.zeros((2, n, slots), dtype=bool),
