@@ -50,7 +50,7 @@ from actors.phase import PhaseFollower
 from actors.sender import ChunkSender
 from actors.weights import WeightsFollower, max_versions_per_s
 from common import wire
-from common.arena.observation import layout_for
+from common.arena.observation import arena_layout
 from common.config import Config, ConfigError
 from common.holders import TokenHolders
 from common.keys import Keys
@@ -173,7 +173,7 @@ class ActorLoop:
 
 def build_loop(config: Config, actor_id: str, seed: int, actor_index: int = 0, phase: int = -1) -> ActorLoop:
     """The env batch, policy and n-step builder of one actor, playing `config`."""
-    policy = Policy(layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation),
+    policy = Policy(arena_layout(config.arena),
                     config.network)
     return ActorLoop(policy=policy, epsilon=config.actor.epsilon_start, actor=actor_id, phase=phase,
                      **_phase_parts(config, seed, actor_index))
@@ -200,7 +200,7 @@ def switch_phase(loop: ActorLoop, config: Config, phase: wire.Phase, seed: int, 
     network (another observation layout) or its rewards make an invalid arena.
     """
     played = phase_config(config, phase)
-    layout = layout_for(phase.stage, config.arena.num_beams, config.arena.semantic_observation)
+    layout = arena_layout(config.arena, phase.stage)
     if layout != loop.env.layout:
         raise ConfigError(f"phase {phase.index} ({phase.stage}) needs layout {layout.name}, this actor's network "
                           f"is {loop.env.layout.name}")

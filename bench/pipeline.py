@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from common import wire
-from common.arena.observation import layout_for
+from common.arena.observation import arena_layout
 from common.config import load_config
 from common.keys import Keys, new_run_id
 from common.network import build_q_network
@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     config = load_config(None, _overrides(args))
     default_torch_threads(args.device)
-    layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
+    layout = arena_layout(config.arena)
     run = new_run_id()
     keys = Keys(config.zenoh.namespace, run)
     config.zenoh.run_id = run

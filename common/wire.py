@@ -83,7 +83,7 @@ import msgspec
 import numpy as np
 
 from common.arena.actions import NUM_ACTIONS
-from common.arena.observation import ObservationLayout, layout_for, observation_bounds
+from common.arena.observation import ObservationLayout, arena_layout, observation_bounds
 from common.arena.rewards import nstep_reward_bounds, reward_tables
 from common.config import STAGES, Config, RewardConfig
 
@@ -389,7 +389,7 @@ class Plausibility:
         observations from `observation_bounds`, the rewards of each discount from every reward table the run
         plays with (the config's and the safety phase's) by `nstep_reward_bounds`."""
         arena = config.arena
-        layout = layout or layout_for(arena.stage, arena.num_beams, arena.semantic_observation)
+        layout = layout or arena_layout(arena)
         low, high = observation_bounds(config, layout)
         return cls(low, high, nstep_reward_bounds(reward_tables(config), config.learner.discount, config.actor.n_step))
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 
 from common import wire
-from common.arena.observation import layout_for
+from common.arena.observation import arena_layout
 from common.keys import Keys
 from common.network import build_q_network, save_model
 from common.policy import linear_epsilon
@@ -66,7 +66,7 @@ class Training:
         self.run_id = setup.run_id
         self.keys = keys = Keys(config.zenoh.namespace, setup.run_id)
         self.git_commit = git_commit() or ""  # the code the run starts from (the tree may move on meanwhile)
-        self.layout = layout_for(setup.phases[0].stage, config.arena.num_beams, config.arena.semantic_observation)
+        self.layout = arena_layout(config.arena, setup.phases[0].stage)
         lc = config.learner
         torch.manual_seed(lc.seed)
         default_torch_threads(lc.device)

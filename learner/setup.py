@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 
 from common import wire
-from common.arena.observation import ObservationLayout, layout_for
+from common.arena.observation import ObservationLayout, arena_layout
 from common.cli import config_from_args
 from common.config import STAGES, Config, ConfigError
 from common.keys import Keys, new_run_id
@@ -167,7 +167,7 @@ def write_run_config(setup: RunSetup) -> None:
 
 def _layout(config: Config, phases: list[Phase]) -> ObservationLayout:
     """The observation layout the run's network takes (as the training builds it)."""
-    return layout_for(phases[0].stage, config.arena.num_beams, config.arena.semantic_observation)
+    return arena_layout(config.arena, phases[0].stage)
 
 
 def _stage_of(config: Config) -> str:

@@ -38,7 +38,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from common.arena.observation import layout_for
+from common.arena.observation import arena_layout
 from common.config import Config, ConfigError
 from common.keys import Keys
 from common.transport import close_session, open_insert_session, open_run_session
@@ -66,7 +66,7 @@ REJECT_LOG_PERIOD_S = 10.0
 
 def obs_size_for(config: Config) -> int:
     """The observation size D this run's actors send (from the arena config)."""
-    layout = layout_for(config.arena.stage, config.arena.num_beams, config.arena.semantic_observation)
+    layout = arena_layout(config.arena)
     return layout.size
 
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from common.arena.observation import layout_for
+from common.arena.observation import arena_layout
 from common.arena.scenario import Scenario
 from common.arena.world import ArenaWorld
 from common.config import Config
@@ -89,7 +89,7 @@ class Bridge:
         self.cmd_vel_types_seen: set[str] = set()
         # accepted: both types; announced: the configured one (auto: TwistStamped, as Jazzy's bring-up)
         self.announced_cmd_vel = ros.announced_cmd_vel_type(config.ros.cmd_vel_type)
-        self.layout = layout_for(self.arena.stage, self.arena.num_beams, self.arena.semantic_observation)
+        self.layout = arena_layout(self.arena)
         self.tick_s = 1.0 / b.odom_rate_hz
         self.scan_every = max(1, round(b.odom_rate_hz / b.scan_rate_hz))
         self.camera_every = max(1, round(b.odom_rate_hz / b.camera_rate_hz))

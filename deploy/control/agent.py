@@ -38,7 +38,7 @@ import numpy as np
 import zenoh
 
 from common.arena.actions import ACTIONS
-from common.arena.observation import ObservationLayout, layout_for
+from common.arena.observation import ObservationLayout, arena_layout, layout_for
 from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags
 from common.config import ArenaConfig, Config, ConfigError
 from common.transport import session_scope, undeclare
@@ -313,14 +313,15 @@ def load_policy(args: argparse.Namespace, config: Config):
     FileNotFoundError say why a model is refused."""
     a = config.arena
     if args.policy == "scripted":
-        return ScriptedPolicy(layout_for(a.stage, a.num_beams, a.semantic_observation)), a
+        return ScriptedPolicy(arena_layout(a)), a
     from common.policy import Policy  # torch only when a model is used
 
     policy = Policy.from_model_file(args.model)
     arena, stored = trained_arena(policy.metadata)
     if args.stage is not None:
+        # --stage says whether the inputs are semantic; the model's layout says the rest (beams, motion)
         expected = layout_for(args.stage, policy.layout.num_beams, a.semantic_observation)
-        if policy.layout != expected:
+        if policy.layout.semantic != expected.semantic:
             raise ValueError(f"{args.model} has observation layout {policy.layout.name}, but --stage {args.stage} "
                              f"packs {expected.name}")
     log.info("model %s: layout %s, stage %s, weights version %s, trained with control period %.2f s, laser "
