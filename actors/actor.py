@@ -11,9 +11,12 @@ from `WeightsFollower` (decoded off the simulation's path, applied between steps
 - `episodes/<actor_id>`: `Episodes`, batched every `EPISODES_PERIOD_S` or `EPISODES_BATCH` results (BLOCK);
 - `actors/<actor_id>/stats`: `ActorStats` about once a second;
 - liveliness token `alive/actor/<actor_id>/<zid>` (the learner restarts an actor whose token disappears;
-  the replay takes chunks only from the incarnations such tokens announce),
+  the replay takes chunks only from the incarnations such tokens announce).
 
-and stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefly, close the session.
+With `replay.prioritized` each chunk carries its transitions' absolute TD errors under the actor's
+network (actors/priority.py: Ape-X's initial priorities).
+
+It stops on SIGINT/SIGTERM or a `control/stop` message: flush the sender briefly, close the session.
 
 Phases: the learner announces each phase of the run (`wire.Phase`: stage, reward overrides, seed).
 On one with another index the actor sends what the old phase produced (episode results, finished
@@ -47,6 +50,7 @@ import zenoh
 
 from actors.nstep import NStepBuilder
 from actors.phase import PhaseFollower
+from actors.priority import td_priorities
 from actors.sender import ChunkSender
 from actors.weights import WeightsFollower, max_versions_per_s
 from common import wire
@@ -336,7 +340,7 @@ class ActorShell:
             self._take_phase()
             chunks, results = loop.step()
             for _env, c in chunks:
-                if self.sender.submit(c, loop.policy.version, abort=self.stop) is None:
+                if self._submit(c, abort=self.stop) is None:
                     break  # stopping while blocked on backpressure
             if results:
                 self.pending_results += results
@@ -359,12 +363,18 @@ class ActorShell:
         # Completed transitions not yet in a full chunk go out as shorter chunks, as far as the
         # backpressure allows without waiting (the pending ones, < n per env, are lost with the process).
         for _env, c in loop.builder.flush():
-            if self.sender.counters().unacked >= self.sender.max_unacked or self.sender.submit(
-                    c, loop.policy.version) is None:
+            if self.sender.counters().unacked >= self.sender.max_unacked or self._submit(c) is None:
                 break
         log.info("%s stops after %d env steps in %.1f s, %d episodes", self.actor_id, loop.env_steps,
                  time.monotonic() - start, self.total_episodes)
         return self.total_episodes
+
+    def _submit(self, chunk: wire.Chunk, abort: threading.Event | None = None) -> int | None:
+        """Hand `chunk` to the sender (see `ChunkSender.submit`), with its initial priorities when the
+        replay is prioritized (actors/priority.py)."""
+        if self.config.replay.prioritized:
+            chunk.priority = td_priorities(self.loop.policy, chunk)
+        return self.sender.submit(chunk, self.loop.policy.version, abort=abort)
 
     def _take_weights(self) -> None:
         w = self.follower.poll()
@@ -384,7 +394,7 @@ class ActorShell:
             return
         self._publish_episodes(time.monotonic())
         for _env, c in self.loop.builder.flush():  # the finished transitions of the old phase; the rest end here
-            if self.sender.submit(c, self.loop.policy.version, abort=self.stop) is None:
+            if self._submit(c, abort=self.stop) is None:
                 return  # stopping while blocked on backpressure
         try:
             played = switch_phase(self.loop, self.config, phase, self.seed, self.actor_index)

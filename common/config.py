@@ -182,6 +182,9 @@ class NetworkConfig:
 
     hidden: list[int] = setting(factory=lambda: [64, 64], ge=1, le=65536)  # widths of the hidden layers
     dropout: float = setting(0.0, ge=0, lt=1)  # dropout probability after the hidden stack; 0 = none
+    # dueling heads (Wang et al. 2016): a value and an advantage stream after the hidden stack,
+    # Q = V + A - mean(A); off = the paper's single linear output (the shipped models)
+    dueling: bool = False
 
 
 @dataclass
@@ -229,6 +232,18 @@ class ReplayConfig:
     # that the actors can reach (e.g. tls/10.0.0.5:7448). Not used with zenoh.auth = false (a peer mesh,
     # where chunks take one hop anyway).
     insert_endpoint: str = ""
+    # Prioritized replay, proportional (Schaul et al. 2016), Ape-X style (Horgan et al. 2018): a transition
+    # is drawn with probability p_i^alpha / sum_j p_j^alpha, p = |TD error| + priority_eps; the actors send
+    # the initial |TD| of each transition (their own network), the learner sends the new one after each
+    # update, and the loss is weighted by (N P(i))^-beta / max (beta from priority_beta_start to 1 over
+    # priority_beta_steps sampled transitions). Off = uniform sampling, the actors compute no |TD|.
+    prioritized: bool = False
+    priority_alpha: float = setting(0.6, ge=0, le=1)  # how much priorities count; 0 = uniform (the paper's 0.6)
+    priority_beta_start: float = setting(0.4, ge=0, le=1)  # importance-sampling exponent at the start (0.4)
+    # sampled transitions (the replay's `sampled` counter, batch_size per learner update) over which beta
+    # rises linearly to 1: 5M = about 80k updates of 64, a few minutes of training on the 2-core machine
+    priority_beta_steps: int = setting(5_000_000, ge=1, le=1e15)
+    priority_eps: float = setting(1e-3, gt=0, le=1e3)  # added to |TD| so that no transition is never drawn
 
 
 @dataclass

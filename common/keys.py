@@ -8,6 +8,7 @@ network never see each other's messages:
 | `replay/insert`           | replay queryable; actors query, the reply is the ack   | `chunk` -> `ack`      |
 | `replay/sample`           | replay queryable; the learner queries                  | `sample_request` -> `batch` |
 | `replay/stats`            | replay publishes, 1 Hz                                 | `replay_stats`        |
+| `replay/priorities`       | the learner publishes (DROP), the replay subscribes    | `priority_update`     |
 | `weights`                 | the learner publishes (congestion control BLOCK)       | `weights`             |
 | `weights/latest`          | learner queryable, for late joiners                    | `weights`             |
 | `episodes/<actor_id>`     | actors publish (BLOCK)                                 | `episodes`            |
@@ -79,6 +80,10 @@ class Keys:
     @property
     def replay_stats(self) -> str:
         return f"{self.prefix}/replay/stats"
+
+    @property
+    def replay_priorities(self) -> str:
+        return f"{self.prefix}/replay/priorities"
 
     # ---- weights ----
     @property

@@ -2,11 +2,17 @@
 
 `QNetwork` is the paper's fully connected network: the arena observation in, one dense layer + ReLU
 per hidden width, a dropout layer (when ``dropout > 0``), and one Q-value per action (7) out.
+With ``dueling`` (`network.dueling`, Wang et al. 2016) the last layer is two streams instead, a value
+V(s) (one output) and advantages A(s, a) (one per action), combined as Q = V + A - mean_a A: the
+mean pins V to the average Q, so the split is identifiable. A plain network's state-dict names are
+unchanged (``layers.*``); a dueling one has ``layers.*`` (the hidden stack) plus ``value.*`` and
+``advantage.*``.
 
 Model files are ``torch.save({"state_dict": ..., "metadata": {...}})`` holding only tensors and plain
 Python values, so they load with ``torch.load(weights_only=True)`` (no pickled code is ever run). The
-metadata says how to rebuild the network (observation layout, widths, dropout, actions) plus whatever
-the caller adds (stage, config, step counters).
+metadata says how to rebuild the network (observation layout, widths, dropout, dueling, actions) plus
+whatever the caller adds (stage, config, step counters); a file without ``dueling`` (every model
+written before it existed) holds a plain network.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ class QNetwork(nn.Module):
     """obs (N, obs_size) float32 -> Q-values (N, num_actions)."""
 
     def __init__(self, obs_size: int, num_actions: int = NUM_ACTIONS, hidden: Sequence[int] = (64, 64),
-                 dropout: float = 0.0):
+                 dropout: float = 0.0, dueling: bool = False):
         super().__init__()
         if obs_size < 1 or num_actions < 1 or any(int(h) < 1 for h in hidden):
             raise ValueError(f"invalid network: obs_size={obs_size}, num_actions={num_actions}, hidden={list(hidden)}")
@@ -43,6 +49,7 @@ class QNetwork(nn.Module):
         self.num_actions = int(num_actions)
         self.hidden = [int(h) for h in hidden]
         self.dropout = float(dropout)
+        self.dueling = bool(dueling)
         layers: list[nn.Module] = []
         width = self.obs_size
         for h in self.hidden:
@@ -50,11 +57,25 @@ class QNetwork(nn.Module):
             width = h
         if self.dropout > 0:
             layers.append(nn.Dropout(self.dropout))
-        layers.append(nn.Linear(width, self.num_actions))
+        if not self.dueling:
+            layers.append(nn.Linear(width, self.num_actions))
         self.layers = nn.Sequential(*layers)
+        if self.dueling:
+            self.value = nn.Linear(width, 1)
+            self.advantage = nn.Linear(width, self.num_actions)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.layers(obs)
+        if not self.dueling:
+            return self.layers(obs)
+        features = self.layers(obs)
+        advantage = self.advantage(features)
+        return self.value(features) + advantage - advantage.mean(dim=1, keepdim=True)
+
+    def input_weights(self) -> list[str]:
+        """The state-dict names of the weights that read the observation (what `widen_inputs` widens)."""
+        if self.hidden or not self.dueling:
+            return ["layers.0.weight"]
+        return ["value.weight", "advantage.weight"]
 
 
 def widen_inputs(net: QNetwork, obs_size: int) -> QNetwork:
@@ -65,19 +86,19 @@ def widen_inputs(net: QNetwork, obs_size: int) -> QNetwork:
     """
     if obs_size < net.obs_size:
         raise ValueError(f"cannot narrow a network from {net.obs_size} to {obs_size} inputs")
-    wide = QNetwork(obs_size, net.num_actions, net.hidden, net.dropout)
+    wide = QNetwork(obs_size, net.num_actions, net.hidden, net.dropout, net.dueling)
     state = net.state_dict()
-    first = "layers.0.weight"
-    weight = torch.zeros(state[first].shape[0], obs_size, dtype=state[first].dtype)
-    weight[:, : net.obs_size] = state[first]
-    state[first] = weight
+    for first in net.input_weights():
+        weight = torch.zeros(state[first].shape[0], obs_size, dtype=state[first].dtype)
+        weight[:, : net.obs_size] = state[first]
+        state[first] = weight
     wide.load_state_dict(state)
     return wide
 
 
 def build_q_network(layout: ObservationLayout, network_cfg: NetworkConfig) -> QNetwork:
-    """The network for an observation layout, with the configured widths and dropout."""
-    return QNetwork(layout.size, NUM_ACTIONS, network_cfg.hidden, network_cfg.dropout)
+    """The network for an observation layout, with the configured widths, dropout and heads."""
+    return QNetwork(layout.size, NUM_ACTIONS, network_cfg.hidden, network_cfg.dropout, network_cfg.dueling)
 
 
 def state_to_arrays(module: nn.Module) -> dict[str, np.ndarray]:
@@ -128,7 +149,7 @@ def save_model(path: str | Path, net: QNetwork, metadata: dict) -> None:
     """Write a model file (atomically: a temporary file renamed into place).
 
     ``metadata`` should carry at least ``layout`` (ObservationLayout.to_dict() or an ObservationLayout);
-    the network's own hidden/dropout/num_actions/obs_size are added.
+    the network's own hidden/dropout/dueling/num_actions/obs_size are added.
     """
     meta = dict(metadata)
     layout = meta.get("layout")
@@ -138,7 +159,7 @@ def save_model(path: str | Path, net: QNetwork, metadata: dict) -> None:
         raise ValueError("save_model needs metadata['layout'] (the ObservationLayout the network was trained with)")
     if ObservationLayout.from_dict(layout).size != net.obs_size:
         raise ValueError(f"layout {layout.get('name')} has size {layout.get('size')}, the network takes {net.obs_size}")
-    meta.update(layout=layout, hidden=net.hidden, dropout=net.dropout, num_actions=net.num_actions,
+    meta.update(layout=layout, hidden=net.hidden, dropout=net.dropout, dueling=net.dueling, num_actions=net.num_actions,
                 obs_size=net.obs_size, format=MODEL_FORMAT)
     payload = {"state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
                "metadata": _plain(meta, "metadata")}
@@ -175,7 +196,11 @@ def load_model(path: str | Path, expected_layout: ObservationLayout | None = Non
     meta = payload["metadata"]
     try:
         layout = ObservationLayout.from_dict(meta["layout"])
-        net = QNetwork(layout.size, int(meta["num_actions"]), [int(h) for h in meta["hidden"]], float(meta["dropout"]))
+        dueling = meta.get("dueling", False)  # absent in every model written before dueling heads existed
+        if not isinstance(dueling, bool):
+            raise ValueError(f"dueling must be true or false, got {dueling!r}")
+        net = QNetwork(layout.size, int(meta["num_actions"]), [int(h) for h in meta["hidden"]], float(meta["dropout"]),
+                       dueling)
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: incomplete model metadata ({e})") from None
     if expected_layout is not None and layout != expected_layout:

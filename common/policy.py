@@ -79,7 +79,8 @@ class Policy:
         """A policy with a saved model's network (see `network.load_model`); version from its metadata."""
         net, meta = load_model(path, expected_layout)
         layout = ObservationLayout.from_dict(meta["layout"])
-        policy = cls(layout, NetworkConfig(hidden=list(net.hidden), dropout=net.dropout), device=device)
+        policy = cls(layout, NetworkConfig(hidden=list(net.hidden), dropout=net.dropout, dueling=net.dueling),
+                     device=device)
         policy.net.load_state_dict(net.state_dict())
         policy.net.eval()
         version = meta.get("weights_version", 0)

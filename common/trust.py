@@ -20,8 +20,8 @@ The role table, one row per role and permission, keys relative to the run's pref
 |             |                             | out: liveliness_token, reply                            |
 
 `ROLE_TABLE` below is that table. Consequences: only the replay answers `replay/insert` and
-`replay/sample` and publishes `replay/stats`; only the learner (the router itself) publishes weights
-and control and answers `weights/latest` and `control/phase`; actors put chunks (as queries),
+`replay/sample` and publishes `replay/stats`; only the learner (the router itself) publishes weights,
+control and priority updates and answers `weights/latest` and `control/phase`; actors put chunks (as queries),
 episodes and their stats and never receive batches; a tool logged in as `observer` only watches.
 
 Chunks take one hop: with `replay.insert_endpoint` set (the learner sets it for the children it
@@ -56,7 +56,7 @@ ROLES = (LEARNER, *CLIENT_ROLES)
 ROLE_TABLE: dict[str, dict[str, tuple[str, ...]]] = {
     "replay": {
         "put": ("replay/stats",),
-        "subscribe": ("control/stop",),
+        "subscribe": ("control/stop", "replay/priorities"),
         "answer": ("replay/insert", "replay/sample"),
         "token": ("alive/replay/**",),
         "watch": ("alive/**",),

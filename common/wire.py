@@ -25,6 +25,24 @@ episode end inside the chunk: the finished episode's final observation and the n
 | `discount`       | float32 | (K,)   | gamma^k, or 0 where the episode terminated within k steps    |
 | `incarnation`    | str     |        | the actor session's zenoh id, as its liveliness token names it; |
 |                  |         |        | (actor, incarnation, seq) is the replay's dedup key         |
+| `priority`       | float32 | (K,)/(0,) | each transition's absolute TD error under the actor's network |
+|                  |         |        | (Ape-X initial priorities); (0,) when `replay.prioritized` is off |
+
+Prioritized replay (`replay.prioritized`, replay/priorities.py) adds two more fields to every batch
+and one message from the learner back to the replay:
+
+| message / field            | dtype   | shape | meaning                                                   |
+|----------------------------|---------|-------|-----------------------------------------------------------|
+| `batch.index`              | int64   | (B,)  | each transition's insert position in the replay (slot =   |
+|                            |         |       | position % capacity; below the oldest live one: overwritten) |
+| `batch.weight`             | float32 | (B,)  | importance-sampling weight (N P(i))^-beta / the batch's   |
+|                            |         |       | largest, in (0, 1]; 1 when sampling is uniform            |
+| `priority_update.index`    | int64   | (P,)  | positions the learner trained on (its `batch.index`)      |
+| `priority_update.priority` | float32 | (P,)  | their new absolute TD errors, in [0, MAX_PRIORITY]        |
+
+Priorities travel as absolute TD errors (the replay adds `priority_eps` and raises them to
+`priority_alpha`), clipped to MAX_PRIORITY by their senders, far above any TD error of this reward
+scale, so a diverging network's chunks are never refused for them.
 
 ``decode`` trusts nothing: it checks the payload size before unpacking, then the schema version, the
 kind, the run id, the exact key set, every field's type and range, every array's dtype, shape, byte
@@ -87,7 +105,7 @@ from common.arena.observation import ObservationLayout, layout_for, observation_
 from common.arena.rewards import nstep_reward_bounds, reward_tables
 from common.config import STAGES, Config, RewardConfig
 
-SCHEMA_VERSION = 3  # raised whenever a message changes: peers speaking another version are refused
+SCHEMA_VERSION = 4  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
 
 MAX_ID_CHARS = 128  # actor ids, run ids, layout names, stages
@@ -105,6 +123,7 @@ MAX_HIDDEN_LAYERS = 64
 MAX_HIDDEN_WIDTH = 65536
 MAX_REWARD_OVERRIDES = 32
 MAX_ARRAY_NDIM = 8
+MAX_PRIORITY = 1e6  # largest |TD error| on the wire; senders clip to it (|Q| of this reward scale stays < 1e4)
 MAX_INT = 2**63 - 1
 MAX_ZID_CHARS = 32  # a zenoh id (`str(session.zid())`): up to 16 bytes in lowercase hex
 _ZID = re.compile(r"[0-9a-f]{1,32}")
@@ -156,6 +175,7 @@ K = Dim("K", 1, MAX_CHUNK_TRANSITIONS)  # transitions of a chunk
 M = Dim("M", 1, MAX_CHUNK_TRANSITIONS + MAX_CHUNK_EXTRA_OBS)  # observations of a chunk
 D = Dim("D", 1, MAX_OBS_SIZE)  # values per observation (``obs_size`` fixes it when given)
 B = Dim("B", 1, MAX_BATCH_SIZE)  # transitions of a batch
+P = Dim("P", 1, MAX_BATCH_SIZE)  # priorities of a priority update (one batch's)
 
 
 class Int:
@@ -522,11 +542,15 @@ class Chunk:
     reward: Annotated[np.ndarray, Array("float32", (K,), within="nstep_reward")]
     discount: Annotated[np.ndarray, Array("float32", (K,), lo=0.0, hi=1.0, within="discount")]
     incarnation: Annotated[str, Str(MAX_ZID_CHARS)] = ""
+    priority: Annotated[np.ndarray, Array("float32", None, lo=0.0, hi=MAX_PRIORITY)] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, np.float32))
 
     def check(self) -> None:
         m, k = self.obs.shape[0], self.obs_index.shape[0]
         if m > k + MAX_CHUNK_EXTRA_OBS:
             raise WireError("size", f"chunk has {m} observations for {k} transitions")
+        if self.priority.shape not in ((0,), (k,)):
+            raise WireError("shape", f"priority has shape {self.priority.shape}, expected (K,) = ({k},) or (0,)")
         if not _ZID.fullmatch(self.incarnation):
             raise WireError("field", f"incarnation {self.incarnation[:40]!r} is not a zenoh id (1-32 hex digits)")
 
@@ -552,13 +576,24 @@ class SampleRequest:
 
 @message
 class Batch:
-    """B transitions drawn uniformly from the replay; fields as in a chunk, observations gathered."""
+    """B transitions drawn from the replay (uniformly, or by priority); fields as in a chunk,
+    observations gathered, plus each one's insert position and importance-sampling weight."""
 
     obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
     action: Annotated[np.ndarray, Array("int64", (B,), lo=0, hi=NUM_ACTIONS - 1)]
     reward: Annotated[np.ndarray, Array("float32", (B,), within="nstep_reward")]
     discount: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0, within="discount")]
     next_obs: Annotated[np.ndarray, Array("float32", (B, D), within="observation")]
+    index: Annotated[np.ndarray, Array("int64", (B,), lo=0)]
+    weight: Annotated[np.ndarray, Array("float32", (B,), lo=0.0, hi=1.0)]
+
+
+@message
+class PriorityUpdate:
+    """The learner's new |TD error| of transitions it trained on (`replay/priorities`, prioritized replay)."""
+
+    index: Annotated[np.ndarray, Array("int64", (P,), lo=0)]
+    priority: Annotated[np.ndarray, Array("float32", (P,), lo=0.0, hi=MAX_PRIORITY)]
 
 
 @message
@@ -625,6 +660,8 @@ class ReplayStats:
     duplicates: Annotated[int, Int()]
     rejected: Annotated[int, Int()]
     capacity: Annotated[int, Int()]
+    priorities_applied: Annotated[int, Int()] = 0  # priorities the learner sent that the replay applied
+    priorities_stale: Annotated[int, Int()] = 0  # dropped: their transition was overwritten since it was sampled
 
 
 @message

@@ -10,7 +10,9 @@ the actors, so each transition already carries its discounted reward sum and its
 
 Truncated episodes (timeouts) keep their discount: the actors bootstrap from the final observation.
 The loss is MSE (the paper's) or Huber between Q_online(s, a) and y, over a batch drawn uniformly
-from the replay.
+from the replay. With prioritized replay (`prioritized`, Schaul et al. 2016) each transition's loss
+is weighted by its importance-sampling weight (`batch.weight`, from the replay) before the mean, and
+`td_errors` keeps |y - Q_online(s, a)| of the last update for the replay's new priorities.
 
 Non-finite numbers never reach the networks: a batch whose loss or gradient norm is NaN or infinite
 (values the replay should never have held, or a network diverging) is skipped before the optimizer
@@ -33,13 +35,16 @@ LOSSES = ("mse", "huber")
 
 @dataclass
 class TensorBatch:
-    """A training batch as torch tensors: the fields, dtypes and shapes `common.wire.Batch` declares."""
+    """A training batch as torch tensors: the fields, dtypes and shapes `common.wire.Batch` declares
+    (`index` and `weight` may be None where a batch has none: they matter to prioritized replay only)."""
 
     obs: torch.Tensor
     action: torch.Tensor
     reward: torch.Tensor
     discount: torch.Tensor
     next_obs: torch.Tensor
+    index: torch.Tensor | None = None
+    weight: torch.Tensor | None = None
 
     @classmethod
     def from_arrays(cls, batch, pin: bool = False) -> TensorBatch:
@@ -50,19 +55,22 @@ class TensorBatch:
         """
         pin = pin and torch.cuda.is_available()
 
-        def convert(array: np.ndarray) -> torch.Tensor:
+        def convert(array: np.ndarray | None) -> torch.Tensor | None:
+            if array is None:
+                return None
             # a copy: decoded wire arrays are read-only views into the received payload
             tensor = torch.from_numpy(np.array(array, copy=True))
             return tensor.pin_memory() if pin else tensor
 
-        return cls(**{f.name: convert(getattr(batch, f.name)) for f in dataclasses.fields(cls)})
+        return cls(**{f.name: convert(getattr(batch, f.name, None)) for f in dataclasses.fields(cls)})
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> TensorBatch:
         """The batch on `device` (itself when already there)."""
         device = torch.device(device)
         if self.obs.device == device:
             return self
-        return TensorBatch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
+        return TensorBatch(**{f.name: None if getattr(self, f.name) is None else
+                              getattr(self, f.name).to(device, non_blocking=non_blocking)
                               for f in dataclasses.fields(self)})
 
 
@@ -90,6 +98,7 @@ class DQNLearner:
     """Online + target Q-networks, Adam, and the DQN update with a periodic hard target sync.
 
     No discount here: each n-step transition brings its own (gamma^k, 0 where terminal).
+    `prioritized`: weight each transition's loss by `batch.weight` (required then) and keep `td_errors`.
     """
 
     def __init__(
@@ -103,6 +112,7 @@ class DQNLearner:
         grad_clip: float = 10.0,
         target_sync_steps: int = 2000,
         average_tau: float = 0.0,
+        prioritized: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         if loss not in LOSSES:
@@ -121,6 +131,8 @@ class DQNLearner:
         self.loss = loss
         self.grad_clip = grad_clip
         self.target_sync_steps = target_sync_steps
+        self.prioritized = prioritized
+        self.td_errors: torch.Tensor | None = None  # (B,) |y - Q(s, a)| of the last update (prioritized only)
         self.updates = 0  # optimizer steps so far
         self.skipped = 0  # batches skipped for a non-finite loss or gradient
         self.target_syncs = 0
@@ -146,7 +158,14 @@ class DQNLearner:
             q_next_online = self.net(batch.next_obs) if self.double_dqn else q_next_target
             target = compute_targets(q_next_online, q_next_target, batch.reward, batch.discount, self.double_dqn)
         q_taken = self.net(batch.obs).gather(1, batch.action.unsqueeze(1)).squeeze(1)
-        loss = F.mse_loss(q_taken, target) if self.loss == "mse" else F.smooth_l1_loss(q_taken, target)
+        if self.prioritized:  # importance-sampling weights correct the prioritized draw's bias
+            if batch.weight is None:
+                raise ValueError("prioritized updates need batches with importance-sampling weights")
+            each = (F.mse_loss(q_taken, target, reduction="none") if self.loss == "mse"
+                    else F.smooth_l1_loss(q_taken, target, reduction="none"))
+            loss = (batch.weight * each).mean()
+        else:
+            loss = F.mse_loss(q_taken, target) if self.loss == "mse" else F.smooth_l1_loss(q_taken, target)
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -157,8 +176,11 @@ class DQNLearner:
         if not bool(torch.isfinite(loss.detach() + grad_norm)):  # one check (one device sync) for both
             self.optimizer.zero_grad(set_to_none=True)
             self.skipped += 1
+            self.td_errors = None
             return None
         self.optimizer.step()
+        if self.prioritized:
+            self.td_errors = (target - q_taken.detach()).abs()
         if self.average_net is not None:
             with torch.no_grad():
                 for avg, p in zip(self.average_net.parameters(), self.net.parameters(), strict=True):

@@ -3,9 +3,11 @@
 Each turn of `Training.run()`:
 
 1. fold in what the actors and the replay service reported (learner/intake.py);
-2. take a prefetched batch (learner/sampler.py) and update the DQN; every `learner.weights_every`
-   updates broadcast the weights (learner/broadcast.py). A batch the DQN skips (a non-finite loss or
-   gradient, learner/dqn.py) is logged and counted (`skipped_batches` in metrics.jsonl);
+2. take a prefetched batch (learner/sampler.py) and update the DQN; with `replay.prioritized` send
+   the batch's new priorities back to the replay (learner/priorities.py); every
+   `learner.weights_every` updates broadcast the weights (learner/broadcast.py). A batch the DQN
+   skips (a non-finite loss or gradient, learner/dqn.py) is logged and counted (`skipped_batches`
+   in metrics.jsonl);
 3. print and log progress (and the Rerun dashboard with --view); greedy evaluations for the learning
    curve, and in the safety phase the screening of the shipped weights (learner/selection.py);
 4. checkpoint every `learner.checkpoint_every_s`;
@@ -43,6 +45,7 @@ from learner.dqn import DQNLearner, default_torch_threads
 from learner.greedy_eval import GreedyMonitor
 from learner.intake import ReportIntake
 from learner.latest import LatestPublisher
+from learner.priorities import PriorityPublisher
 from learner.progress import Progress
 from learner.reports import ReportBounds
 from learner.sampler import BatchPrefetcher
@@ -73,7 +76,8 @@ class Training:
         self.dqn = DQNLearner(
             build_q_network(self.layout, config.network), build_q_network(self.layout, config.network),
             lr=lc.learning_rate, double_dqn=lc.double_dqn, loss=lc.loss, grad_clip=lc.grad_clip,
-            target_sync_steps=lc.target_sync_steps, average_tau=lc.average_tau, device=lc.device,
+            target_sync_steps=lc.target_sync_steps, average_tau=lc.average_tau,
+            prioritized=config.replay.prioritized, device=lc.device,
         )
         self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window,
                                  bounds=ReportBounds.for_config(config))
@@ -90,9 +94,10 @@ class Training:
             self.weights_version = resume(setup.resume_from, self.dqn, self.progress, self.schedule,
                                           self.selection.safest, self.layout)
         elif lc.init_model:
-            init_from_model(self.dqn, lc.init_model, self.layout, config.network.hidden)
+            init_from_model(self.dqn, lc.init_model, self.layout, config.network)
         self.broadcaster = WeightsBroadcaster(session, keys, self.run_id, self.layout.name, config.network.hidden)
         self.phase_publisher = LatestPublisher(session, keys.phase)
+        self.priorities = PriorityPublisher(session, keys, self.run_id) if config.replay.prioritized else None
         self._announce_phase()  # before any actor starts: each asks for it at start-up
         self.prefetcher = BatchPrefetcher(
             session, keys, self.run_id, lc.batch_size, lc.batches_per_request, lc.prefetch_batches,
@@ -169,6 +174,8 @@ class Training:
                             self.dqn.skipped, self.dqn.updates)
             return
         self.progress.add_update(metrics)
+        if self.priorities is not None:
+            self.priorities.publish(batch.index, self.dqn.td_errors)
         if self.dqn.updates % self.config.learner.weights_every == 0:
             self.weights_version += 1
             self.broadcaster.publish(self.dqn.net, self.weights_version, self.epsilon, self.progress.env_steps)
@@ -307,6 +314,8 @@ class Training:
         self.prefetcher.stop()
         self.reports.close()
         self.phase_publisher.close()
+        if self.priorities is not None:
+            self.priorities.close()
         self.broadcaster.close()
         try:
             self.progress.close()

@@ -30,7 +30,7 @@ import torch
 from common import wire
 from common.arena.observation import ObservationLayout, layout_for
 from common.cli import config_from_args
-from common.config import STAGES, Config, ConfigError
+from common.config import STAGES, Config, ConfigError, NetworkConfig
 from common.keys import Keys, new_run_id
 from common.network import QNetwork, load_model, widen_inputs
 from common.transport import free_loopback_endpoint
@@ -87,7 +87,7 @@ def resolve(args: argparse.Namespace) -> RunSetup:
         if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
             raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or pick another --run-dir")
         if learner.init_model:  # refused now, not after the session opened
-            init_model_network(learner.init_model, _layout(config, phases), config.network.hidden)
+            init_model_network(learner.init_model, _layout(config, phases), config.network)
         check_run_dir(run_dir)
     else:
         run_dir = Path(args.resume)
@@ -277,15 +277,15 @@ def _alive_tokens(session, keys: Keys) -> list[str]:
 
 
 # ---- where the network starts -------------------------------------------------------------------
-def init_from_model(dqn: DQNLearner, path: str, layout: ObservationLayout, hidden: list[int]) -> None:
+def init_from_model(dqn: DQNLearner, path: str, layout: ObservationLayout, network: NetworkConfig) -> None:
     """Start from a trained model's weights (fine-tuning); optimizer and counters start fresh."""
-    net, meta = init_model_network(path, layout, hidden)
+    net, meta = init_model_network(path, layout, network)
     dqn.net.load_state_dict(net.state_dict())
     dqn.sync_target()
     print(f"network initialised from {path} (trained on {meta.get('stage')})", flush=True)
 
 
-def init_model_network(path: str, layout: ObservationLayout, hidden: list[int]) -> tuple[QNetwork, dict]:
+def init_model_network(path: str, layout: ObservationLayout, network: NetworkConfig) -> tuple[QNetwork, dict]:
     """The --init-model file's network, fitted to `layout` (and its metadata); raises ConfigError
     naming the file and why when it is not a model, or not one this run's network can start from."""
     try:
@@ -299,9 +299,12 @@ def init_model_network(path: str, layout: ObservationLayout, hidden: list[int]) 
             net = widen_inputs(net, layout.size)
         else:
             raise ConfigError(f"--init-model {path} has layout {model_layout.name}, this run trains {layout.name}")
-    if list(net.hidden) != list(hidden):
+    if list(net.hidden) != list(network.hidden):
         raise ConfigError(f"--init-model {path} has hidden widths {list(net.hidden)}, this run's network is "
-                          f"{hidden}; pass --set network.hidden={list(net.hidden)}")
+                          f"{network.hidden}; pass --set network.hidden={list(net.hidden)}")
+    if net.dueling != network.dueling:
+        raise ConfigError(f"--init-model {path} is a {'dueling' if net.dueling else 'plain'} network, this run's is "
+                          f"not; pass --set network.dueling={str(net.dueling).lower()}")
     return net, meta
 
 

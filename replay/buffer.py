@@ -8,7 +8,8 @@ segment of M observations and K transitions. The buffer keeps
 * an observation ring of `obs_capacity = ceil(obs_capacity_factor * capacity)` rows of D values
   (float32 or float16, `replay.obs_dtype`), where each chunk's M rows are written once;
 * a transition ring of `capacity` slots: obs slot, next-obs slot (int32 indices into the
-  observation ring), action (int32), reward and discount (float32, as in the chunk);
+  observation ring), action (int32), reward and discount (float32, as in the chunk) and the last
+  known absolute TD error (float32, NaN: none known; the chunk's, then the learner's);
 * a chunk table (`capacity // 8 + 16` rows): actor, seq, weights version and where the chunk's
   transitions and observations start in the two rings, as monotonically increasing write positions.
 
@@ -20,9 +21,9 @@ only grow (a slot is `position % ring size`), a live transition never points at 
 Bytes per transition (defaults: factor 1.1, float32, chunks of 64)
 ----------------------------------------------------------------------
     observations  1.1 * D * 4      D=362: 1592.8 B    D=366: 1610.4 B
-    transition    4+4+4+4+4 = 20 B
+    transition    4+4+4+4+4+4 = 24 B
     chunk table   48 B / 8         = 6 B (worst case; with 64-transition chunks it is 0.75 B used)
-    total                          D=362: ~1619 B     D=366: ~1636 B
+    total                          D=362: ~1623 B     D=366: ~1640 B
 So 10^6 transitions take about 1.62 GB on disk (float16 observations: about 0.82 GB), against
 2.9 GB if s and s' were both stored per transition.
 
@@ -35,6 +36,20 @@ Only then is the chunk acknowledged. A process killed at any point therefore reo
 that holds every acknowledged chunk exactly once (the page cache keeps memory-mapped writes when the
 process dies). It does not survive a power loss or kernel crash unless `fsync=True` (msync of data
 and header on every insert, much slower).
+
+Prioritized replay
+------------------
+With `priorities` (`replay.prioritized`; replay/priorities.py) a `SumTree` over the transition slots
+holds (|TD| + eps)^alpha of every live transition (0 for every other slot): a chunk's transitions
+get the actor's |TD| (or, where it sent none, the largest |TD| seen, as Schaul et al. do for new
+transitions), evicted ones 0. `sample` draws by it and fills each batch's `weight` with the
+importance-sampling weights, beta annealed by the `sampled` counter (persisted in the header, so a
+restarted replay carries on where it was). Every batch names its transitions by insert position
+(`index`; slot = position % capacity): `update_priorities` applies the learner's new |TD| to those
+still live and drops, counting them, those whose slot was overwritten since (position below
+`t_start`). The sum tree lives in memory; on reopening it is rebuilt from `priority.bin`. Without
+`priorities` the sampling is uniform (weights 1), the chunk's priorities are still kept in
+`priority.bin` and nothing else reads them.
 
 Chunks reach the buffer decoded by `common.wire.decode`, which validated their shapes, ranges and
 finiteness; the buffer checks what is about storage and dedup (`replay.dedup`): the chunk's
@@ -53,9 +68,12 @@ import numpy as np
 
 from common.wire import Batch, Chunk
 from replay.dedup import ACTOR_NAME_BYTES, DEDUP_WINDOW, INCARNATION_BYTES, DedupTable, Identity, IncarnationDedup
+from replay.priorities import PrioritySettings, SumTree, importance_weights
 from replay.storage import Geometry, Header, ReplayStorageError, StorageFiles
 
-__all__ = ["BufferStats", "ChunkRejected", "Geometry", "ReplayBuffer", "ReplayStorageError"]
+__all__ = ["BufferStats", "ChunkRejected", "Geometry", "PriorityRejected", "ReplayBuffer", "ReplayStorageError"]
+
+INITIAL_MAX_TD = 1.0  # the |TD| a transition without one gets before any is known
 
 
 class ChunkRejected(ValueError):
@@ -67,6 +85,11 @@ class ChunkRejected(ValueError):
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
+
+
+class PriorityRejected(ValueError):
+    """A priority update that names a position never inserted (at or beyond the newest): nothing of it is
+    applied (counted in `priority_rejected`)."""
 
 
 @dataclass
@@ -85,6 +108,10 @@ class BufferStats:
     implausible: int  # of those, chunks whose seq lies outside their incarnation's window
     actors: int  # dedup rows in use (incarnations)
     live_incarnations: int  # incarnations announced now
+    # prioritized replay, since the buffer was opened (not persisted)
+    priorities_applied: int = 0  # priorities from the learner applied
+    priorities_stale: int = 0  # dropped: the transition was overwritten since it was sampled
+    priority_rejected: int = 0  # updates refused whole (`PriorityRejected`)
 
 
 class ReplayBuffer:
@@ -94,12 +121,13 @@ class ReplayBuffer:
     reopen with `ReplayBuffer.open(dir)`. `announce(actor, incarnation)` admits an incarnation's
     chunks, `retire` ends that; `insert(chunk)` returns "stored" or "duplicate" (raises
     `ChunkRejected` for chunks it refuses); `sample(batch_size, rng)` returns a `common.wire.Batch`
-    drawn uniformly over live transitions. `max_seq_ahead` is how far above an incarnation's highest
-    stored seq a chunk may be (the actors' `max_unacked_chunks`; at most the dedup window).
+    drawn uniformly over live transitions, or by priority with `priorities`; `update_priorities` takes
+    the learner's new |TD|. `max_seq_ahead` is how far above an incarnation's highest stored seq a
+    chunk may be (the actors' `max_unacked_chunks`; at most the dedup window).
     """
 
     def __init__(self, directory: Path, geometry: Geometry, *, fresh: bool, fsync: bool = False,
-                 max_seq_ahead: int = DEDUP_WINDOW):
+                 max_seq_ahead: int = DEDUP_WINDOW, priorities: PrioritySettings | None = None):
         if not 1 <= max_seq_ahead <= DEDUP_WINDOW:
             raise ReplayStorageError(f"max_seq_ahead must be in 1..{DEDUP_WINDOW}, got {max_seq_ahead}")
         self.directory = Path(directory)
@@ -117,6 +145,13 @@ class ReplayBuffer:
         self._dedup = DedupTable(f.actors, h.num_actors, h.gen,
                                  f.chunks[_ring_slots(h.c_start, h.c_end - h.c_start, g.chunk_capacity)]["actor"],
                                  h.c_start)
+        self.priorities = priorities
+        self._tree: SumTree | None = None
+        self._max_td = INITIAL_MAX_TD
+        self._applied = self._stale = self._priority_rejected = 0
+        if priorities is not None:
+            self._tree = SumTree(g.capacity)
+            self._rebuild_tree()
         self._closed = False
 
     @property
@@ -259,8 +294,12 @@ class ReplayBuffer:
                 evicted += int(oldest["t_count"])
             else:
                 break
+        old_t_start = h.t_start
         if evicted or h.c_start == h.c_end:
             h.t_start = int(f.chunks[h.c_start % g.chunk_capacity]["t_start"]) if h.c_start < h.c_end else h.t_end
+        if self._tree is not None and h.t_start > old_t_start:
+            gone = h.t_start - old_t_start
+            self._tree.update(_positions(old_t_start, gone, g.capacity), np.zeros(gone))
         if evicted:
             self._commit()
         # 2. data
@@ -271,6 +310,9 @@ class ReplayBuffer:
         f.action[t_slots] = chunk.action
         f.reward[t_slots] = chunk.reward
         f.discount[t_slots] = chunk.discount
+        f.priority[t_slots] = chunk.priority if len(chunk.priority) else np.nan
+        if self._tree is not None:
+            self._tree.update(_positions(h.t_end, k, g.capacity), self._initial_weights(chunk.priority, k))
         row = f.chunks[h.c_end % g.chunk_capacity]
         row["actor"], row["t_count"], row["o_count"] = dedup.index, k, m
         row["seq"], row["t_start"], row["o_start"] = chunk.seq, h.t_end, h.obs_end
@@ -292,7 +334,8 @@ class ReplayBuffer:
 
     # ---- sampling ----------------------------------------------------------------------
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
-        """`batch_size` transitions drawn uniformly with replacement from the live ones.
+        """`batch_size` transitions drawn with replacement from the live ones: uniformly (weights 1), or
+        with `priorities` in proportion to (|TD| + eps)^alpha, with importance-sampling weights.
 
         Raises ValueError when the buffer is empty.
         """
@@ -300,16 +343,79 @@ class ReplayBuffer:
             g, h, f = self.geometry, self._h, self._files
             if h.t_end <= h.t_start:
                 raise ValueError("the replay buffer is empty")
-            slots = rng.integers(h.t_start, h.t_end, size=batch_size, dtype=np.int64) % g.capacity
+            if self._tree is None:
+                positions = rng.integers(h.t_start, h.t_end, size=batch_size, dtype=np.int64)
+                slots = positions % g.capacity
+                weight = np.ones(batch_size, dtype=np.float32)
+            else:
+                slots = self._tree.sample(batch_size, rng)
+                positions = h.t_start + (slots - h.t_start) % g.capacity
+                size = h.t_end - h.t_start
+                probabilities = self._tree.get(slots) / self._tree.total
+                weight = importance_weights(probabilities, size, self.priorities.beta(h.sampled))
             batch = Batch(
                 obs=np.asarray(f.obs[f.obs_slot[slots]], dtype=np.float32),
                 action=f.action[slots].astype(np.int64),
                 reward=np.array(f.reward[slots]),
                 discount=np.array(f.discount[slots]),
                 next_obs=np.asarray(f.obs[f.next_slot[slots]], dtype=np.float32),
+                index=positions,
+                weight=weight,
             )
             h.sampled += batch_size
             return batch
+
+    # ---- priorities --------------------------------------------------------------------
+    def update_priorities(self, index: np.ndarray, td: np.ndarray) -> tuple[int, int]:
+        """The learner's new |TD| `td` of the transitions at insert positions `index` (a decoded
+        `PriorityUpdate`); returns (applied, stale): those overwritten since they were sampled are dropped.
+
+        Raises `PriorityRejected` (nothing applied) for a position at or beyond the newest inserted one,
+        ValueError when the buffer has no priorities.
+        """
+        if self._tree is None:
+            raise ValueError("this replay buffer samples uniformly: it takes no priorities")
+        index = np.asarray(index, dtype=np.int64)
+        td = np.asarray(td, dtype=np.float64)
+        with self._lock:
+            g, h = self.geometry, self._h
+            if index.shape != td.shape or index.ndim != 1:
+                self._priority_rejected += 1
+                raise PriorityRejected(f"{index.shape} positions for {td.shape} priorities")
+            if index.size and index.max() >= h.t_end:
+                self._priority_rejected += 1
+                raise PriorityRejected(f"position {int(index.max())} was never inserted (newest {h.t_end - 1})")
+            live = index >= h.t_start
+            slots = index[live] % g.capacity
+            self._files.priority[slots] = td[live]
+            self._tree.update(slots, self.priorities.weight(td[live]))
+            if live.any():
+                self._max_td = max(self._max_td, float(td[live].max()))
+            applied, stale = int(live.sum()), int(index.size - live.sum())
+            self._applied += applied
+            self._stale += stale
+            return applied, stale
+
+    def _initial_weights(self, priority: np.ndarray, k: int) -> np.ndarray:
+        """Sum-tree weights of a new chunk's k transitions: its priorities, or the largest |TD| known."""
+        if len(priority):
+            self._max_td = max(self._max_td, float(priority.max()))
+            return self.priorities.weight(priority)
+        return np.full(k, self.priorities.weight(self._max_td))
+
+    def _rebuild_tree(self) -> None:
+        """The sum tree from `priority.bin`: live transitions by their |TD| (none known: the largest known)."""
+        g, h, f = self.geometry, self._h, self._files
+        td = np.array(f.priority, dtype=np.float64)
+        live = np.zeros(g.capacity, dtype=bool)
+        live[_ring_slots(h.t_start, h.t_end - h.t_start, g.capacity)] = True
+        known = live & np.isfinite(td)
+        if known.any():
+            self._max_td = max(INITIAL_MAX_TD, float(td[known].max()))
+        td[live & ~known] = self._max_td
+        weights = np.zeros(g.capacity, dtype=np.float64)
+        weights[live] = self.priorities.weight(td[live])
+        self._tree.set_all(weights)
 
     # ---- inspection --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -320,7 +426,9 @@ class ReplayBuffer:
         return BufferStats(size=h.t_end - h.t_start, capacity=self.geometry.capacity, chunks=h.c_end - h.c_start,
                            inserted=h.inserted, inserted_chunks=h.inserted_chunks, sampled=h.sampled,
                            duplicates=h.duplicates, rejected=h.rejected, unannounced=h.unannounced,
-                           implausible=h.implausible, actors=h.num_actors, live_incarnations=self._dedup.live_count)
+                           implausible=h.implausible, actors=h.num_actors, live_incarnations=self._dedup.live_count,
+                           priorities_applied=self._applied, priorities_stale=self._stale,
+                           priority_rejected=self._priority_rejected)
 
     def contains(self, actor: str, incarnation: str, seq: int) -> bool:
         """Whether (actor, incarnation, seq) is marked stored in its window (it may have been evicted since)."""
@@ -348,6 +456,11 @@ class ReplayBuffer:
                 "reward": np.array(f.reward[slots]),
                 "discount": np.array(f.discount[slots]),
             }
+
+
+def _positions(start: int, count: int, size: int) -> np.ndarray:
+    """Slots of positions start..start+count in a ring of `size`, as an array."""
+    return np.arange(start, start + count, dtype=np.int64) % size
 
 
 def _ring_slots(start: int, count: int, size: int) -> np.ndarray | slice:

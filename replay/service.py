@@ -1,6 +1,7 @@
 """The replay service: a `ReplayBuffer` served over zenoh.
 
-It serves `replay/insert` and `replay/sample`, publishes `replay/stats`, ends on `control/stop` and
+It serves `replay/insert` and `replay/sample`, publishes `replay/stats`, takes the learner's priority
+updates on `replay/priorities` (with `replay.prioritized`), ends on `control/stop` and
 holds `alive/replay/0/<zid>` (the key table: `common/keys.py`). It watches the actors' liveliness
 tokens `alive/actor/<actor>/<zid>`: a token announces an incarnation to the buffer, which takes
 chunks only from announced incarnations; its disappearance retires it (`replay/dedup.py`).
@@ -13,6 +14,12 @@ Threads and queues (every queue bounded):
   own queue and worker, the same way.
 * sample queries wait in a `FifoChannel(replay.sample_queue)` served by another worker thread
   (policy: block; the learner has at most a few requests in flight).
+* priority updates (`replay.prioritized` only) go to a `RingChannel(PRIORITY_QUEUE)` served by a
+  third worker (policy: drop oldest; the learner publishes them with congestion control DROP too). A
+  lost update is harmless: its transitions keep their previous priority until sampled again. Each is
+  decoded, checked (positions already inserted, priorities finite, in [0, MAX_PRIORITY], at most a
+  batch's worth) and applied; one naming a position never inserted is refused whole, positions
+  overwritten since they were sampled are dropped; both are counted (`ReplayStats`, the log).
 * control messages go to a `RingChannel(4)` polled by the main loop (policy: drop oldest).
 * stats are latest-only: the main loop publishes the current counters (congestion control DROP).
 
@@ -50,18 +57,21 @@ from common.wire import (
     Chunk,
     Control,
     Plausibility,
+    PriorityUpdate,
     ReplayStats,
     SampleRequest,
     WireError,
     decode,
     encode,
 )
-from replay.buffer import ChunkRejected, Geometry, ReplayBuffer
+from replay.buffer import ChunkRejected, Geometry, PriorityRejected, ReplayBuffer
 from replay.limiter import SampleToInsertLimiter
+from replay.priorities import PrioritySettings
 
 log = logging.getLogger("replay")
 
 REJECT_LOG_PERIOD_S = 10.0
+PRIORITY_QUEUE = 256  # priority updates waiting for the worker; more drop the oldest (harmless)
 
 
 def obs_size_for(config: Config) -> int:
@@ -85,8 +95,10 @@ def open_buffer(config: Config, storage_dir: str | Path) -> ReplayBuffer:
     rc = config.replay
     geometry = Geometry.for_capacity(rc.capacity, obs_size_for(config), rc.obs_dtype, rc.obs_capacity_factor,
                                      rc.max_actors)
+    priorities = (PrioritySettings(rc.priority_alpha, rc.priority_beta_start, rc.priority_beta_steps, rc.priority_eps)
+                  if rc.prioritized else None)
     return ReplayBuffer.open_or_create(storage_dir, geometry, fsync=rc.fsync,
-                                       max_seq_ahead=config.actor.max_unacked_chunks)
+                                       max_seq_ahead=config.actor.max_unacked_chunks, priorities=priorities)
 
 
 class Unanswered(Exception):
@@ -178,6 +190,12 @@ class ReplayService:
                 self.keys.replay_insert, zenoh.handlers.FifoChannel(rc.insert_queue)), self.insert_payload))
         for name, queue, answer in served:
             t = threading.Thread(target=self._serve, args=(queue, answer), name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        if rc.prioritized:
+            updates = self.session.declare_subscriber(self.keys.replay_priorities,
+                                                      zenoh.handlers.RingChannel(PRIORITY_QUEUE))
+            t = threading.Thread(target=self._serve_priorities, args=(updates,), name="replay-priorities", daemon=True)
             t.start()
             self._threads.append(t)
 
@@ -284,6 +302,31 @@ class ReplayService:
         batches = [self.buffer.sample(request.batch_size, self._rng) for _ in range(request.num_batches)]
         return Batches(request.request_id, "ok", batches)
 
+    # ---- priorities --------------------------------------------------------------------
+    def _serve_priorities(self, updates) -> None:
+        """Apply each priority update of `updates` until the session closes."""
+        while True:
+            try:
+                sample = updates.recv()
+            except Exception:  # "channel is empty and closed": the session was closed
+                return
+            try:
+                self.priorities_payload(sample.payload.to_bytes())
+            except Exception as e:  # a bug must not end the worker: keep serving
+                log.warning("priority update failed: %s", e)
+
+    def priorities_payload(self, payload: bytes) -> None:
+        """Decode and apply one `PriorityUpdate` payload; bad ones are dropped and counted, never raised."""
+        try:
+            update = decode(payload, PriorityUpdate, self.run_id)
+        except WireError as e:
+            self.rejects.reject("priorities", e.reason, str(e))
+            return
+        try:
+            self.buffer.update_priorities(update.index, update.priority)
+        except PriorityRejected as e:
+            self.rejects.reject("priorities", "range", str(e))
+
     # ---- stats, control ----------------------------------------------------------------
     def replay_stats(self) -> ReplayStats:
         s = self.buffer.stats()
@@ -295,10 +338,12 @@ class ReplayService:
             self._window = _RateWindow(now, s.inserted, s.sampled)
         return ReplayStats(size=s.size, inserted=s.inserted, sampled=s.sampled, insert_rate=self.insert_rate,
                            sample_rate=self.sample_rate, duplicates=s.duplicates,
-                           rejected=self.total_rejected(), capacity=s.capacity)
+                           rejected=self.total_rejected(), capacity=s.capacity,
+                           priorities_applied=s.priorities_applied, priorities_stale=s.priorities_stale)
 
     def total_rejected(self) -> int:
-        """Chunks refused by the buffer plus every payload refused by decoding (any key)."""
+        """Chunks refused by the buffer plus every payload refused by decoding (any key) or as out of
+        range (priority updates)."""
         decoded = sum(n for (what, _), n in self.rejects.counts.items() if what != "buffer")
         return self.buffer.stats().rejected + decoded
 
@@ -311,9 +356,14 @@ class ReplayService:
     def log_progress(self) -> None:
         s = self.buffer.stats()
         log.info("replay: size %d/%d, %.0f inserted/s, %.0f sampled/s, %d chunks from %d actor incarnations "
-                 "(%d live), %d duplicates, %d rejected (%d unannounced, %d implausible seq), waits %s", s.size,
+                 "(%d live), %d duplicates, %d rejected (%d unannounced, %d implausible seq), waits %s%s", s.size,
                  s.capacity, self.insert_rate, self.sample_rate, s.inserted_chunks, s.actors, s.live_incarnations,
-                 s.duplicates, self.total_rejected(), s.unannounced, s.implausible, dict(self.waits) or "{}")
+                 s.duplicates, self.total_rejected(), s.unannounced, s.implausible, dict(self.waits) or "{}",
+                 f", priorities {s.priorities_applied} applied, {s.priorities_stale} stale, "
+                 f"{self._priority_rejects()} rejected" if self.buffer.priorities is not None else "")
+
+    def _priority_rejects(self) -> int:
+        return sum(n for (what, _), n in self.rejects.counts.items() if what == "priorities")
 
     def _poll_control(self) -> bool:
         while True:

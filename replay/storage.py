@@ -1,11 +1,13 @@
 """The replay buffer's files: memory maps of its rings, the geometry in meta.json, a crash-safe header.
 
 Every array is an `np.memmap` of a file in the storage directory; unwritten slots hold sentinels
-(NaN observations, rewards and discounts, -1 indices and actions) so tests catch reads of unwritten
-slots. A small header (positions, counters, number of actors) sits in two alternating fixed-size
-slots, each with a generation number and a CRC32; reopening takes the valid slot with the highest
-generation. `meta.json` (storage version and `Geometry`) is written last when storage is created:
-its presence means complete storage.
+(NaN observations, rewards, discounts and priorities, -1 indices and actions) so tests catch reads of
+unwritten slots. `priority.bin` holds each transition's last known absolute TD error (NaN: none known),
+whatever `replay.prioritized` says, so that a buffer reopened with it on rebuilds its sum tree
+(replay/priorities.py) from the priorities it had. A small header (positions, counters, number of
+actors) sits in two alternating fixed-size slots, each with a generation number and a CRC32;
+reopening takes the valid slot with the highest generation. `meta.json` (storage version and
+`Geometry`) is written last when storage is created: its presence means complete storage.
 
 The files' disk blocks are reserved (`posix_fallocate`) when the storage is created or reopened:
 a memory-mapped write to a page the file system has no room for kills the process with SIGBUS, so
@@ -28,7 +30,7 @@ import numpy as np
 
 from replay.dedup import ACTOR_DTYPE
 
-STORAGE_VERSION = 2  # 2: dedup rows per actor incarnation
+STORAGE_VERSION = 3  # 2: dedup rows per actor incarnation; 3: a priority per transition
 OBS_DTYPES = {"float32": np.float32, "float16": np.float16}
 
 _HEADER_MAGIC = b"ARZRPLY1"
@@ -74,7 +76,7 @@ class Geometry:
     def bytes_per_transition(self) -> float:
         obs = self.obs_capacity * self.obs_size * np.dtype(OBS_DTYPES[self.obs_dtype]).itemsize
         chunks = self.chunk_capacity * CHUNK_DTYPE.itemsize
-        return (obs + chunks) / self.capacity + 20
+        return (obs + chunks) / self.capacity + 24
 
     def write_meta(self, directory: Path) -> None:
         meta = {"storage_version": STORAGE_VERSION, **self.__dict__}
@@ -144,6 +146,7 @@ def storage_files(g: Geometry) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
         "action.bin": (np.dtype(np.int32), (g.capacity,)),
         "reward.bin": (np.dtype(np.float32), (g.capacity,)),
         "discount.bin": (np.dtype(np.float32), (g.capacity,)),
+        "priority.bin": (np.dtype(np.float32), (g.capacity,)),
         "chunks.bin": (CHUNK_DTYPE, (g.chunk_capacity,)),
         "actors.bin": (ACTOR_DTYPE, (g.max_actors,)),
         "header.bin": (np.dtype(np.uint8), (2 * _HEADER_SLOT,)),
@@ -188,7 +191,8 @@ def _mb(nbytes: int) -> str:
 
 
 class StorageFiles:
-    """The memory-mapped files of one buffer: `obs`, the transition rings, `chunks`, `actors`, the header."""
+    """The memory-mapped files of one buffer: `obs`, the transition rings (`priority` among them), `chunks`,
+    `actors`, the header."""
 
     def __init__(self, directory: Path, g: Geometry, *, fresh: bool, fsync: bool):
         self.directory = directory
@@ -206,11 +210,12 @@ class StorageFiles:
         self.action = mapped("action.bin")
         self.reward = mapped("reward.bin")
         self.discount = mapped("discount.bin")
+        self.priority = mapped("priority.bin")
         self.chunks = mapped("chunks.bin")
         self.actors = mapped("actors.bin")
         self._header_map = mapped("header.bin")
         self._data_maps = (self.obs, self.obs_slot, self.next_slot, self.action, self.reward, self.discount,
-                           self.chunks, self.actors)
+                           self.priority, self.chunks, self.actors)
         if fresh:
             self._fill_sentinels(g)
 
@@ -251,6 +256,7 @@ class StorageFiles:
             arr[:] = -1
         self.reward[:] = np.nan
         self.discount[:] = np.nan
+        self.priority[:] = np.nan
         self.chunks["actor"] = -1
         self.chunks["seq"] = -1
         self.actors["slots"]["gen"] = -1

@@ -19,6 +19,7 @@ from common.wire import (
     EpisodeResult,
     Episodes,
     Phase,
+    PriorityUpdate,
     ReplayStats,
     SampleRequest,
     Weights,
@@ -48,7 +49,8 @@ def make_batch(b: int = 8, d: int = D, seed: int = 0) -> Batch:
     return Batch(
         obs=rng.random((b, d), dtype=np.float32), action=rng.integers(0, 7, b).astype(np.int64),
         reward=rng.normal(size=b).astype(np.float32), discount=np.zeros(b, np.float32),
-        next_obs=rng.random((b, d), dtype=np.float32),
+        next_obs=rng.random((b, d), dtype=np.float32), index=np.arange(100, 100 + b, dtype=np.int64),
+        weight=rng.uniform(0.1, 1.0, b).astype(np.float32),
     )
 
 
@@ -80,6 +82,8 @@ def all_messages(d: int = D) -> list:
         Control("stop"),
         Phase(index=1, stage="semantic", rewards={"human_violation": -40.0, "human_linger": -2.0}, seed=7),
         Phase(index=0, stage="static", rewards={}, seed=0),
+        dataclasses.replace(make_chunk(d=d), priority=rng.uniform(0, 5, 64).astype(np.float32)),
+        PriorityUpdate(index=np.array([5, 9, 5], np.int64), priority=np.array([0.0, 2.5, 1e6], np.float32)),
     ]
 
 

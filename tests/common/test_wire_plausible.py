@@ -137,7 +137,8 @@ def test_batches_name_the_same_ranges():
     config = config_for("static")
     chunk = real_chunks(config, 40)[0]
     batch = Batch(obs=chunk.obs[chunk.obs_index], action=chunk.action, reward=chunk.reward, discount=chunk.discount,
-                  next_obs=chunk.obs[chunk.next_obs_index])
+                  next_obs=chunk.obs[chunk.next_obs_index], index=np.arange(len(chunk.action), dtype=np.int64),
+                  weight=np.ones(len(chunk.action), np.float32))
     plausible = Plausibility.for_config(config)
     good = Batches(1, "ok", [batch])
     assert decode(encode(good, RUN), Batches, RUN, plausible=plausible).batches[0].reward.tolist() == \
