@@ -455,6 +455,7 @@ class ReplayBuffer:
                 "action": np.array(f.action[slots]),
                 "reward": np.array(f.reward[slots]),
                 "discount": np.array(f.discount[slots]),
+                "priority": np.array(f.priority[slots]),
             }
 
 

@@ -183,6 +183,10 @@ class ReplayService:
         self._control = self.session.declare_subscriber(self.keys.control, zenoh.handlers.RingChannel(4))
         self._stats_pub = self.session.declare_publisher(self.keys.replay_stats,
                                                          congestion_control=zenoh.CongestionControl.DROP)
+        # before the token: a learner that sees the token reaches the subscriber
+        updates = (self.session.declare_subscriber(self.keys.replay_priorities,
+                                                   zenoh.handlers.RingChannel(PRIORITY_QUEUE))
+                   if rc.prioritized else None)
         self._token = self.session.liveliness().declare_token(self.keys.alive("replay", "0", str(self.session.zid())))
         served = [("replay-insert", insert_q, self.insert_payload), ("replay-sample", sample_q, self.sample_payload)]
         if insert_session is not None:
@@ -192,9 +196,7 @@ class ReplayService:
             t = threading.Thread(target=self._serve, args=(queue, answer), name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        if rc.prioritized:
-            updates = self.session.declare_subscriber(self.keys.replay_priorities,
-                                                      zenoh.handlers.RingChannel(PRIORITY_QUEUE))
+        if updates is not None:
             t = threading.Thread(target=self._serve_priorities, args=(updates,), name="replay-priorities", daemon=True)
             t.start()
             self._threads.append(t)
