@@ -59,8 +59,8 @@ class SumTree:
             raise ValueError("weights must be finite and >= 0")
         nodes = self._leaves + slots
         self._tree[nodes] = weights
-        for _ in range(self._depth):
-            nodes = np.unique(nodes >> 1)
+        for _ in range(self._depth):  # a node named twice gets the same sum twice: no need to deduplicate
+            nodes >>= 1
             self._tree[nodes] = self._tree[2 * nodes] + self._tree[2 * nodes + 1]
 
     def set_all(self, weights: np.ndarray) -> None:
