@@ -156,14 +156,17 @@ def test_actor_credentials_cannot_serve_replay_nor_speak_for_the_learner_or_repl
         assert tokens == [keys.alive("replay", "0", str(replay.zid()))]
 
         # puts only the learner or the replay may make: none reaches the learner, the replay or another actor
-        forged = [keys.weights, keys.control, keys.phase, keys.replay_stats, keys.weights_latest]
+        forged = [keys.weights, keys.control, keys.phase, keys.replay_stats, keys.weights_latest,
+                  keys.replay_priorities]
         listeners = {"learner": Heard(hub.session, keys, "learner"), "replay": Heard(replay, keys, "replay"),
                      "actor": Heard(actor, keys, "actor")}
         def learner_heard() -> bool:  # put again until the listeners' subscriptions have reached the router
             hub.session.put(keys.weights, b"the learner's")
             hub.session.put(keys.control, b"the learner's")
+            hub.session.put(keys.replay_priorities, b"the learner's")
             return (listeners["actor"].count(keys.weights) > 0 and listeners["actor"].count(keys.control) > 0
-                    and listeners["replay"].count(keys.control) > 0)
+                    and listeners["replay"].count(keys.control) > 0
+                    and listeners["replay"].count(keys.replay_priorities) > 0)
 
         assert wait_for(learner_heard, 10)
         sent = 30
@@ -178,7 +181,7 @@ def test_actor_credentials_cannot_serve_replay_nor_speak_for_the_learner_or_repl
         assert replies(actor, keys.replay_sample) == []
         print(f"\nimpostor with actor credentials: {2 * asked} replay/insert queries answered only by the replay "
               f"(impostor saw {fake_seen[0]} queries); {sent * len(forged)} forged weights/control/phase/"
-              f"replay-stats puts, reached none of {sorted(listeners)}")
+              f"replay-stats/priorities puts, reached none of {sorted(listeners)}")
         fake_token.undeclare()
         real_token.undeclare()
     finally:
@@ -231,9 +234,9 @@ def test_an_observer_cannot_read_the_model_or_batches(hub):
 
 def test_every_key_of_the_role_table_is_a_key_of_the_run():
     keys = Keys("arenaz", RUN)
-    known = [keys.replay_insert, keys.replay_sample, keys.replay_stats, keys.weights, keys.weights_latest,
-             keys.control, keys.phase, keys.episodes("a0"), keys.actor_stats("a0"), keys.alive("actor", "a0", "z"),
-             keys.alive("replay", "0", "z")]
+    known = [keys.replay_insert, keys.replay_sample, keys.replay_stats, keys.replay_priorities, keys.weights,
+             keys.weights_latest, keys.control, keys.phase, keys.episodes("a0"), keys.actor_stats("a0"),
+             keys.alive("actor", "a0", "z"), keys.alive("replay", "0", "z")]
     for role, permissions in ROLE_TABLE.items():
         for permission, relative in permissions.items():
             for key in relative:
