@@ -10,6 +10,7 @@ skipped, saying why.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -136,8 +137,8 @@ def test_resume_on_a_read_only_mount(tmp_path):
 
 # ---- --init-model ---------------------------------------------------------------------------------
 def _not_models(tmp_path):
-    text, noise, archive, objects, checkpoint, semantic = (tmp_path / n for n in (
-        "text.pt", "noise.pt", "archive.pt", "objects.pt", "checkpoint.pt", "semantic-only.pt"))
+    text, noise, archive, objects, checkpoint, semantic, dueling = (tmp_path / n for n in (
+        "text.pt", "noise.pt", "archive.pt", "objects.pt", "checkpoint.pt", "semantic-only.pt", "dueling.pt"))
     text.write_text("hello, I am not a model\n")
     noise.write_bytes(os.urandom(4096))
     with zipfile.ZipFile(archive, "w") as z:
@@ -147,15 +148,19 @@ def _not_models(tmp_path):
     config = Config()
     layout = layout_for("semantic", config.arena.num_beams, True)
     save_model(semantic, build_q_network(layout, config.network), {"layout": layout, "stage": "semantic"})
+    static = layout_for("static", config.arena.num_beams, False)
+    save_model(dueling, build_q_network(static, dataclasses.replace(config.network, dueling=True)),
+               {"layout": static, "stage": "static"})
     return [
         (text, "is not a model file"), (noise, "is not a model file"), (archive, "is not a loadable arenaz model"),
         (objects, "holds more than tensors and plain data"), (checkpoint, "is not an arenaz model"),
         (semantic, "has layout beams360+goal+semantic, this run trains beams360+goal"),
         (tmp_path, "Is a directory"), (tmp_path / "missing.pt", "No such file"),
+        (dueling, "is a dueling network, this run's is not; pass --set network.dueling=true"),
     ]
 
 
-@pytest.mark.parametrize("case", range(8))
+@pytest.mark.parametrize("case", range(9))
 def test_init_model_that_is_not_a_model_is_one_clear_line_before_anything_starts(tmp_path, capsys, case):
     path, reason = _not_models(tmp_path)[case]
     run_dir = tmp_path / "run"
