@@ -190,9 +190,14 @@ def test_every_number_is_checked_and_the_defaults_pass():
                     bad.validate()
 
 
-def test_a_stored_config_with_the_retired_prioritized_replay_loads():
+def test_a_stored_config_with_the_earlier_prioritized_replay_fields_loads():
+    """models/*.pt carry an earlier version's (inactive) prioritized, priority_alpha and priority_beta: the
+    first two are settings again (with the values stored: off, 0.6), priority_beta is dropped
+    (priority_beta_start now)."""
     stored = Config().to_dict()
-    stored["replay"].update(prioritized=False, priority_alpha=0.6, priority_beta=0.4)  # models/*.pt carry these
+    for key in ("prioritized", "priority_alpha", "priority_beta_start", "priority_beta_steps", "priority_eps"):
+        del stored["replay"][key]
+    stored["replay"].update(prioritized=False, priority_alpha=0.6, priority_beta=0.4)
     config, dropped = Config.from_stored(stored)
-    assert sorted(dropped) == ["replay.prioritized", "replay.priority_alpha", "replay.priority_beta"]
+    assert dropped == ["replay.priority_beta"]
     assert config.replay == Config().replay
