@@ -243,7 +243,7 @@ class ReplayConfig:
     # sampled transitions (the replay's `sampled` counter, batch_size per learner update) over which beta
     # rises linearly to 1: 5M = about 80k updates of 64, a few minutes of training on the 2-core machine
     priority_beta_steps: int = setting(5_000_000, ge=1, le=1e15)
-    priority_eps: float = setting(1e-3, gt=0, le=1e3)  # added to |TD| so that no transition is never drawn
+    priority_eps: float = setting(1e-3, gt=0, le=1e3)  # added to |TD|: a transition of TD error 0 can still be drawn
 
 
 @dataclass

@@ -10,6 +10,7 @@ import pytest
 
 from common import wire
 from common.wire import (
+    MAX_PRIORITY,
     Ack,
     ActorStats,
     Batch,
@@ -354,3 +355,33 @@ def test_phase_is_validated():
     many = {f"k{i}": 1.0 for i in range(wire.MAX_REWARD_OVERRIDES + 1)}
     assert reason_of(_pack({**good, "rewards": many}), Phase) == "size"
     assert decode(_pack({**good, "rewards": {"goal": 50}}), Phase, RUN).rewards == {"goal": 50.0}
+
+
+def test_chunk_priorities_are_one_per_transition_or_none_finite_and_bounded():
+    good = make_chunk(k=8)
+    assert decode(encode(good, RUN), Chunk, RUN, obs_size=D).priority.shape == (0,)  # none: prioritized replay off
+    cases = {
+        "shape": np.ones(7, np.float32),  # not K
+        "nonfinite": np.array([1, 1, 1, np.inf, 1, 1, 1, 1], np.float32),
+        "field": np.array([1, 1, -0.5, 1, 1, 1, 1, 1], np.float32),  # negative
+    }
+    for reason, priority in cases.items():
+        assert reason_of(encode(dataclasses.replace(good, priority=priority), RUN)) == reason, reason
+    over = dataclasses.replace(good, priority=np.full(8, 2 * MAX_PRIORITY, np.float32))
+    assert reason_of(encode(over, RUN)) == "field"
+    matrix = _raw(dataclasses.replace(good, priority=np.ones(8, np.float32)))
+    matrix["priority"] = {"dtype": "float32", "shape": [8, 1], "data": np.ones(8, np.float32).tobytes()}
+    assert reason_of(_pack(matrix)) == "shape"
+
+
+def test_priority_updates_are_checked_like_every_message():
+    good = PriorityUpdate(index=np.array([3, 4], np.int64), priority=np.array([0.5, 2.0], np.float32))
+    assert decode(encode(good, RUN), PriorityUpdate, RUN).index.tolist() == [3, 4]
+    mismatched = _raw(good)
+    mismatched["priority"] = _raw(PriorityUpdate(np.array([1], np.int64), np.array([1.0], np.float32)))["priority"]
+    assert reason_of(_pack(mismatched), PriorityUpdate) == "shape"
+    negative_index = _raw(good)
+    negative_index["index"]["data"] = np.array([-1, 4], np.int64).tobytes()
+    assert reason_of(_pack(negative_index), PriorityUpdate) == "field"
+    assert reason_of(encode(PriorityUpdate(np.array([1], np.int64), np.array([np.nan], np.float32)), RUN),
+                     PriorityUpdate) == "nonfinite"
