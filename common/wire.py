@@ -28,8 +28,10 @@ episode end inside the chunk: the finished episode's final observation and the n
 | `priority`       | float32 | (K,)/(0,) | each transition's absolute TD error under the actor's network |
 |                  |         |        | (Ape-X initial priorities); (0,) when `replay.prioritized` is off |
 
-Prioritized replay (`replay.prioritized`, replay/priorities.py) adds two more fields to every batch
-and one message from the learner back to the replay:
+A batch (the reply to `replay/sample`) holds the chunk's per-transition fields with observations
+gathered (`obs`, `action`, `reward`, `discount`, `next_obs`), plus two for prioritized replay
+(`replay.prioritized`, replay/priorities.py), which also has one message from the learner back to
+the replay:
 
 | message / field            | dtype   | shape | meaning                                                   |
 |----------------------------|---------|-------|-----------------------------------------------------------|
@@ -529,7 +531,8 @@ class Chunk:
     """One env's contiguous segment of n-step transitions (the chunk table in the module doc).
 
     `actors.nstep.NStepBuilder` builds it with ``actor=""``, ``seq=0``, ``weights_version=-1``,
-    ``incarnation=""``; `actors.sender.ChunkSender.submit` stamps those four.
+    ``incarnation=""`` and no ``priority``; `actors.sender.ChunkSender.submit` stamps the first four,
+    the actor (`actors.priority`) the priorities when the replay is prioritized.
     """
 
     actor: Annotated[str, Str(nonempty=True)]
