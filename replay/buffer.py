@@ -455,8 +455,13 @@ class ReplayBuffer:
                 "action": np.array(f.action[slots]),
                 "reward": np.array(f.reward[slots]),
                 "discount": np.array(f.discount[slots]),
-                "priority": np.array(f.priority[slots]),
             }
+
+    def live_priorities(self) -> np.ndarray:
+        """A copy of every live transition's last known |TD| (NaN: none known), oldest first; for tests."""
+        with self._lock:
+            h = self._h
+            return np.array(self._files.priority[_ring_slots(h.t_start, h.t_end - h.t_start, self.geometry.capacity)])
 
 
 def _positions(start: int, count: int, size: int) -> np.ndarray:

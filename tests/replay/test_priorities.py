@@ -135,7 +135,7 @@ def test_priority_updates_apply_drop_stale_and_refuse_unknown_positions(tmp_path
         buf.update_priorities(np.array([20, 80]), np.array([1.0, 1.0]))  # 80 is beyond the newest, 79
     s = buf.stats()
     assert (s.priorities_applied, s.priorities_stale, s.priority_rejected) == (50, 2, 1)
-    td = buf.live_transitions()["priority"]
+    td = buf.live_priorities()
     assert td[70 - 16] == 2.0 and td[20 - 16] == 2.0 and td[21 - 16] == 0.0  # the refused update changed nothing
 
 
@@ -144,10 +144,10 @@ def test_priorities_survive_reopening(tmp_path):
     buf.insert(with_priority(0, 1.0))
     buf.insert(make_chunk("a0", 1))  # none known: the largest known, 1
     buf.update_priorities(np.arange(16), np.zeros(16))
-    before = buf.live_transitions()["priority"]
+    before = buf.live_priorities()
     buf.close()
     reopened = ReplayBuffer.open(tmp_path / "r", priorities=SETTINGS)
-    after = reopened.live_transitions()["priority"]
+    after = reopened.live_priorities()
     np.testing.assert_array_equal(after, before)
     assert np.isnan(after[16:]).all()  # stored as "none known" ...
     assert (reopened.sample(1000, np.random.default_rng(4)).index >= 16).mean() > 0.99  # ... drawn at the largest
