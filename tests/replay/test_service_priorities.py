@@ -16,7 +16,8 @@ import zenoh
 from common.keys import Keys
 from common.wire import Batches, Control, PriorityUpdate, ReplayStats, SampleRequest, decode, encode
 from learner.priorities import PriorityPublisher
-from replay.service import serve
+from replay.service import PRIORITY_QUEUE, serve
+from tests.faults.fuzz_payloads import wire_variants
 from tests.helpers import wait_for
 from tests.replay.test_service import OBS, RUN, announce, insert, make_chunk, query, service_config, wait_for_replay
 from tests.run_network import run_hub
@@ -128,3 +129,28 @@ def test_stale_and_malformed_updates_are_dropped_and_counted(tmp_path):
         publisher.close()
     for reason in bad:
         assert result["rejects"][("priorities", reason)] == 1, result["rejects"]
+
+
+def test_fuzzed_priority_updates_are_all_rejected_and_the_service_goes_on(tmp_path):
+    """500 mutations of a valid update (tests/faults/fuzz_payloads.py: each refused by the decoder, which
+    raised nothing but WireError while they were made), put on replay/priorities: all counted as
+    rejected, none applied, and the service still applies a valid update afterwards. Sent in groups
+    that fit the service's queue (a flood would have it drop the oldest, by design)."""
+    valid = encode(PriorityUpdate(index=np.arange(8, dtype=np.int64), priority=np.ones(8, np.float32)), RUN)
+    bad = wire_variants(valid, PriorityUpdate, RUN, np.random.default_rng(7), 500)
+    with prioritized_service(tmp_path) as (client, keys, inc, result):
+        stats = StatsWatch(client, keys)
+        assert insert(client, keys, chunk(0, inc)).status == "stored"
+        before = stats.until(lambda s: s.inserted == 16).rejected  # (an insert retried before the token: 1)
+        publisher = client.declare_publisher(keys.replay_priorities,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)  # none lost here
+        group = PRIORITY_QUEUE // 2  # at most this many waiting: the service's queue drops none
+        for start in range(0, len(bad), group):
+            for payload in bad[start:start + group]:
+                publisher.put(payload)
+            sent = min(len(bad), start + group)
+            stats.until(lambda s, sent=sent: s.rejected == before + sent, timeout=60)
+        client.put(keys.replay_priorities, valid)
+        stats.until(lambda s: s.priorities_applied == 8)
+        publisher.undeclare()
+    assert sum(n for (what, _), n in result["rejects"].items() if what == "priorities") == len(bad)
