@@ -69,7 +69,7 @@ import numpy as np
 from common.wire import Batch, Chunk
 from replay.dedup import ACTOR_NAME_BYTES, DEDUP_WINDOW, INCARNATION_BYTES, DedupTable, Identity, IncarnationDedup
 from replay.priorities import PrioritySettings, SumTree, importance_weights
-from replay.storage import Geometry, Header, ReplayStorageError, StorageFiles
+from replay.storage import Geometry, Header, ReplayStorageError, StorageFiles, upgrade_storage
 
 __all__ = ["BufferStats", "ChunkRejected", "Geometry", "PriorityRejected", "ReplayBuffer", "ReplayStorageError"]
 
@@ -177,6 +177,7 @@ class ReplayBuffer:
     def open(cls, directory: str | Path, expected: Geometry | None = None, **options) -> ReplayBuffer:
         """Reopen existing storage and carry on; `expected` (if given) must match its geometry."""
         d = Path(directory)
+        upgrade_storage(d)  # storage of the version before (no priorities) gains them, none known
         geometry = Geometry.read_meta(d)
         if expected is not None and expected != geometry:
             diff = ", ".join(f"{k}: stored {v} vs requested {expected.__dict__[k]}"

@@ -7,7 +7,8 @@ whatever `replay.prioritized` says, so that a buffer reopened with it on rebuild
 (replay/priorities.py) from the priorities it had. A small header (positions, counters, number of
 actors) sits in two alternating fixed-size slots, each with a generation number and a CRC32;
 reopening takes the valid slot with the highest generation. `meta.json` (storage version and
-`Geometry`) is written last when storage is created: its presence means complete storage.
+`Geometry`) is written last when storage is created: its presence means complete storage. Storage of
+the version before this one (no priorities) is upgraded when reopened (`upgrade_storage`).
 
 The files' disk blocks are reserved (`posix_fallocate`) when the storage is created or reopened:
 a memory-mapped write to a page the file system has no room for kills the process with SIGBUS, so
@@ -31,6 +32,7 @@ import numpy as np
 from replay.dedup import ACTOR_DTYPE
 
 STORAGE_VERSION = 3  # 2: dedup rows per actor incarnation; 3: a priority per transition
+UPGRADABLE_VERSION = 2  # storage one version older, which `upgrade_storage` brings to this one
 OBS_DTYPES = {"float32": np.float32, "float16": np.float16}
 
 _HEADER_MAGIC = b"ARZRPLY1"
@@ -135,6 +137,28 @@ class Header:
         if magic != _HEADER_MAGIC:
             return None
         return cls(*values)
+
+
+def upgrade_storage(directory: Path) -> bool:
+    """Bring storage of UPGRADABLE_VERSION (no `priority.bin`) to STORAGE_VERSION: the priorities file
+    with no priority known (NaN), then meta.json. True if it did; anything else is left to `read_meta`."""
+    try:
+        meta = json.loads((directory / "meta.json").read_text())
+        if meta.get("storage_version") != UPGRADABLE_VERSION:
+            return False
+        geometry = Geometry(**{k: v for k, v in meta.items() if k != "storage_version"})
+    except (OSError, ValueError, TypeError, AttributeError):
+        return False  # read_meta says what is wrong with it
+    try:
+        priority = np.memmap(directory / "priority.bin", dtype=np.float32, mode="w+", shape=(geometry.capacity,))
+        priority[:] = np.nan
+        priority.flush()
+        del priority
+    except OSError as e:
+        raise ReplayStorageError(f"cannot add the priorities file to the replay storage in {directory}: "
+                                 f"{e.strerror or e}") from None
+    geometry.write_meta(directory)  # last: its version says the storage is complete
+    return True
 
 
 def storage_files(g: Geometry) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:

@@ -1,5 +1,6 @@
 """Prioritized replay in the buffer: the sum tree's sums and proportional draws, importance-sampling
-weights, the buffer sampling by priority, priority updates (applied, stale, refused) and reopening.
+weights, the buffer sampling by priority, priority updates (applied, stale, refused), reopening, and
+storage of the version before (no priorities) upgraded.
 
 Statistical checks use fixed seeds; their tolerances are stated where they are made.
 """
@@ -7,12 +8,14 @@ Statistical checks use fixed seeds; their tolerances are stated where they are m
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
-from replay.buffer import Geometry, PriorityRejected, ReplayBuffer
+from replay.buffer import Geometry, PriorityRejected, ReplayBuffer, ReplayStorageError
 from replay.priorities import PrioritySettings, SumTree, annealed_beta, importance_weights
+from replay.storage import STORAGE_VERSION, UPGRADABLE_VERSION
 from tests.replay.test_buffer import INC, D, check_batch, make_chunk
 
 SETTINGS = PrioritySettings(alpha=1.0, beta_start=0.4, beta_steps=1000, eps=1e-3)
@@ -155,3 +158,26 @@ def test_priorities_survive_reopening(tmp_path):
     uniform = ReplayBuffer.open(tmp_path / "r")  # the same storage, sampled uniformly
     assert uniform.sample(8, np.random.default_rng(0)).weight.tolist() == [1.0] * 8
     uniform.close()
+
+
+def test_storage_of_the_version_before_gains_priorities_when_reopened(tmp_path):
+    """Version 2 storage (no priority.bin) reopens as version 3 with no priority known; its chunks stay."""
+    buf = prioritized_buffer(tmp_path / "r")
+    for seq in range(3):
+        buf.insert(with_priority(seq, 1.0))
+    before = buf.live_transitions()
+    buf.close()
+    meta_path = tmp_path / "r" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta_path.write_text(json.dumps({**meta, "storage_version": UPGRADABLE_VERSION}))
+    (tmp_path / "r" / "priority.bin").unlink()  # what version 2 storage looks like
+    reopened = ReplayBuffer.open(tmp_path / "r", priorities=SETTINGS)
+    assert json.loads(meta_path.read_text())["storage_version"] == STORAGE_VERSION
+    for name, values in reopened.live_transitions().items():
+        np.testing.assert_array_equal(values, before[name])
+    assert np.isnan(reopened.live_priorities()).all()
+    check_batch(reopened.sample(32, np.random.default_rng(0)), {0, 1, 2})
+    reopened.close()
+    meta_path.write_text(json.dumps({**meta, "storage_version": 1}))  # anything older is still refused
+    with pytest.raises(ReplayStorageError, match="version 1"):
+        ReplayBuffer.open(tmp_path / "r")
