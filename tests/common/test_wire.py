@@ -10,6 +10,7 @@ import pytest
 
 from common import wire
 from common.wire import (
+    MAX_PRIORITY,
     Ack,
     ActorStats,
     Batch,
@@ -19,6 +20,7 @@ from common.wire import (
     EpisodeResult,
     Episodes,
     Phase,
+    PriorityUpdate,
     ReplayStats,
     SampleRequest,
     Weights,
@@ -48,7 +50,8 @@ def make_batch(b: int = 8, d: int = D, seed: int = 0) -> Batch:
     return Batch(
         obs=rng.random((b, d), dtype=np.float32), action=rng.integers(0, 7, b).astype(np.int64),
         reward=rng.normal(size=b).astype(np.float32), discount=np.zeros(b, np.float32),
-        next_obs=rng.random((b, d), dtype=np.float32),
+        next_obs=rng.random((b, d), dtype=np.float32), index=np.arange(100, 100 + b, dtype=np.int64),
+        weight=rng.uniform(0.1, 1.0, b).astype(np.float32),
     )
 
 
@@ -80,6 +83,8 @@ def all_messages(d: int = D) -> list:
         Control("stop"),
         Phase(index=1, stage="semantic", rewards={"human_violation": -40.0, "human_linger": -2.0}, seed=7),
         Phase(index=0, stage="static", rewards={}, seed=0),
+        dataclasses.replace(make_chunk(d=d), priority=rng.uniform(0, 5, 64).astype(np.float32)),
+        PriorityUpdate(index=np.array([5, 9, 5], np.int64), priority=np.array([0.0, 2.5, 1e6], np.float32)),
     ]
 
 
@@ -350,3 +355,33 @@ def test_phase_is_validated():
     many = {f"k{i}": 1.0 for i in range(wire.MAX_REWARD_OVERRIDES + 1)}
     assert reason_of(_pack({**good, "rewards": many}), Phase) == "size"
     assert decode(_pack({**good, "rewards": {"goal": 50}}), Phase, RUN).rewards == {"goal": 50.0}
+
+
+def test_chunk_priorities_are_one_per_transition_or_none_finite_and_bounded():
+    good = make_chunk(k=8)
+    assert decode(encode(good, RUN), Chunk, RUN, obs_size=D).priority.shape == (0,)  # none: prioritized replay off
+    cases = {
+        "shape": np.ones(7, np.float32),  # not K
+        "nonfinite": np.array([1, 1, 1, np.inf, 1, 1, 1, 1], np.float32),
+        "field": np.array([1, 1, -0.5, 1, 1, 1, 1, 1], np.float32),  # negative
+    }
+    for reason, priority in cases.items():
+        assert reason_of(encode(dataclasses.replace(good, priority=priority), RUN)) == reason, reason
+    over = dataclasses.replace(good, priority=np.full(8, 2 * MAX_PRIORITY, np.float32))
+    assert reason_of(encode(over, RUN)) == "field"
+    matrix = _raw(dataclasses.replace(good, priority=np.ones(8, np.float32)))
+    matrix["priority"] = {"dtype": "float32", "shape": [8, 1], "data": np.ones(8, np.float32).tobytes()}
+    assert reason_of(_pack(matrix)) == "shape"
+
+
+def test_priority_updates_are_checked_like_every_message():
+    good = PriorityUpdate(index=np.array([3, 4], np.int64), priority=np.array([0.5, 2.0], np.float32))
+    assert decode(encode(good, RUN), PriorityUpdate, RUN).index.tolist() == [3, 4]
+    mismatched = _raw(good)
+    mismatched["priority"] = _raw(PriorityUpdate(np.array([1], np.int64), np.array([1.0], np.float32)))["priority"]
+    assert reason_of(_pack(mismatched), PriorityUpdate) == "shape"
+    negative_index = _raw(good)
+    negative_index["index"]["data"] = np.array([-1, 4], np.int64).tobytes()
+    assert reason_of(_pack(negative_index), PriorityUpdate) == "field"
+    assert reason_of(encode(PriorityUpdate(np.array([1], np.int64), np.array([np.nan], np.float32)), RUN),
+                     PriorityUpdate) == "nonfinite"
