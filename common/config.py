@@ -303,8 +303,9 @@ class ScheduleConfig:
     the greedy gate every phase must pass, the semantic safety phase, and the choice of the shipped
     weights in it. Experiment knobs, not in the paper; docs/experiments.md has how they were set."""
 
-    # The greedy gate: greedy (epsilon 0) success on greedy_episodes seeded episodes >= the stage's bound
-    # in greedy_passes consecutive checks, besides the training bound (learner.success_bound)
+    # The greedy gate, besides the training bound (learner.success_bound): greedy (epsilon 0) success on
+    # greedy_episodes seeded episodes >= the stage's bound, then (gate_rule "confirmed") the same weights
+    # again on greedy_confirm_episodes fresh ones, or ("consecutive") in greedy_passes checks in a row
     greedy_bound_static: float = setting(0.96, ge=0, le=1)  # greedy success the gate needs on `static`; 0 = no gate
     greedy_bound_dynamic: float = setting(0.92, ge=0, le=1)  # the same on `dynamic`
     greedy_bound_semantic: float = setting(0.92, ge=0, le=1)  # the same on `semantic`
@@ -312,7 +313,15 @@ class ScheduleConfig:
     greedy_bound_crowd: float = setting(0.8, ge=0, le=1)
     greedy_episodes: int = setting(200, ge=1, le=1e6)  # seeded episodes per greedy check
     greedy_every_s: float = setting(60.0, ge=0, le=86400)  # [s] between greedy checks for the learning curve; 0 = off
-    greedy_passes: int = setting(2, ge=1, le=1000)  # consecutive gate checks (each on newer weights) that must pass
+    # "confirmed": the first weights whose check and confirmation both reach the bound end the phase and
+    # are shipped; "consecutive": the rule the shipped models were trained with (a failed check restarts
+    # the count; the last weights are shipped). learner/schedule.py says why
+    gate_rule: str = setting("confirmed", choices=("confirmed", "consecutive"))
+    # greedy episodes on fresh seeds that confirm a passing check ("confirmed"): an unbiased second look
+    # at the same weights, since the check that passed was picked among many for its luck
+    greedy_confirm_episodes: int = setting(400, ge=1, le=1e6)
+    # "consecutive": gate checks in a row (each on newer weights) that must pass
+    greedy_passes: int = setting(2, ge=1, le=1000)
     greedy_recheck_s: float = setting(20.0, ge=0, le=86400)  # [s] at least this long between gate checks
     greedy_seed: int = setting(1_000_003, ge=0, le=2**62)  # seed of the greedy episodes (apart from the actors')
     # The safety phase: a run whose last stage is `semantic` trains this many more env steps after it

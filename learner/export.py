@@ -2,9 +2,11 @@
 
 Copies `RUN_DIR/model.pt` to `models/<name>.pt` (a small torch file loadable with
 `weights_only=True`: state dict + metadata) and writes `models/<name>.json` beside it, a readable
-metadata file: stage, observation layout, network, the run's full config, training wall time,
-env steps, updates, episodes, the git commit it was trained at, the training command, and, when
-given, the greedy evaluation that qualified it.
+metadata file: stage, observation layout, network (widths, dropout, dueling heads, actions), the
+run's full config, training wall time, env steps, updates, episodes, with `replay.prioritized` the
+replay's priority counters at the end (`priorities_applied`, `priorities_stale`: the last
+metrics.jsonl line's), the git commit it was trained at, the training command, and, when given,
+the greedy evaluation that qualified it.
 """
 
 from __future__ import annotations
@@ -27,12 +29,19 @@ def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", eva
     model_path = out_dir / f"{name}.pt"
     shutil.copyfile(source, model_path)
     greedy = read_jsonl(run_dir / "greedy.jsonl")
+    config = meta.get("config") or {}
+    priorities = {}
+    if config.get("replay", {}).get("prioritized"):
+        metrics = read_jsonl(run_dir / "metrics.jsonl")
+        replay = metrics[-1].get("replay", {}) if metrics else {}
+        priorities = {k: replay.get(k) for k in ("priorities_applied", "priorities_stale")}
     info = {
         "name": name,
         "file": model_path.name,
         "stage": meta.get("stage"),
         "layout": meta.get("layout"),
-        "network": {"hidden": list(net.hidden), "dropout": net.dropout, "num_actions": net.num_actions},
+        "network": {"hidden": list(net.hidden), "dropout": net.dropout, "dueling": net.dueling,
+                    "num_actions": net.num_actions},
         "training": {
             "command": command,
             "wall_time_s": wall_time_s,
@@ -45,6 +54,7 @@ def export_model(run_dir: Path, name: str, out_dir: Path, command: str = "", eva
             "safety_from_env_steps": meta.get("safety_from_env_steps"),
             "selected": meta.get("selected"),
             "last_greedy_check": greedy[-1] if greedy else None,
+            **priorities,
         },
         "evaluation": evaluation,
         "commit": meta.get("commit") or meta.get("git_commit"),

@@ -12,7 +12,8 @@ Each turn of `Training.run()`:
    curve, and in the safety phase the screening of the shipped weights (learner/selection.py);
 4. checkpoint every `learner.checkpoint_every_s`;
 5. when the current phase is done (learner/schedule.py: success bounds, greedy gate, its minimum of
-   env steps), announce the next phase to the actors on `control/phase`, or stop after the last;
+   env steps), announce the next phase to the actors on `control/phase`, or stop after the last and
+   ship the weights that passed the gate (or the safety phase's safest, `shipped_selection`);
    also stop on `learner.max_env_steps`, `learner.max_minutes`, SIGINT/SIGTERM.
 
 A run that cannot go on stops cleanly with `failure` saying why (the learner then exits non-zero): a
@@ -80,7 +81,8 @@ class Training:
             prioritized=config.replay.prioritized, device=lc.device,
         )
         self.progress = Progress(run_dir=setup.run_dir, window=lc.success_window,
-                                 bounds=ReportBounds.for_config(config))
+                                 bounds=ReportBounds.for_config(config), dueling=config.network.dueling,
+                                 prioritized=config.replay.prioritized)
         self.checkpointer = PeriodicCheckpointer(setup.run_dir, lc.checkpoint_every_s)
         self.schedule = Schedule(setup.phases)
         self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
@@ -186,7 +188,9 @@ class Training:
         p = self.progress
         bounds_met = (p.window_full() and p.success_rate >= lc.success_bound
                       and self.schedule.min_steps_done(p.env_steps))
-        if bounds_met and self.gate.passed(self.stage, self._greedy_evaluation):
+        if bounds_met and self.gate.passed(self.stage, self._greedy_evaluation, self.dqn.policy_net,
+                                           env_steps=p.env_steps, updates=self.dqn.updates,
+                                           weights_version=self.weights_version, time_s=round(p.elapsed_s, 3)):
             if not self.schedule.is_last:
                 self._next_phase()
                 return False
@@ -282,13 +286,14 @@ class Training:
         self._report(force=True)
         self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
         model_path = self.setup.run_dir / MODEL_FILE
-        safest = self.selection.safest
+        selected = self.shipped_selection()
         shipped = self.dqn.policy_net.to("cpu")
-        if safest.weights is not None:
+        if selected is not None:
+            what, kept = selected
             shipped = build_q_network(self.layout, self.config.network)
-            shipped.load_state_dict(safest.weights)
-            print(f"shipping the safest weights of the safety phase (v{safest.record['weights_version']}, "
-                  f"{safest.record['env_steps']} env steps), not the last (v{self.weights_version})", flush=True)
+            shipped.load_state_dict(kept.weights)
+            print(f"shipping {what} (v{kept.record['weights_version']}, {kept.record['env_steps']} env steps), "
+                  f"not the last (v{self.weights_version})", flush=True)
         stages = self.schedule.stages
         save_model(model_path, shipped, {
             "layout": self.layout,
@@ -304,11 +309,21 @@ class Training:
             "weights_version": self.weights_version,
             "stop_reason": self.stop_reason,
             "safety_from_env_steps": self.schedule.safety_from_env_steps,  # None: no safety phase ran
-            "selected": safest.record,  # None: the last weights are shipped
+            "selected": None if selected is None else selected[1].record,  # None: the last weights are shipped
             "git_commit": self.git_commit,
             "run_id": self.run_id,
         })
         return model_path
+
+    def shipped_selection(self):
+        """The kept weights to ship instead of the last, as (what, `KeptWeights`), or None: the safety
+        phase's safest, else the weights that passed the last phase's gate (`schedule.gate_rule`
+        "confirmed", a solved run)."""
+        if self.selection.safest.weights is not None:
+            return "the safest weights of the safety phase", self.selection.safest
+        if self.solved and self.gate.candidate.weights is not None:
+            return "the weights that passed the greedy gate", self.gate.candidate
+        return None
 
     def close(self) -> None:
         self.prefetcher.stop()

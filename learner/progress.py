@@ -4,7 +4,8 @@ Inputs (all fed from the learner's main thread, so no locks):
   - episode results from the actors (`add_episode`): success rate and mean return over the last
     `window` episodes (the paper's mean success bound is checked on this window);
   - actor stats (`add_actor_stats`): total env steps, env steps/s, the weights version each acts with;
-  - replay stats (`add_replay_stats`): size, insert and sample rates;
+  - replay stats (`add_replay_stats`): size, insert and sample rates, and with `prioritized` the
+    priority updates the replay applied and dropped as stale;
   - learner updates (`add_update`): loss, mean Q; and the batches the DQN skipped (`add_skipped_batch`).
 
 Episodes, actor and replay stats are believed only within what the run can produce
@@ -12,8 +13,9 @@ Episodes, actor and replay stats are believed only within what the run can produ
 metrics.jsonl) and logged.
 
 Outputs in the run folder: `episodes.jsonl` (one line per episode) and `metrics.jsonl` (one line
-per report window, ~2 s), plus a one-line plain-text display printed every report (works in a
-non-tty log file). Every line is strict JSON (`json_line`: a non-finite number is written as null).
+per report window, ~2 s; each names the network's `dueling` heads, so a curve says what learned),
+plus a one-line plain-text display printed every report (works in a non-tty log file). Every line
+is strict JSON (`json_line`: a non-finite number is written as null).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class Progress:
     window: int = 100
     report_every_s: float = 2.0
     out: TextIO | None = field(default=None)
+    dueling: bool = False  # network.dueling, recorded in every metrics line
+    prioritized: bool = False  # replay.prioritized: the replay's priority counters are recorded
     # aggregates
     episodes: int = 0
     recent_success: deque = field(default_factory=deque)
@@ -168,6 +172,9 @@ class Progress:
             "sample_rate": float(stats.sample_rate),
             "capacity": int(stats.capacity),
         }
+        if self.prioritized:
+            self.replay["priorities_applied"] = int(stats.priorities_applied)
+            self.replay["priorities_stale"] = int(stats.priorities_stale)
 
     def refuse(self, what: str, error: ReportRefused) -> None:
         """Count and log a refused report (the first ten, then every thousandth)."""
@@ -231,6 +238,7 @@ class Progress:
         record = {
             "time_s": round(self.elapsed_s, 3),
             "stage": stage,
+            "dueling": self.dueling,
             "updates": self.updates,
             "updates_per_s": round(n / dt, 2) if dt > 0 else 0.0,
             "loss": self._loss_sum / n if n else None,

@@ -117,7 +117,9 @@ class ReportBounds:
                 + self.sample_tolerance:
             raise ReportRefused("sampled", f"{stats.sampled} sampled of {stats.inserted} inserted is beyond the "
                                            f"replay's sample-to-insert limit")
-        if previous is not None and (stats.inserted < previous.inserted or stats.sampled < previous.sampled):
+        if previous is not None and (stats.inserted < previous.inserted or stats.sampled < previous.sampled
+                                     or stats.priorities_applied < previous.priorities_applied
+                                     or stats.priorities_stale < previous.priorities_stale):
             raise ReportRefused("decreased", "replay counters went backwards")
         max_insert_rate = self.max_actors * self.actor_steps_per_s
         if stats.insert_rate > max_insert_rate:

@@ -6,6 +6,22 @@ Every phase ends the same way, the paper's rule plus the greedy gate: the mean s
 passes the stage's gate (learner/selection.py), after at least `StopRule.min_env_steps` env steps in
 the phase. The run then moves on to the next phase, or stops after the last.
 
+The gate judges weights, not the policy of the moment (`schedule.gate_rule` "confirmed", the
+default): whenever the training bound is met (at most every `schedule.greedy_recheck_s`), the
+current weights are checked greedily on `schedule.greedy_episodes` seeded episodes; if they reach
+the stage's greedy bound they are checked again on `schedule.greedy_confirm_episodes` fresh
+episodes, and if that confirmation reaches it too the phase is done, and a run that ends there ships
+exactly those weights (a copy, not whatever the network holds later). A failed check or
+confirmation changes nothing: the next check judges newer weights. Why: a greedy DQN policy swings
+by several points from one weight version to the next, so the earlier rule ("consecutive": the
+policy must pass `schedule.greedy_passes` checks in a row, a failure restarting the count) waited
+for an oscillating policy to be on the good side twice running, which made the wall time a matter
+of luck (issue 19: 13.6 min for a plain static run the README timed at 6.6). Two checks of the same
+weights guard against luck as well: the check that passed was picked for its luck among many, but
+the confirmation's episodes are fresh (each on its own seed, sharing no episode with any check), so
+it is an unbiased estimate of those weights' success, and it must reach the bound on its own.
+"consecutive" stays available to reproduce the shipped models, which were trained with it.
+
 Two schedules are built from the config, one after the other:
 
 - the stages: `static`, `dynamic` or `semantic` alone, or the curriculum static -> dynamic ->

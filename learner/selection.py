@@ -3,8 +3,16 @@
 The gate. The paper stops when the mean success of the last 100 training episodes reaches its bound;
 training episodes explore, and a greedy DQN policy swings by several points between weight versions.
 So when the training bound is met, the greedy policy (epsilon 0) must also reach the stage's bound
-(`schedule.greedy_bound_<stage>`, 0 = no gate) on `schedule.greedy_episodes` seeded episodes, in
-`schedule.greedy_passes` consecutive checks at least `schedule.greedy_recheck_s` apart (`GreedyGate`).
+(`schedule.greedy_bound_<stage>`, 0 = no gate) on `schedule.greedy_episodes` seeded episodes
+(`schedule.greedy_seed`), checked at most every `schedule.greedy_recheck_s` (`GreedyGate`). The rule
+that turns checks into a stop (`schedule.gate_rule`; learner/schedule.py says why):
+
+- "confirmed" (the default): a check that reaches the bound is confirmed on the same weights, on
+  `schedule.greedy_confirm_episodes` fresh episodes (`confirm_seed`); when the confirmation reaches
+  the bound too, the phase is done and those weights are kept (`KeptWeights`, the candidate) to be
+  shipped. A check or confirmation that fails changes nothing: the next check judges newer weights.
+- "consecutive" (the shipped models'): `schedule.greedy_passes` checks in a row must reach the bound,
+  a failed one starts the count again; the last weights are shipped.
 
 The shipped weights. On `semantic` the greedy policy's time near humans swings a lot from one weight
 version to the next at about the same success, so during the safety phase the learner evaluates its
@@ -14,7 +22,7 @@ keeping its candidate in `SafestWeights`): a validation set, as an early-stoppin
 best epoch. The count is heavy-tailed, so the best of many short screens is mostly luck: a version is
 first screened on `schedule.safety_select_episodes` (`schedule.greedy_seed`) and, only when the
 screen beats the kept candidate, confirmed on `schedule.safety_confirm_episodes` more
-(`schedule.greedy_seed + 1`); the kept candidate is judged by both together (`combine_results`).
+(`confirm_seed(schedule.greedy_seed, 0)`); the kept candidate is judged by both together (`combine_results`).
 The measurements behind this: docs/experiments.md.
 """
 
@@ -31,6 +39,15 @@ from learner.greedy_eval import GreedyMonitor, GreedyResult
 
 # evaluate(reason, episodes=None, seed=None): a greedy evaluation of the learner's current weights
 Evaluate = Callable[..., GreedyResult]
+
+# Seeds this far apart share no episode: `evaluate_greedy`'s env i plays from `seed + i`, with fewer envs
+# than this (a confirmation on `seed + 1` would replay nine tenths of the check's episodes, shifted by one env)
+CONFIRM_SEED_STRIDE = 1000
+
+
+def confirm_seed(greedy_seed: int, k: int) -> int:
+    """The seed of confirmation `k` (0, 1, ...): episodes shared with no check and no other confirmation."""
+    return greedy_seed + CONFIRM_SEED_STRIDE * (k + 1)
 
 
 def combine_results(first: GreedyResult, second: GreedyResult) -> GreedyResult:
@@ -54,42 +71,92 @@ def combine_results(first: GreedyResult, second: GreedyResult) -> GreedyResult:
     )
 
 
+class KeptWeights:
+    """Weights chosen by a greedy evaluation: CPU copies, and the record of the evaluation that chose them."""
+
+    def __init__(self) -> None:
+        self.weights: dict[str, torch.Tensor] | None = None
+        self.record: dict | None = None
+
+    def keep(self, result: GreedyResult, net: torch.nn.Module, **where) -> None:
+        """Copy `net`'s weights; `where` (env_steps, updates, weights_version, ...) goes into the record."""
+        self.weights = {k: v.detach().to("cpu", copy=True) for k, v in net.state_dict().items()}
+        evaluation = asdict(result)
+        evaluation.pop("env_steps")  # the evaluation's own steps; `where` carries the run's
+        evaluation.pop("seconds")
+        self.record = {**evaluation, **where}
+
+    def clear(self) -> None:
+        self.weights = self.record = None
+
+    def state_dict(self) -> dict | None:
+        """For checkpoints (None: nothing kept yet), so a resumed run keeps its candidate."""
+        if self.weights is None:
+            return None
+        return {"weights": self.weights, "record": self.record}
+
+    def load_state_dict(self, state: dict | None) -> None:
+        if not state:
+            self.clear()
+            return
+        self.weights = dict(state["weights"])
+        self.record = dict(state["record"])
+
+
 class GreedyGate:
-    """Counts consecutive greedy checks that reach the stage's bound; see the module docstring."""
+    """Turns greedy checks into a phase's stop (`schedule.gate_rule`); see the module docstring."""
 
     def __init__(self, config: Config, monitor: GreedyMonitor) -> None:
         self.schedule = config.schedule
         self.monitor = monitor
-        self.passes = 0
+        self.passes = 0  # "consecutive": checks in a row that reached the bound
+        self.confirmations = 0  # "confirmed": confirmations run this phase (each on its own seed)
+        self.candidate = KeptWeights()  # "confirmed": the weights that passed, once the phase is done
 
-    def passed(self, stage: str, evaluate: Evaluate) -> bool:
-        """The training bound is met: does the greedy policy also reach `stage`'s greedy bound?"""
+    def passed(self, stage: str, evaluate: Evaluate, net: torch.nn.Module | None = None, **where) -> bool:
+        """The training bound is met: does the greedy policy also pass `stage`'s gate? `net` is the
+        network `evaluate` plays (its weights become the candidate); `where` goes into its record."""
         bound = self.schedule.greedy_bound(stage)
         if bound <= 0:
             return True
         if not self.monitor.gate_due():
             return False
-        if evaluate("gate").success_rate >= bound:
-            self.passes += 1
-        else:
-            self.passes = 0
-        return self.passes >= self.schedule.greedy_passes
+        check = evaluate("gate")
+        if self.schedule.gate_rule == "consecutive":
+            self.passes = self.passes + 1 if reaches(check, bound) else 0
+            return self.passes >= self.schedule.greedy_passes
+        if not reaches(check, bound):
+            return False
+        seed = confirm_seed(self.schedule.greedy_seed, self.confirmations)
+        self.confirmations += 1
+        confirmation = evaluate("gate-confirm", self.schedule.greedy_confirm_episodes, seed)
+        if not reaches(confirmation, bound):
+            return False
+        if net is not None:
+            self.candidate.keep(combine_results(check, confirmation), net, **where,
+                                seeds=[self.schedule.greedy_seed, seed])
+        return True
 
     def reset(self) -> None:
-        """A new phase: its checks start from none passed."""
+        """A new phase: its checks start from none passed, with no candidate."""
         self.passes = 0
+        self.candidate.clear()
 
 
-class SafestWeights:
-    """The best candidate so far: its weights (CPU copies) and the evaluation that chose it."""
+def reaches(result: GreedyResult, bound: float) -> bool:
+    """Whether a greedy evaluation reaches a success bound (one that could not run reaches none)."""
+    return not result.error and result.success_rate >= bound
+
+
+class SafestWeights(KeptWeights):
+    """The safest candidate so far: its weights and the evaluation that chose it."""
 
     def __init__(self, success_bound: float) -> None:
+        super().__init__()
         self.success_bound = success_bound
-        self.weights: dict[str, torch.Tensor] | None = None
-        self.record: dict | None = None
 
     def qualifies(self, result: GreedyResult) -> bool:
-        return not result.error and result.success_rate >= self.success_bound
+        return reaches(result, self.success_bound)
 
     def better(self, result: GreedyResult) -> bool:
         """Whether `result` beats the kept candidate: it qualifies and has fewer human-zone steps."""
@@ -102,25 +169,8 @@ class SafestWeights:
         """Keep `net`'s weights if `result` is better; `where` (env_steps, updates, ...) goes into the record."""
         if not self.better(result):
             return False
-        self.weights = {k: v.detach().to("cpu", copy=True) for k, v in net.state_dict().items()}
-        evaluation = asdict(result)
-        evaluation.pop("env_steps")  # the evaluation's own steps; `where` carries the run's
-        evaluation.pop("seconds")
-        self.record = {**evaluation, **where}
+        self.keep(result, net, **where)
         return True
-
-    def state_dict(self) -> dict | None:
-        """For checkpoints (None: nothing kept yet), so a resumed run keeps its candidate."""
-        if self.weights is None:
-            return None
-        return {"weights": self.weights, "record": self.record}
-
-    def load_state_dict(self, state: dict | None) -> None:
-        if not state:
-            self.weights = self.record = None
-            return
-        self.weights = dict(state["weights"])
-        self.record = dict(state["record"])
 
 
 class SafetySelection:
@@ -144,7 +194,7 @@ class SafetySelection:
             return
         seeds = [sc.greedy_seed]
         if sc.safety_confirm_episodes > 0:
-            seeds.append(sc.greedy_seed + 1)
+            seeds.append(confirm_seed(sc.greedy_seed, 0))
             result = combine_results(result, evaluate("safety-confirm", sc.safety_confirm_episodes, seeds[-1]))
         if self.safest.consider(result, net, **where, time_s=round(elapsed_s, 3), seeds=seeds):
             print(f"safest weights so far: v{where['weights_version']}, human-zone steps/episode "
