@@ -62,6 +62,25 @@ def test_export_writes_a_weights_only_model_and_its_metadata(tmp_path):
     assert info["training"]["env_steps"] == 1234
     assert info["training"]["last_greedy_check"]["success_rate"] == 0.9
     assert info["network"]["hidden"] == list(loaded.hidden)
+    assert info["network"]["dueling"] is False
+    assert "priorities_applied" not in info["training"]  # uniform replay
+
+
+def test_export_records_the_dueling_heads_and_the_prioritized_replays_counters(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    layout = layout_for("static")
+    config = Config()
+    config.network.dueling = True
+    config.replay.prioritized = True
+    save_model(run / "model.pt", build_q_network(layout, config.network),
+               {"layout": layout, "stage": "static", "config": config.to_dict()})
+    lines = [{"replay": {"size": 10, "priorities_applied": n, "priorities_stale": n // 10}} for n in (100, 500)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    _, info_path = export_model(run, "static", tmp_path / "models")
+    info = json.loads(info_path.read_text())
+    assert info["network"]["dueling"] is True
+    assert (info["training"]["priorities_applied"], info["training"]["priorities_stale"]) == (500, 50)
 
 
 def test_plot_writes_a_png(tmp_path):

@@ -152,3 +152,19 @@ def test_real_episodes_are_believed_and_forged_ones_are_not(tmp_path):
     assert progress.episodes == len(episodes)
     assert progress.refused == {f"episode/{reason}": 1 for reason in forged}
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == len(episodes)
+
+
+def test_metrics_name_the_dueling_heads_and_with_prioritized_replay_its_priority_counters(tmp_path):
+    progress = Progress(run_dir=tmp_path, window=3, bounds=BOUNDS, dueling=True, prioritized=True)
+    progress.add_replay_stats(replay_stats(priorities_applied=900, priorities_stale=12))
+    progress.add_replay_stats(replay_stats(priorities_applied=800, priorities_stale=12))  # went backwards
+    record = progress.maybe_report(epsilon=1.0, weights_version=0, stage="static", force=True)
+    progress.close()
+    assert progress.refused == {"replay_stats/decreased": 1}
+    line = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    assert line == record and line["dueling"] is True
+    assert line["replay"]["priorities_applied"] == 900 and line["replay"]["priorities_stale"] == 12
+    plain = Progress(window=3, bounds=BOUNDS)  # uniform replay: no priority counters to show
+    plain.add_replay_stats(replay_stats(priorities_applied=5))
+    assert "priorities_applied" not in plain.replay
+    assert plain.maybe_report(epsilon=1.0, weights_version=0, stage="static", force=True)["dueling"] is False
