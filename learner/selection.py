@@ -5,14 +5,11 @@ training episodes explore, and a greedy DQN policy swings by several points betw
 So when the training bound is met, the greedy policy (epsilon 0) must also reach the stage's bound
 (`schedule.greedy_bound_<stage>`, 0 = no gate) on `schedule.greedy_episodes` seeded episodes
 (`schedule.greedy_seed`), checked at most every `schedule.greedy_recheck_s` (`GreedyGate`). The rule
-that turns checks into a stop (`schedule.gate_rule`; learner/schedule.py says why):
-
-- "confirmed" (the default): a check that reaches the bound is confirmed on the same weights, on
-  `schedule.greedy_confirm_episodes` fresh episodes (`confirm_seed`); when the confirmation reaches
-  the bound too, the phase is done and those weights are kept (`KeptWeights`, the candidate) to be
-  shipped. A check or confirmation that fails changes nothing: the next check judges newer weights.
-- "consecutive" (the shipped models'): `schedule.greedy_passes` checks in a row must reach the bound,
-  a failed one starts the count again; the last weights are shipped.
+that turns checks into a stop is `schedule.gate_rule`, stated with its reasons in learner/schedule.py
+(one place): with "confirmed" (the default), a check that reaches the bound is confirmed on the same
+weights on `schedule.greedy_confirm_episodes` episodes of a fresh seed (`confirm_seed`), and the
+weights that pass both are kept (`GreedyGate.candidate`, a `KeptWeights`) to be shipped; with
+"consecutive" (the shipped models'), `schedule.greedy_passes` checks must pass in a row.
 
 The shipped weights. On `semantic` the greedy policy's time near humans swings a lot from one weight
 version to the next at about the same success, so during the safety phase the learner evaluates its
@@ -46,7 +43,8 @@ CONFIRM_SEED_STRIDE = 1000
 
 
 def confirm_seed(greedy_seed: int, k: int) -> int:
-    """The seed of confirmation `k` (0, 1, ...): episodes shared with no check and no other confirmation."""
+    """The seed of confirmation `k` (0: the safety phase's; 1, 2, ...: the gate's, one each): episodes
+    shared with no check and no other confirmation."""
     return greedy_seed + CONFIRM_SEED_STRIDE * (k + 1)
 
 
@@ -110,7 +108,8 @@ class GreedyGate:
         self.schedule = config.schedule
         self.monitor = monitor
         self.passes = 0  # "consecutive": checks in a row that reached the bound
-        self.confirmations = 0  # "confirmed": confirmations run this phase (each on its own seed)
+        # "confirmed": confirmations run so far, each on its own seed (a resumed run counts from 0 again)
+        self.confirmations = 0
         self.candidate = KeptWeights()  # "confirmed": the weights that passed, once the phase is done
 
     def passed(self, stage: str, evaluate: Evaluate, net: torch.nn.Module | None = None, **where) -> bool:
@@ -127,7 +126,7 @@ class GreedyGate:
             return self.passes >= self.schedule.greedy_passes
         if not reaches(check, bound):
             return False
-        seed = confirm_seed(self.schedule.greedy_seed, self.confirmations)
+        seed = confirm_seed(self.schedule.greedy_seed, 1 + self.confirmations)
         self.confirmations += 1
         confirmation = evaluate("gate-confirm", self.schedule.greedy_confirm_episodes, seed)
         if not reaches(confirmation, bound):

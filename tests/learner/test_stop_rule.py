@@ -11,7 +11,7 @@ from common.config import Config
 from common.network import build_q_network
 from learner.greedy_eval import GreedyMonitor, GreedyResult
 from learner.loop import Training
-from learner.selection import CONFIRM_SEED_STRIDE, GreedyGate, SafestWeights
+from learner.selection import CONFIRM_SEED_STRIDE, GreedyGate, SafestWeights, confirm_seed
 
 LAYOUT = layout_for("static")
 
@@ -92,6 +92,7 @@ def test_a_lucky_check_is_not_enough_the_confirmation_must_pass_too(tmp_path):
     # each confirmation on episodes of its own: no overlap with the checks' or another confirmation's
     assert len(set(seeds)) == 3 and all(seed - greedy_seed >= CONFIRM_SEED_STRIDE for seed in seeds)
     assert all(abs(a - b) >= CONFIRM_SEED_STRIDE for a, b in zip(seeds, seeds[1:], strict=False))
+    assert confirm_seed(greedy_seed, 0) not in seeds  # the safety phase's confirmations have their own
 
 
 def test_a_policy_that_never_passes_never_stops(tmp_path):
