@@ -184,6 +184,27 @@ class ArenaConfig:
     # the noise of a difference of two noisy positions; 0 = the raw difference
     velocity_smoothing: float = setting(0.5, ge=0, lt=1)
     scan_history: int = setting(0, ge=0, le=16)  # past scans given, as differences to the current one
+    # Variety (issue 19): per-episode randomization for robustness. Each new episode of every env draws these
+    # settings from that env's own seeded generator (common/arena/variety.py). Empty = off: the base setting
+    # above holds in every episode (the default, so the shipped models' episodes stay bit for bit the same).
+    # A number's range is [lo, hi], drawn uniformly (counts: lo..hi inclusive), with the base setting's bounds.
+    # They live in the arena section, as the settings they vary do: `--set arena.variety_X=[lo, hi]` and
+    # a model's stored config carry them, and what a world draws ends up in its Scenario (room size, counts,
+    # speeds), what a sensor draws in the env's per-env sensor arrays (VectorArena).
+    variety_size: list[float] = setting(factory=list, gt=0, le=100)  # [m] the stage's room side (crowd: crowd_size)
+    # static obstacles of the stage (crowd: crowd_num_static_obstacles)
+    variety_num_static_obstacles: list[int] = setting(factory=list, ge=0, le=1000)
+    # humans of the stage (crowd: crowd_num_humans)
+    variety_num_humans: list[int] = setting(factory=list, ge=0, le=1000)
+    # factor on every human's speed (human_speed; human_speed_min and human_speed_max of social-force humans)
+    variety_human_speed_scale: list[float] = setting(factory=list, ge=0, le=10)
+    # laser noise levels, one drawn per episode, each equally likely (a level named twice counts twice)
+    variety_noise: list[str] = setting(factory=list, choices=NOISE_LEVELS)
+    variety_detection_fov_deg: list[float] = setting(factory=list, gt=0, le=360)  # [deg] the camera's field of view
+    variety_detection_range: list[float] = setting(factory=list, ge=0, le=150)  # [m] the camera's range
+    variety_detection_noise: list[float] = setting(factory=list, ge=0, le=10)  # [m] std of the reported positions
+    # probability per frame that the camera misses a mover it sees (a lost marker); without it: 0, none missed
+    variety_detection_dropout: list[float] = setting(factory=list, ge=0, le=1)
 
     def stage_size(self) -> float:
         """[m] side of the square room of the configured stage (crowd: `crowd_size`, else `size`)."""
@@ -648,6 +669,7 @@ def _check_relations(config: Config) -> None:
         raise ConfigError(f"arena.laser_offset_x must put the laser on the robot, within "
                           f"+-{config.arena.robot_radius:g} m (arena.robot_radius), got {config.arena.laser_offset_x}")
     _check_world(config.arena)
+    _check_variety(config)
     if len(config.arena.human_behaviours) != len(BEHAVIOURS) or not sum(config.arena.human_behaviours) > 0:
         raise ConfigError(f"arena.human_behaviours must be {len(BEHAVIOURS)} shares of {', '.join(BEHAVIOURS)}, "
                           f"not all 0, got {config.arena.human_behaviours}")
@@ -656,6 +678,39 @@ def _check_relations(config: Config) -> None:
         if not abs(_get(config, name)) < half:
             raise ConfigError(f"{name} must be inside the arena, within +-{half:g} m "
                               f"(arena.size / 2), got {_get(config, name)}")
+
+
+VARIETY_RANGES = ("variety_size", "variety_num_static_obstacles", "variety_num_humans", "variety_human_speed_scale",
+                  "variety_detection_fov_deg", "variety_detection_range", "variety_detection_noise",
+                  "variety_detection_dropout")  # the [lo, hi] ones; variety_noise is a list of levels
+
+
+def _check_variety(config: Config) -> None:
+    """Every variety range is empty or [lo, hi] with lo <= hi (the bounds are its field's), the fastest scaled
+    human within the speeds' bound, and the stage's world still fits the smallest room drawn."""
+    arena = config.arena
+    for name in VARIETY_RANGES:
+        bounds = getattr(arena, name)
+        if bounds and not (len(bounds) == 2 and bounds[0] <= bounds[1]):
+            raise ConfigError(f"arena.{name} must be [] (off) or [lo, hi] with lo <= hi, got {bounds}")
+    if arena.variety_human_speed_scale:
+        fastest = arena.variety_human_speed_scale[1] * max(arena.human_speed, arena.human_speed_max)
+        if not fastest <= 10:
+            raise ConfigError(f"arena.variety_human_speed_scale must keep every human speed <= 10 m/s, got "
+                              f"{arena.variety_human_speed_scale} x {max(arena.human_speed, arena.human_speed_max):g}")
+    if arena.variety_size:
+        smallest = arena.variety_size[0]
+        which = "crowd_size" if arena.stage == "crowd" else "size"
+        try:
+            _check_world(dataclasses.replace(arena, **{which: smallest}))
+        except ConfigError as e:
+            raise ConfigError(f"arena.variety_size's smallest room ({smallest:g} m) does not hold the world: "
+                              f"{e}") from None
+        half = smallest / 2
+        for name in ("evaluation.start_x", "evaluation.start_y"):
+            if which == "size" and not abs(_get(config, name)) < half:
+                raise ConfigError(f"{name} must be inside the smallest room of arena.variety_size, within "
+                                  f"+-{half:g} m, got {_get(config, name)}")
 
 
 def _check_world(arena: ArenaConfig) -> None:

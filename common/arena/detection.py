@@ -8,7 +8,9 @@ humans inside a 90 deg field of view).
 
 A mover is seen when its centre lies within `arena.detection_range` of the robot's centre and
 within half of `arena.detection_fov_deg` of the heading (360 = all around). Its reported position is
-the true centre in the robot frame plus Gaussian noise of `arena.detection_noise` [m] per axis.
+the true centre in the robot frame plus Gaussian noise of `arena.detection_noise` [m] per axis. With
+per-episode variety (`common/arena/variety.py`) these differ per episode, and a seen mover can be missed on a
+frame (a lost marker) with the episode's dropout probability.
 Rewards and metrics never use detections: they use the true clearances.
 
 What the network gets of a frame's detections of one class (the observation table,
@@ -38,26 +40,38 @@ from numba import njit
 from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
 
 
-def in_view(relative: np.ndarray, fov_deg: float, range_m: float) -> np.ndarray:
-    """(N, C) bool: which robot-frame centres (N, C, 2) the camera sees."""
+def in_view(relative: np.ndarray, fov_deg: float | np.ndarray, range_m: float | np.ndarray) -> np.ndarray:
+    """(N, C) bool: which robot-frame centres (N, C, 2) the camera sees; `fov_deg` [deg] and `range_m` [m]
+    one for all rows, or (N,) one per row (the per-episode variety of `VectorArena`'s envs)."""
     x, y = relative[..., 0], relative[..., 1]
-    seen = np.hypot(x, y) <= range_m
-    if fov_deg < 360.0:
-        seen &= np.abs(np.arctan2(y, x)) <= np.radians(fov_deg) / 2
+    fov = np.asarray(fov_deg, dtype=np.float64)
+    reach = np.asarray(range_m, dtype=np.float64)
+    if fov.ndim:
+        fov = fov[:, None]
+    if reach.ndim:
+        reach = reach[:, None]
+    seen = np.hypot(x, y) <= reach
+    narrow = fov < 360.0
+    if np.any(narrow):
+        seen &= ~narrow | (np.abs(np.arctan2(y, x)) <= np.radians(fov) / 2)
     return seen
 
 
-def detect(relative: np.ndarray, candidates: np.ndarray, fov_deg: float, range_m: float,
-           noise: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def detect(relative: np.ndarray, candidates: np.ndarray, fov_deg: float | np.ndarray, range_m: float | np.ndarray,
+           noise: np.ndarray | None, missed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The camera's detections: (seen (N, C) bool, reported positions (N, C, 2)).
 
     `relative`: true centres in the robot frame (`common.geometry.to_robot_frame`); `candidates`:
     which slots hold a human or robot; `noise`: (N, C, 2) Gaussian draws already scaled by
-    `arena.detection_noise`, or None. Visibility is decided on the true centre, the report carries
-    the noise. The nearest report is `common.geometry.nearest_clearance(reported, seen, radii, r)`,
-    as the deployed agent computes it from a PoseArray.
+    `arena.detection_noise`, or None; `missed`: (N, C) bool, the movers the camera loses on this frame
+    (`arena.variety_detection_dropout`), or None; `fov_deg`, `range_m`: as `in_view` takes them.
+    Visibility is decided on the true centre, the report carries the noise. The nearest report is
+    `common.geometry.nearest_clearance(reported, seen, radii, r)`, as the deployed agent computes it from a
+    PoseArray.
     """
     seen = candidates & in_view(relative, fov_deg, range_m)
+    if missed is not None:
+        seen &= ~missed
     return seen, relative if noise is None else relative + noise
 
 

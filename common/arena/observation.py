@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.arena.variety import largest
 from common.config import ArenaConfig, Config
 from common.geometry import NO_DETECTION_ANGLE, NO_DETECTION_DISTANCE
 
@@ -293,17 +294,19 @@ def observation_bounds(config: Config, layout: ObservationLayout) -> tuple[np.nd
     below 1e-20). A clearance is never below minus both radii (the centres coincide). A velocity is a
     matched displacement within the gate over the frame interval, so no component exceeds
     `velocity_gate_speed` (smoothing averages such values); a scan difference lies within the ranges' span.
+    With per-episode variety (`common/arena/variety.py`) each bound is that of the largest room, camera
+    range and detection noise any episode draws.
     """
     arena = config.arena
-    diagonal = math.sqrt(2.0) * arena.stage_size()
+    diagonal = math.sqrt(2.0) * largest(arena, "stage_size")
     low = np.empty(layout.size, dtype=np.float32)
     high = np.empty(layout.size, dtype=np.float32)
     low[layout.ranges], high[layout.ranges] = arena.range_min, arena.range_max
     low[layout.goal] = (0.0, -np.pi)
     high[layout.goal] = (diagonal, np.pi)
     deepest = arena.robot_radius + max(arena.human_radius, arena.other_robot_radius, arena.dynamic_obstacle_radius)
-    noise = DETECTION_NOISE_SIGMAS * math.sqrt(2.0) * arena.detection_noise
-    farthest = min(arena.detection_range, diagonal) + noise
+    noise = DETECTION_NOISE_SIGMAS * math.sqrt(2.0) * largest(arena, "detection_noise")
+    farthest = min(largest(arena, "detection_range"), diagonal) + noise
     speed = arena.velocity_gate_speed * (1 + 1e-6)  # the gate's test and the division round
     for cls in MOVER_CLASSES:
         for j in range(layout.count(cls)):

@@ -21,12 +21,14 @@ planner; `generate_scenario` is a stage's per-episode randomization.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
+from common.arena.variety import episode_arena, most, varies_world
 from common.arena.worlds import PLACEMENT_TRIES, world_layout
 from common.config import BEHAVIOURS, HUMAN_MODELS, STAGES, WORLDS, Config
 
@@ -266,19 +268,23 @@ def sample_goal(config: Config, rng: np.random.Generator, robot_xy: tuple[float,
 
 
 def stage_movers(arena) -> int:
-    """How many movers an episode of `arena.stage` spawns at most (for buffers sized to the stage)."""
+    """How many movers an episode of `arena.stage` spawns at most (for buffers sized to the stage), with
+    `arena.variety_num_humans`' largest count of humans."""
+    humans = arena.variety_num_humans
     if arena.stage == "dynamic":
         return arena.num_dynamic_obstacles
     if arena.stage == "semantic":
-        return arena.num_humans + arena.num_robots
+        return most(arena.num_humans, humans) + arena.num_robots
     if arena.stage == "crowd":
-        return arena.crowd_num_humans + arena.crowd_num_robots
+        return most(arena.crowd_num_humans, humans) + arena.crowd_num_robots
     return 0
 
 
 def stage_static_obstacles(arena) -> int:
-    """How many static obstacles an episode of `arena.stage` places at most."""
-    return arena.crowd_num_static_obstacles if arena.stage == "crowd" else arena.num_static_obstacles
+    """How many static obstacles an episode of `arena.stage` places at most (`arena.variety_num_static_obstacles`'
+    largest count where it varies)."""
+    base = arena.crowd_num_static_obstacles if arena.stage == "crowd" else arena.num_static_obstacles
+    return most(base, arena.variety_num_static_obstacles)
 
 
 def human_model(arena) -> str:
@@ -319,6 +325,8 @@ def generate_scenario(
 ) -> Scenario:
     """One episode of the configured stage, drawn from `rng`.
 
+    With `arena.variety_*` world ranges set, the episode's room size, obstacle and human counts and human
+    speeds are drawn first (`variety.episode_arena`), and the episode is built from those.
     First the world (`worlds.world_layout`: `arena.world`, `arena.stage_size()` wide; a "rooms" plan is
     drawn here). The robot stands at `robot_pose`, or when None at the world's start (the arena's centre,
     elsewhere a random free place) with a random heading. Then the goal (`sample_goal`), then the static
@@ -330,6 +338,8 @@ def generate_scenario(
     an obstacle gets `worlds.OBSTACLE_TRIES` draws, and the first that finds no room ends the obstacles
     (the world is full).
     """
+    if varies_world(config.arena):  # this episode's room, counts and speeds (variety.py)
+        config = dataclasses.replace(config, arena=episode_arena(config.arena, rng))
     arena = config.arena
     if arena.stage not in STAGES:
         raise ValueError(f"unknown stage {arena.stage!r}; allowed: {', '.join(STAGES)}")

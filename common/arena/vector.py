@@ -37,6 +37,7 @@ from common.arena.readings import observed_ranges
 from common.arena.rewards import EVENT_NAMES, avoidable_human_violation, compute_rewards
 from common.arena.scenario import Scenario, stage_movers, stage_static_obstacles
 from common.arena.scene import SceneBuffers
+from common.arena.variety import base_sensors, draw_sensors, half_fov, largest, varies_sensors
 from common.arena.world import ArenaWorld
 from common.config import Config
 from common.geometry import NO_DETECTION_DISTANCE
@@ -103,8 +104,20 @@ class VectorArena(gym.vector.VectorEnv):
         self.worlds = [ArenaWorld(config, rng) for rng in self.rngs]
         self.dt = float(arena.dt)
         self.max_steps = max(1, int(round(arena.timeout_s / arena.dt)))
-        self.noise = arena.noise
-        self._noisy = noise_parameters(arena.noise) != noise_parameters("none")
+        # The sensors of each env's running episode (`variety.draw_sensors`; without variety the base settings'):
+        # its laser noise level, and the camera's half field of view (inf: all around), range, noise std and
+        # dropout probability, per-env arrays for `_observe_kernel`.
+        self._sensors_vary = varies_sensors(arena)
+        self._noise_levels = [arena.noise] * n
+        levels = arena.variety_noise or [arena.noise]
+        self._noisy = any(noise_parameters(level) != noise_parameters("none") for level in levels)
+        sensors = base_sensors(arena)
+        self._half_fov = np.full(n, half_fov(sensors.fov_deg))
+        self._detection_range = np.full(n, sensors.range_m)
+        self._detection_sigma = np.full(n, sensors.noise_std)
+        self._dropout = np.zeros(n)
+        self._draws_detection_noise = largest(arena, "detection_noise") > 0
+        self._draws_dropouts = largest(arena, "detection_dropout") > 0
         movers = stage_movers(arena)
         obstacles = stage_static_obstacles(arena)
         self._scene = SceneBuffers(self.worlds, 4 + 6 * obstacles, obstacles + movers, movers,
@@ -119,10 +132,9 @@ class VectorArena(gym.vector.VectorEnv):
         self._laser_poses = np.zeros((n, 3), dtype=np.float64)
         self._needs_reset = True
         self._all = np.arange(n)
-        # detection.in_view's bound on the bearing; none for a camera that sees all around
-        self._half_fov = math.radians(arena.detection_fov_deg) / 2 if arena.detection_fov_deg < 360.0 else math.inf
         self._noise_buffers: dict[tuple, np.ndarray] = {}
         self._no_noise = np.zeros((1, 1, 2))
+        self._no_dropouts = np.ones((1, 1))
         # The motion inputs' per-env memory (observation.py's table), emptied at every episode start:
         # the previous frame of each class's detections (`detection.track_velocities`; a 1-slot dummy
         # without velocities), and the last `layout.history` steps' observed ranges, the last first.
@@ -173,6 +185,13 @@ class VectorArena(gym.vector.VectorEnv):
         self._steps[i] = 0
         self._returns[i] = 0.0
         self._counts[:, i] = 0
+        if self._sensors_vary:  # after the world's draws, from the same generator (variety.py)
+            sensors = draw_sensors(self.config.arena, self.rngs[i])
+            self._noise_levels[i] = sensors.noise
+            self._half_fov[i] = half_fov(sensors.fov_deg)
+            self._detection_range[i] = sensors.range_m
+            self._detection_sigma[i] = sensors.noise_std
+            self._dropout[i] = sensors.dropout
         self._previous_distance[i] = np.hypot(*(self._goals[i] - self._poses[i, :2]))
         self._tracks[3][:, i] = 0  # no previous detections
         self._fresh[i] = True  # no past scans
@@ -270,22 +289,24 @@ class VectorArena(gym.vector.VectorEnv):
             envs = idx
         if self._noisy:
             for row, i in enumerate(envs.tolist()):
-                apply_noise(ranges[row], self.noise, self.rngs[i], arena.range_min, arena.range_max)
+                apply_noise(ranges[row], self._noise_levels[i], self.rngs[i], arena.range_min, arena.range_max)
         if arena.no_return_zero:
             # The LDS-01's zeros, read back as the deployed packer reads them (so training sees what it sees).
             report_no_return_as_zero(ranges, arena.range_max)
             observed_ranges(ranges, arena.range_min, arena.range_max, arena.range_min, arena.range_max, out=ranges)
         semantic = scene.has_semantic_movers
-        noise = self._detection_noise(envs) if semantic and arena.detection_noise > 0 else self._no_noise
+        noise = self._detection_noise(envs) if semantic and self._draws_detection_noise else self._no_noise
+        dropouts = self._dropout_draws(envs) if semantic and self._draws_dropouts else self._no_dropouts
         n = len(envs)
         obs = np.empty((n, self.layout.size), dtype=np.float32)
         outputs = np.empty((5, n))  # human, robot, distance, angle, goal_human
         layout = self.layout
         _observe_kernel(
             envs, self._poses, self._goals, ranges, scene.circles, scene.human_mask, scene.robot_mask, noise,
-            semantic, noise is not self._no_noise, arena.detection_noise, self._half_fov, arena.detection_range,
-            arena.robot_radius, layout.goal.start, self._mover_at, self._velocity_at, self._tracks, self.dt,
-            arena.velocity_gate_speed, arena.velocity_smoothing, obs, outputs,
+            semantic, noise is not self._no_noise, self._detection_sigma, self._half_fov, self._detection_range,
+            dropouts is not self._no_dropouts, self._dropout, dropouts, arena.robot_radius, layout.goal.start,
+            self._mover_at, self._velocity_at, self._tracks, self.dt, arena.velocity_gate_speed,
+            arena.velocity_smoothing, obs, outputs,
         )
         if layout.history:
             self._add_history(envs, ranges, obs)
@@ -313,6 +334,17 @@ class VectorArena(gym.vector.VectorEnv):
             self.rngs[i].standard_normal(out=noise[row])
         return noise
 
+    def _dropout_draws(self, envs: np.ndarray) -> np.ndarray:
+        """(len(envs), C) uniform draws in [0, 1), row by row from each env's generator after its detection
+        noise: slot c of env i is missed on this frame when its draw is below the env's dropout probability."""
+        shape = (len(envs), self._scene.circles.shape[1])
+        draws = self._noise_buffers.get(shape)
+        if draws is None:
+            draws = self._noise_buffers[shape] = np.empty(shape)
+        for row, i in enumerate(envs.tolist()):
+            self.rngs[i].random(out=draws[row])
+        return draws
+
     def snapshot(self, i: int) -> dict:
         """`ArenaWorld.snapshot()` of env i (for viewers)."""
         return self.worlds[i].snapshot()
@@ -320,16 +352,17 @@ class VectorArena(gym.vector.VectorEnv):
 
 @njit(cache=True)
 def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, semantic, noisy, sigma, half_fov,
-                    detection_range, robot_radius, goal_at, mover_at, velocity_at, tracks, dt, gate_speed, smoothing,
-                    obs, outputs):
+                    detection_range, dropping, dropout, dropouts, robot_radius, goal_at, mover_at, velocity_at, tracks,
+                    dt, gate_speed, smoothing, obs, outputs):
     """The per-step observation arithmetic of envs `envs`, compiled (on the actors' hot path this
     replaced ~300 us of numpy calls per step of 16 envs), exactly as the numpy functions it stands for
     compute it (`tests/arena/test_vector.py` checks it against them):
 
     - goal distance and angle: `geometry.range_and_bearing`;
     - `semantic`: each mover's centre in the robot frame (`geometry.to_robot_frame`), the camera's view
-      (`detection.detect`: within `detection_range`, within `half_fov` of the heading (inf: all around),
-      the report `noisy` with `sigma` times the standard normal draws `noise`), the true nearest
+      (`detection.detect`: within env i's `detection_range[i]`, within `half_fov[i]` of the heading (inf: all
+      around), where `dropping` not missed (its uniform draw `dropouts[row, slot]` below `dropout[i]`), the
+      report `noisy` with `sigma[i]` times the standard normal draws `noise`), the true nearest
       clearances (`geometry.nearest_clearance`), and of each class's seen reports (in slot order, as the
       bridge publishes them) the velocities (`detection.track_velocities`, where the layout has them) and
       the nearest rows (`detection.nearest_detections`);
@@ -370,12 +403,14 @@ def _observe_kernel(envs, poses, goals, ranges, circles, humans, robots, noise, 
                 ox, oy = cx - x, cy - y
                 rx, ry = c * ox + s * oy, -s * ox + c * oy
                 gap = math.hypot(rx, ry) - radius - robot_radius
-                visible = math.hypot(rx, ry) <= detection_range
-                if visible and half_fov < math.inf:
-                    visible = abs(math.atan2(ry, rx)) <= half_fov
+                visible = math.hypot(rx, ry) <= detection_range[i]
+                if visible and half_fov[i] < math.inf:
+                    visible = abs(math.atan2(ry, rx)) <= half_fov[i]
+                if visible and dropping:
+                    visible = not dropouts[row, slot] < dropout[i]
                 if noisy:
-                    rx += noise[row, slot, 0] * sigma
-                    ry += noise[row, slot, 1] * sigma
+                    rx += noise[row, slot, 0] * sigma[i]
+                    ry += noise[row, slot, 1] * sigma[i]
                 cls = 0 if is_human else 1
                 if visible:
                     seen[cls, counts[cls], 0] = rx

@@ -201,9 +201,10 @@ def test_the_compiled_observation_is_the_numpy_functions_arithmetic(motion):
     outputs = np.empty((5, 8))
     before = tuple(a.copy() for a in env._tracks)
     _observe_kernel(np.arange(8), env._poses, env._goals, env._ranges, scene.circles, scene.human_mask,
-                    scene.robot_mask, noise, True, True, arena.detection_noise, env._half_fov, arena.detection_range,
-                    arena.robot_radius, layout.goal.start, env._mover_at, env._velocity_at, env._tracks, env.dt,
-                    arena.velocity_gate_speed, arena.velocity_smoothing, obs, outputs)
+                    scene.robot_mask, noise, True, True, env._detection_sigma, env._half_fov, env._detection_range,
+                    False, env._dropout, np.ones((1, 1)), arena.robot_radius, layout.goal.start, env._mover_at,
+                    env._velocity_at, env._tracks, env.dt, arena.velocity_gate_speed, arena.velocity_smoothing, obs,
+                    outputs)
 
     humans, robots, radii = scene.human_mask, scene.robot_mask, scene.circles[:, :, 2]
     distance, angle = range_and_bearing(env._poses, env._goals)
