@@ -687,7 +687,8 @@ VARIETY_RANGES = ("variety_size", "variety_num_static_obstacles", "variety_num_h
 
 def _check_variety(config: Config) -> None:
     """Every variety range is empty or [lo, hi] with lo <= hi (the bounds are its field's), the fastest scaled
-    human within the speeds' bound, and the stage's world still fits the smallest room drawn."""
+    human within the speeds' bound, and the stage's world still fits the smallest room drawn (the evaluation's
+    start is not checked against it: deploy.evaluate builds its scenarios in the base room)."""
     arena = config.arena
     for name in VARIETY_RANGES:
         bounds = getattr(arena, name)
@@ -706,11 +707,6 @@ def _check_variety(config: Config) -> None:
         except ConfigError as e:
             raise ConfigError(f"arena.variety_size's smallest room ({smallest:g} m) does not hold the world: "
                               f"{e}") from None
-        half = smallest / 2
-        for name in ("evaluation.start_x", "evaluation.start_y"):
-            if which == "size" and not abs(_get(config, name)) < half:
-                raise ConfigError(f"{name} must be inside the smallest room of arena.variety_size, within "
-                                  f"+-{half:g} m, got {_get(config, name)}")
 
 
 def _check_world(arena: ArenaConfig) -> None:
