@@ -196,6 +196,9 @@ class ArenaConfig:
     variety_num_static_obstacles: list[int] = setting(factory=list, ge=0, le=1000)
     # humans of the stage (crowd: crowd_num_humans)
     variety_num_humans: list[int] = setting(factory=list, ge=0, le=1000)
+    # the room's shape: static worlds (see `world`) one is drawn from per episode, each equally likely; "map"
+    # is not among them (arena.map_path belongs to world "map" alone)
+    variety_world: list[str] = setting(factory=list, choices=("arena", "corridor", "rooms"))
     # factor on every human's speed (human_speed; human_speed_min and human_speed_max of social-force humans)
     variety_human_speed_scale: list[float] = setting(factory=list, ge=0, le=10)
     # laser noise levels, one drawn per episode, each equally likely (a level named twice counts twice)
@@ -687,7 +690,7 @@ VARIETY_RANGES = ("variety_size", "variety_num_static_obstacles", "variety_num_h
 
 def _check_variety(config: Config) -> None:
     """Every variety range is empty or [lo, hi] with lo <= hi (the bounds are its field's), the fastest scaled
-    human within the speeds' bound, and the stage's world still fits the smallest room drawn (the evaluation's
+    human within the speeds' bound, and every world drawn fits the smallest room drawn (the evaluation's
     start is not checked against it: deploy.evaluate builds its scenarios in the base room)."""
     arena = config.arena
     for name in VARIETY_RANGES:
@@ -699,14 +702,14 @@ def _check_variety(config: Config) -> None:
         if not fastest <= 10:
             raise ConfigError(f"arena.variety_human_speed_scale must keep every human speed <= 10 m/s, got "
                               f"{arena.variety_human_speed_scale} x {max(arena.human_speed, arena.human_speed_max):g}")
-    if arena.variety_size:
-        smallest = arena.variety_size[0]
-        which = "crowd_size" if arena.stage == "crowd" else "size"
+    which = "crowd_size" if arena.stage == "crowd" else "size"
+    smallest = arena.variety_size[0] if arena.variety_size else arena.stage_size()
+    for world in arena.variety_world or [arena.world]:
         try:
-            _check_world(dataclasses.replace(arena, **{which: smallest}))
+            _check_world(dataclasses.replace(arena, world=world, **{which: smallest}))
         except ConfigError as e:
-            raise ConfigError(f"arena.variety_size's smallest room ({smallest:g} m) does not hold the world: "
-                              f"{e}") from None
+            raise ConfigError(f"arena.variety_size's smallest room ({smallest:g} m) or arena.variety_world "
+                              f"{arena.variety_world} does not hold the world {world!r}: {e}") from None
 
 
 def _check_world(arena: ArenaConfig) -> None:

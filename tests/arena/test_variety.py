@@ -4,6 +4,7 @@ a larger room's observations within the wire's plausibility check, bad ranges re
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from types import SimpleNamespace
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from common.arena.detection import detect, in_view
-from common.arena.scenario import generate_scenario, stage_movers, stage_static_obstacles
+from common.arena.scenario import Scenario, generate_scenario, stage_movers, stage_static_obstacles
 from common.arena.variety import base_sensors, draw_sensors, episode_arena, half_fov
 from common.arena.vector import VectorArena, _observe_kernel
 from common.config import Config, ConfigError, apply_overrides
@@ -23,10 +24,11 @@ from common.wire import Plausibility, WireError
 def _varied(stage: str = "semantic") -> Config:
     config = apply_overrides(Config(), [
         f"arena.stage={stage}",
-        "arena.variety_size=[3.0, 6.0]",
+        "arena.variety_size=[3.5, 6.0]",
         "arena.variety_num_static_obstacles=[0, 12]",
         "arena.variety_num_humans=[0, 4]",
         "arena.variety_human_speed_scale=[0.5, 2.0]",
+        'arena.variety_world=["arena", "corridor", "rooms"]',
         'arena.variety_noise=["none", "high"]',
         "arena.variety_detection_fov_deg=[60.0, 180.0]",
         "arena.variety_detection_range=[1.0, 3.0]",
@@ -39,10 +41,12 @@ def _varied(stage: str = "semantic") -> Config:
 def test_world_draws_stay_in_range_and_land_in_the_scenario():
     config = _varied()
     rng = np.random.default_rng(7)
-    sizes, obstacles, humans = set(), set(), set()
+    sizes, obstacles, humans, worlds = set(), set(), set(), set()
     for _ in range(40):
         scenario = generate_scenario(config, rng)
-        assert 3.0 <= scenario.size <= 6.0
+        assert Scenario.from_dict(json.loads(json.dumps(scenario.to_dict()))) == scenario  # replays from its JSON
+        worlds.add(scenario.world)
+        assert 3.5 <= scenario.size <= 6.0
         assert len(scenario.obstacles) <= 12
         people = [m for m in scenario.movers if m.kind == "human"]
         assert len(people) <= 4
@@ -52,13 +56,14 @@ def test_world_draws_stay_in_range_and_land_in_the_scenario():
         obstacles.add(len(scenario.obstacles))
         humans.add(len(people))
     assert len(sizes) > 30 and len(obstacles) > 5 and humans >= {0, 4}
+    assert worlds == {"arena", "corridor", "rooms"}
     assert (stage_movers(config.arena), stage_static_obstacles(config.arena)) == (4 + 2, 12)  # buffers: the most
 
 
 def test_crowd_varies_its_own_room_and_people():
     config = _varied("crowd")
     arena = episode_arena(config.arena, np.random.default_rng(1))
-    assert 3.0 <= arena.crowd_size <= 6.0 and arena.size == config.arena.size
+    assert 3.5 <= arena.crowd_size <= 6.0 and arena.size == config.arena.size
     assert 0 <= arena.crowd_num_humans <= 4 and arena.crowd_num_static_obstacles <= 12
     assert config.arena.human_speed_min * 0.5 <= arena.human_speed_min <= config.arena.human_speed_min * 2.0
     assert arena.variety_size == [] and arena.variety_num_humans == []  # the episode's own settings
@@ -188,10 +193,15 @@ def test_bad_ranges_are_refused_by_name(override, named):
         apply_overrides(Config(), [override, "arena.human_speed_max=2.0"]).validate()
 
 
-def test_the_smallest_room_must_hold_the_world():
+def test_the_smallest_room_must_hold_every_world():
     config = apply_overrides(Config(), ["arena.world=corridor", "arena.variety_size=[1.0, 6.0]"])
     with pytest.raises(ConfigError, match="variety_size's smallest room .*corridor_width"):
         config.validate()
+    config = apply_overrides(Config(), ['arena.variety_world=["arena", "corridor"]', "arena.corridor_width=5.0"])
+    with pytest.raises(ConfigError, match="does not hold the world 'corridor'.*corridor_width"):
+        config.validate()
+    with pytest.raises(ConfigError, match="arena.variety_world = 'map' is not allowed"):
+        apply_overrides(Config(), ['arena.variety_world=["map"]']).validate()
 
 
 def test_half_fov_of_an_all_round_camera_is_unbounded():
