@@ -13,9 +13,15 @@ after a collision or a timeout the robot restarts at the arena's centre (in a wa
 random free place) with a random heading drawn from the env's generator; after reaching the goal it
 keeps its pose and drives on towards a new goal (nothing is spawned on it).
 
-Seeding: env i draws everything (scenarios, mover seeds, start headings, laser and detection noise) from its own
-`np.random.default_rng(seed + i)`, so env i of `VectorArena(config, n, seed)` is exactly the single
-`ArenaEnv` reset with seed `seed + i`, bit for bit.
+Variety (issue 19, `common/arena/variety.py`): with `arena.variety_*` ranges set, every episode start draws the
+episode's world (room, counts, speeds: inside `generate_scenario`) and then its sensors (laser noise level, the
+camera's field of view, range, noise and dropout), which the env keeps in per-env arrays that the compiled
+`_observe_kernel` indexes, so the step has no per-env Python for them; a camera with dropout draws one uniform
+per mover slot and frame, after the detection noise. Off (the default) draws nothing.
+
+Seeding: env i draws everything (scenarios, mover seeds, start headings, the episode's variety, laser and detection
+noise, dropouts) from its own `np.random.default_rng(seed + i)`, so env i of `VectorArena(config, n, seed)` is
+exactly the single `ArenaEnv` reset with seed `seed + i`, bit for bit.
 """
 
 from __future__ import annotations
