@@ -201,6 +201,9 @@ class ArenaConfig:
     variety_world: list[str] = setting(factory=list, choices=("arena", "corridor", "rooms"))
     # factor on every human's speed (human_speed; human_speed_min and human_speed_max of social-force humans)
     variety_human_speed_scale: list[float] = setting(factory=list, ge=0, le=10)
+    # share of social-force humans that are not "regular" (impassive, scared, curious in human_behaviours'
+    # proportions, equal where those are all 0): how unusual an episode's people behave
+    variety_unusual_behaviour: list[float] = setting(factory=list, ge=0, le=1)
     # laser noise levels, one drawn per episode, each equally likely (a level named twice counts twice)
     variety_noise: list[str] = setting(factory=list, choices=NOISE_LEVELS)
     variety_detection_fov_deg: list[float] = setting(factory=list, gt=0, le=360)  # [deg] the camera's field of view
@@ -684,6 +687,7 @@ def _check_relations(config: Config) -> None:
 
 
 VARIETY_RANGES = ("variety_size", "variety_num_static_obstacles", "variety_num_humans", "variety_human_speed_scale",
+                  "variety_unusual_behaviour",
                   "variety_detection_fov_deg", "variety_detection_range", "variety_detection_noise",
                   "variety_detection_dropout")  # the [lo, hi] ones; variety_noise is a list of levels
 

@@ -5,11 +5,10 @@ them makes it robust to the ones it meets later (a narrower camera, a noisier la
 people, denser obstacles, a larger room). The ranges are the `arena.variety_*` settings (common/config.py;
 empty = off). Two kinds of setting vary, and each goes where its kind already lives:
 
-- the world's (room size and shape, static obstacle and human counts, human speeds): `episode_arena` draws an
-  arena config for the episode, and `scenario.generate_scenario` builds the episode's world from it, so
-  what was drawn is in the Scenario (its `size`, `world` and walls, its obstacles and movers with their
-  speeds) and replays
-  from its JSON;
+- the world's (room size and shape, static obstacle and human counts, human speeds and behaviours):
+  `episode_arena` draws an arena config for the episode, and `scenario.generate_scenario` builds the
+  episode's world from it, so what was drawn is in the Scenario (its `size`, `world` and walls, its
+  obstacles and movers with their speeds and behaviours) and replays from its JSON;
 - the sensors' (laser noise level, the camera's field of view, range, noise and dropout): `draw_sensors`
   draws a `Sensors` per episode, which `VectorArena` keeps in per-env arrays for its compiled observation
   kernel.
@@ -17,7 +16,8 @@ empty = off). Two kinds of setting vary, and each goes where its kind already li
 Draws happen in a fixed order (the world's at the start of `generate_scenario`, the sensors' after it, in
 `VectorArena`'s episode start), each only for a setting that varies: with every range empty nothing is
 drawn and every episode is the one without variety, bit for bit. The world's draws: room size, static
-obstacles, humans, speed scale, world; the sensors': noise level, field of view, range, detection noise, dropout.
+obstacles, humans, speed scale, world, unusual behaviour; the sensors': noise level, field of view, range,
+detection noise, dropout.
 
 `largest` is the widest value a setting takes in any episode, for what is sized or bounded once per env
 (buffers, the observation bounds the wire checks chunks against).
@@ -34,7 +34,7 @@ import numpy as np
 from common.config import ArenaConfig
 
 WORLD_VARIETY = ("variety_size", "variety_num_static_obstacles", "variety_num_humans", "variety_human_speed_scale",
-                 "variety_world")
+                 "variety_world", "variety_unusual_behaviour")
 SENSOR_VARIETY = ("variety_noise", "variety_detection_fov_deg", "variety_detection_range", "variety_detection_noise",
                   "variety_detection_dropout")
 
@@ -98,8 +98,20 @@ def episode_arena(arena: ArenaConfig, rng: np.random.Generator) -> ArenaConfig:
     if arena.variety_human_speed_scale:
         changes.update(human_speed=arena.human_speed * scale, human_speed_min=arena.human_speed_min * scale,
                        human_speed_max=arena.human_speed_max * scale)
+    if arena.variety_unusual_behaviour:
+        changes["human_behaviours"] = behaviour_shares(arena.human_behaviours,
+                                                       _uniform(rng, arena.variety_unusual_behaviour, 0.0))
     # the drawn values are this episode's settings: its own ranges are empty (stage_movers etc. read its counts)
     return dataclasses.replace(arena, **changes, **{name: [] for name in WORLD_VARIETY})
+
+
+def behaviour_shares(shares: list[float], unusual: float) -> list[float]:
+    """BEHAVIOURS shares with `unusual` of them not "regular" (the first): the others keep their proportions
+    in `shares`, or share equally where those are all 0."""
+    others = shares[1:]
+    total = sum(others)
+    weights = [s / total for s in others] if total > 0 else [1.0 / len(others)] * len(others)
+    return [1.0 - unusual, *(unusual * w for w in weights)]
 
 
 def draw_sensors(arena: ArenaConfig, rng: np.random.Generator) -> Sensors:

@@ -14,7 +14,7 @@ import pytest
 
 from common.arena.detection import detect, in_view
 from common.arena.scenario import Scenario, generate_scenario, stage_movers, stage_static_obstacles
-from common.arena.variety import base_sensors, draw_sensors, episode_arena, half_fov
+from common.arena.variety import base_sensors, behaviour_shares, draw_sensors, episode_arena, half_fov
 from common.arena.vector import VectorArena, _observe_kernel
 from common.config import Config, ConfigError, apply_overrides
 from common.geometry import nearest_clearance, range_and_bearing, to_robot_frame
@@ -29,6 +29,7 @@ def _varied(stage: str = "semantic") -> Config:
         "arena.variety_num_humans=[0, 4]",
         "arena.variety_human_speed_scale=[0.5, 2.0]",
         'arena.variety_world=["arena", "corridor", "rooms"]',
+        "arena.variety_unusual_behaviour=[0.0, 0.8]",
         'arena.variety_noise=["none", "high"]',
         "arena.variety_detection_fov_deg=[60.0, 180.0]",
         "arena.variety_detection_range=[1.0, 3.0]",
@@ -67,6 +68,10 @@ def test_crowd_varies_its_own_room_and_people():
     assert 0 <= arena.crowd_num_humans <= 4 and arena.crowd_num_static_obstacles <= 12
     assert config.arena.human_speed_min * 0.5 <= arena.human_speed_min <= config.arena.human_speed_min * 2.0
     assert arena.variety_size == [] and arena.variety_num_humans == []  # the episode's own settings
+    unusual = 1.0 - arena.human_behaviours[0]
+    assert 0.0 <= unusual <= 0.8 and arena.human_behaviours[1:] == pytest.approx([unusual / 3] * 3)
+    assert behaviour_shares([0.5, 0.0, 0.0, 0.0], 0.3) == pytest.approx([0.7, 0.1, 0.1, 0.1])
+    assert behaviour_shares([0.7, 0.2, 0.1, 0.0], 0.6) == pytest.approx([0.4, 0.4, 0.2, 0.0])
 
 
 def test_sensor_draws_stay_in_range():
@@ -123,7 +128,10 @@ def test_the_kernel_with_a_camera_per_env_is_detect_per_env():
     """Each env's own field of view, range, noise and dropout in `_observe_kernel` are what `detect` gives for
     that env's camera, bit for bit (the nearest seen human and robot of the paper's layout)."""
     config = _varied()
-    config.arena.variety_num_humans = [2, 4]
+    config.arena.variety_num_humans = [3, 4]
+    config.arena.variety_detection_range = [2.5, 5.0]
+    config.arena.variety_detection_dropout = [0.3, 0.6]
+    config.arena.variety_world = []
     arena = config.arena
     n = 8
     env = VectorArena(config, n, seed=5)
