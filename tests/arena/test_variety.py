@@ -214,3 +214,16 @@ def test_the_smallest_room_must_hold_every_world():
 
 def test_half_fov_of_an_all_round_camera_is_unbounded():
     assert half_fov(360.0) == math.inf and half_fov(90.0) == pytest.approx(math.pi / 4)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["arena.detection_fov_deg=90"],  # one fixed variation, as a --set of the base setting
+    ["arena.variety_detection_fov_deg=[60, 180]", 'arena.variety_noise=["none", "high"]', "arena.variety_size=[4, 6]",
+     "arena.variety_num_humans=[1, 4]", "arena.variety_detection_dropout=[0, 0.3]"],  # the randomized mix
+])
+def test_greedy_eval_plays_a_shipped_model_on_a_variation(overrides, capsys):
+    from learner.greedy_eval import main
+
+    args = ["--model", "models/semantic.pt", "--episodes", "4", "--num-envs", "2"]
+    assert main([*args, *[a for o in overrides for a in ("--set", o)]]) == 0
+    assert "semantic: success" in capsys.readouterr().out
