@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from common.arena.detection import detect, in_view
+from common.arena.env import ArenaEnv
 from common.arena.scenario import Scenario, generate_scenario, stage_movers, stage_static_obstacles
 from common.arena.variety import base_sensors, behaviour_shares, draw_sensors, episode_arena, half_fov
 from common.arena.vector import VectorArena, _observe_kernel
@@ -227,3 +228,23 @@ def test_greedy_eval_plays_a_shipped_model_on_a_variation(overrides, capsys):
     args = ["--model", "models/semantic.pt", "--episodes", "4", "--num-envs", "2"]
     assert main([*args, *[a for o in overrides for a in ("--set", o)]]) == 0
     assert "semantic: success" in capsys.readouterr().out
+
+
+def test_env_i_of_a_varied_batch_is_the_single_env_of_its_seed():
+    """Every draw comes from env i's own generator: env 2 of a batch seeded 10 plays what ArenaEnv seeded 12
+    plays, across episode ends (auto-reset), bit for bit."""
+    config = _varied()
+    batch = VectorArena(config, 3, seed=10)
+    single = ArenaEnv(config)
+    obs, _ = batch.reset()
+    one, _ = single.reset(seed=12)
+    ends = 0
+    for a in np.random.default_rng(6).integers(0, 7, size=(300, 3)):
+        assert np.array_equal(obs[2], one)
+        obs, _, terminated, truncated, _ = batch.step(a)
+        one, _, done, cut, _ = single.step(int(a[2]))
+        if done or cut:
+            one, _ = single.reset()
+            ends += 1
+        assert (terminated[2] | truncated[2]) == (done or cut)
+    assert ends > 0
