@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from common.network import load_model
+from learner.selection import confirm_seed
 
 SMALL_RUN = [
     "--stage", "static", "--num-actors", "2",
@@ -122,7 +123,8 @@ def test_semantic_run_goes_through_the_safety_phase(tmp_path):
     confirmed = []  # (combined human-zone steps, weights version); a version may be screened twice
     for screen, confirm in zip(greedy, greedy[1:], strict=False):
         if screen["reason"] == "safety-select" and confirm["reason"] == "safety-confirm":
-            assert confirm["weights_version"] == screen["weights_version"] and confirm["seed"] == screen["seed"] + 1
+            assert confirm["weights_version"] == screen["weights_version"] and confirm["seed"] == confirm_seed(
+                    screen["seed"], 0)
             confirmed.append(((20 * screen["human_violation_steps_per_episode"]
                                + 30 * confirm["human_violation_steps_per_episode"]) / 50, screen["weights_version"]))
     chosen = meta["selected"]
