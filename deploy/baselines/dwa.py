@@ -31,7 +31,6 @@ import numpy as np
 from numba import njit
 
 from common.config import DwaConfig
-from common.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -69,6 +68,7 @@ def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: f
 # _CELL_OFFSET into [0, _CELL_SPAN).
 _CELL_OFFSET = 1 << 20
 _CELL_SPAN = 1 << 21
+_TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
 
 
 @njit(cache=True)
@@ -82,6 +82,87 @@ def _nearest_distances(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.nd
             dy = py[k] - b
             best[k] = min(best[k], dx * dx + dy * dy)
     return np.sqrt(best)
+
+
+@njit(cache=True)
+def _evaluate(v: np.ndarray, w: np.ndarray, times: np.ndarray, qx: np.ndarray, qy: np.ndarray, limits: np.ndarray,
+              gx: float, gy: float, goal_distance: float) -> tuple[int, int, float]:
+    """Steps 3-5 for every (v, w) sample at once: (admissible count, index of the best admissible sample
+    (-1 if none), its score). `limits` is `DWAPlanner._limits`. Each sample's arc is rolled out in closed
+    form, its clearance taken at every step to the nearest point (qx, qy), its admissibility and score
+    computed as the module docstring says; the arithmetic is that of the numpy planner it replaced,
+    operation for operation, so the choice is the same bit for bit (tests/deploy/test_dwa_kernel.py)."""
+    radius, margin, period, lin_acc, ang_acc = limits[0], limits[1], limits[2], limits[3], limits[4]
+    goal_tolerance, best_reach, cap, v_max = limits[5], limits[6], limits[7], limits[8]
+    heading_w, clearance_w, velocity_w, progress_w = limits[9], limits[10], limits[11], limits[12]
+    n, steps = v.size, times.size
+    px = np.empty(n * steps)
+    py = np.empty(n * steps)
+    theta = np.empty(n * steps)
+    for i in range(n):
+        straight = abs(w[i]) < 1e-9
+        for k in range(steps):
+            t = times[k]
+            th = w[i] * t
+            theta[i * steps + k] = th
+            if straight:
+                px[i * steps + k] = v[i] * t
+                py[i * steps + k] = 0.0
+            else:
+                px[i * steps + k] = v[i] / w[i] * math.sin(th)
+                py[i * steps + k] = v[i] / w[i] * (1.0 - math.cos(th))
+    # The nearest point of every step: one pass over all steps per point (the inner loop vectorizes).
+    nearest = np.full(n * steps, np.inf)
+    now_sq = np.inf
+    for j in range(qx.size):
+        a, b = qx[j], qy[j]
+        now_sq = min(now_sq, a * a + b * b)
+        for k in range(n * steps):
+            dx = px[k] - a
+            dy = py[k] - b
+            nearest[k] = min(nearest[k], dx * dx + dy * dy)
+    clearance_now = math.sqrt(now_sq) - radius if qx.size else np.inf
+    collide_radius = radius + margin
+    reach_tolerance = max(goal_tolerance, 1e-3)
+    count, best, best_score = 0, -1, -np.inf
+    for i in range(n):
+        # Va: the first step inside the margin and closer than now; the robot must brake before it.
+        first = steps
+        lowest = np.inf  # the arc's least clearance
+        closest = np.inf  # the arc's least distance to the goal
+        for k in range(steps):
+            clearance = math.sqrt(nearest[i * steps + k]) - radius if qx.size else np.inf
+            if first == steps and clearance < margin and clearance < clearance_now - 1e-9:
+                first = k
+            lowest = min(lowest, clearance)
+            closest = min(closest, math.hypot(gx - px[i * steps + k], gy - py[i * steps + k]))
+        if first < steps:
+            t_free = times[max(first - 1, 0)] if first > 0 else 0.0
+        else:
+            t_free = 1e6
+        speed, turn = abs(v[i]), abs(w[i])
+        dist = speed * t_free
+        ang = turn * t_free
+        stop_dist = speed * period + speed * speed / (2.0 * lin_acc)
+        stop_angle = turn * period + turn * turn / (2.0 * ang_acc)
+        admissible = (stop_dist <= dist + 1e-12) and ((stop_angle <= ang + 1e-12) or (speed < 1e-9))
+        admissible = admissible or (speed < 1e-9 and clearance_now > -collide_radius)
+        if not admissible:
+            continue
+        count += 1
+        end = i * steps + steps - 1
+        to_goal = math.atan2(gy - py[end], gx - px[end]) - theta[end]
+        heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
+        if closest <= reach_tolerance:
+            heading = 1.0
+        progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
+        clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
+        forward = min(max(v[i] / max(v_max, 1e-9), 0.0), 1.0)
+        score = heading_w * heading + clearance_w * clear + velocity_w * forward
+        score = score + progress_w * progress
+        if score > best_score or best < 0:
+            best, best_score = i, score
+    return count, best, best_score
 
 
 def nearest_distances(x: np.ndarray, y: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -121,6 +202,12 @@ class DWAPlanner:
         # Obstacles farther than this cannot touch any arc nor change its (capped) clearance score.
         max_reach = max(abs(cfg.max_linear_velocity), abs(cfg.min_linear_velocity)) * cfg.sim_time
         self.relevant_range = max_reach + self.robot_radius + cfg.safety_margin + cfg.clearance_cap
+        # `_evaluate`'s limits, in its order.
+        best_reach = max(abs(cfg.max_linear_velocity), abs(cfg.min_linear_velocity)) * float(self.times[-1])
+        self._limits = np.array([self.robot_radius, cfg.safety_margin, self.period, cfg.linear_acceleration,
+                                 cfg.angular_acceleration, cfg.goal_tolerance, best_reach, cfg.clearance_cap,
+                                 cfg.max_linear_velocity, cfg.heading_weight, cfg.clearance_weight,
+                                 cfg.velocity_weight, cfg.progress_weight], dtype=np.float64)
 
     # ---- the window -----------------------------------------------------------------------
     def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -147,23 +234,6 @@ class DWAPlanner:
         vs, ws = np.unique(vs), np.unique(ws)
         return np.repeat(vs, len(ws)), np.tile(ws, len(vs))  # the (v, w) grid, v-major
 
-    # ---- rollouts -------------------------------------------------------------------------
-    def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closed-form constant-velocity arcs from the robot frame origin: x, y, theta, each (N, T)."""
-        t = self.times[None, :]
-        # The window repeats each w once per v: the trigonometry is done per distinct w only.
-        w_distinct, which = np.unique(w, return_inverse=True)
-        theta_distinct = w_distinct[:, None] * t
-        sin, cos = np.sin(theta_distinct)[which], np.cos(theta_distinct)[which]
-        v = v[:, None]
-        w = w[:, None]
-        theta = theta_distinct[which]
-        straight = np.abs(w) < 1e-9
-        w_safe = np.where(straight, 1.0, w)
-        x = np.where(straight, v * t, v / w_safe * sin)
-        y = np.where(straight, 0.0, v / w_safe * (1.0 - cos))
-        return x, y, theta
-
     def decide(self, scan_ranges: np.ndarray, angles: np.ndarray, goal: tuple[float, float],
                velocity: tuple[float, float]) -> DwaDecision:
         """One control step: the (v, w) command and why. `goal` is (x, y) in the robot frame [m],
@@ -180,21 +250,16 @@ class DWAPlanner:
 
         points = self._nearby_points(scan_ranges, angles)
         v, w = self.window(velocity)
-        x, y, theta = self.rollout(v, w)  # (N, T)
-        clearance, clearance_now = self._clearances(x, y, points)
-        admissible = self._admissible(v, w, clearance, clearance_now)
-        count = int(admissible.sum())
+        count, best, score = _evaluate(v, w, self.times, np.ascontiguousarray(points[:, 0]),
+                                       np.ascontiguousarray(points[:, 1]), self._limits, gx, gy, goal_distance)
         if count == 0:
             return self._recovery(gx, gy, velocity)
-        score = self._scores(v, x, y, theta, clearance, (gx, gy), goal_distance)
-        score = np.where(admissible, score, -np.inf)
-        best = int(np.argmax(score))
         bv, bw = float(v[best]), float(w[best])
         if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
             # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
             # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
             return self._recovery(gx, gy, velocity, count)
-        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+        return DwaDecision(bv, bw, "ok", count, score)
 
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2)."""
@@ -209,59 +274,6 @@ class DWAPlanner:
         keys = np.unique(cells[:, 0] * _CELL_SPAN + cells[:, 1])
         cells = np.stack([keys // _CELL_SPAN, keys % _CELL_SPAN], axis=1) - _CELL_OFFSET
         return cells.astype(np.float64) / 100.0
-
-    def _clearances(self, x: np.ndarray, y: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
-        """Clearance (to the robot's disc) at every step of every arc, (N, T), and right now."""
-        if not len(points):
-            return np.full(x.shape, np.inf), math.inf
-        clearance = nearest_distances(x, y, points) - self.robot_radius  # (N, T)
-        clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
-        return clearance, clearance_now
-
-    def _admissible(self, v: np.ndarray, w: np.ndarray, clearance: np.ndarray, clearance_now: float) -> np.ndarray:
-        """(N,) bool: the arcs the robot can brake on before their first collision (Fox's admissibility)."""
-        c = self.cfg
-        collide_radius = self.robot_radius + c.safety_margin
-        # First collision on each arc; a step only counts as a collision when it is inside the
-        # margin AND closer than now, so a robot already inside its margin may still back away.
-        margin = c.safety_margin
-        hits = (clearance < margin) & (clearance < clearance_now - 1e-9)
-        any_hit = hits.any(axis=1)
-        first = np.where(any_hit, hits.argmax(axis=1), len(self.times))
-        # Time to the last collision-free step (0 when the first step already collides).
-        # Arcs that hit nothing within the horizon get a free time far beyond any braking need.
-        t_free = np.where(any_hit, np.where(first > 0, self.times[np.maximum(first - 1, 0)], 0.0), 1e6)
-        dist = np.abs(v) * t_free
-        ang = np.abs(w) * t_free
-        # Fox's v <= sqrt(2 dist a) says the robot can brake from v within dist. The command is held
-        # for one control period before the next decision can brake, so that period's travel counts too:
-        # v T + v^2 / (2 a) <= dist (the same for w and the angle swept before the collision).
-        speed, turn = np.abs(v), np.abs(w)
-        stop_dist = speed * self.period + speed * speed / (2.0 * c.linear_acceleration)
-        stop_angle = turn * self.period + turn * turn / (2.0 * c.angular_acceleration)
-        admissible = (stop_dist <= dist + 1e-12) & ((stop_angle <= ang + 1e-12) | (speed < 1e-9))
-        # A pure rotation never sweeps the (circular) footprint into anything new.
-        admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
-        return admissible
-
-    def _scores(self, v: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, clearance: np.ndarray,
-                goal: tuple[float, float], goal_distance: float) -> np.ndarray:
-        """(N,) the weighted sum of heading, clearance, velocity and progress of every arc."""
-        c = self.cfg
-        gx, gy = goal
-        # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
-        ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
-        to_goal = np.arctan2(gy - ey, gx - ex) - eth
-        heading = 1.0 - np.abs(wrap_angle(to_goal)) / math.pi
-        goal_d = np.hypot(gx - x, gy - y)  # (N, T)
-        reached = goal_d.min(axis=1) <= max(c.goal_tolerance, 1e-3)
-        heading = np.where(reached, 1.0, heading)
-        best_reach = max(abs(c.max_linear_velocity), abs(c.min_linear_velocity)) * float(self.times[-1])
-        progress = np.clip((goal_distance - goal_d.min(axis=1)) / max(best_reach, 1e-9), -1.0, 1.0)
-        clear = np.clip(np.min(clearance, axis=1) - c.safety_margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
-        speed = np.clip(v / max(c.max_linear_velocity, 1e-9), 0.0, 1.0)
-        score = c.heading_weight * heading + c.clearance_weight * clear + c.velocity_weight * speed
-        return score + c.progress_weight * progress
 
     def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
         """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the

@@ -15,13 +15,120 @@ import numpy as np
 
 from common.arena.scenario import Scenario
 from common.config import Config
+from common.geometry import wrap_angle
 from deploy.baselines.controllers import DwaController, NavController
-from deploy.baselines.dwa import DWAPlanner, nearest_distances, scan_to_points
+from deploy.baselines.dwa import DwaDecision, DWAPlanner, nearest_distances, scan_to_points
 from deploy.evaluation.direct import run_direct
 from deploy.evaluation.protocol import seeded_protocol
 
 
-class MatrixDwaPlanner(DWAPlanner):
+class NumpyDwaPlanner(DWAPlanner):
+    """The numpy planner before the compiled evaluation (`_evaluate`): rollouts, clearances, admissibility and
+    scores as (N, T) arrays, the distances compiled (the reference of the compiled evaluation)."""
+
+    def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closed-form constant-velocity arcs from the robot frame origin: x, y, theta, each (N, T)."""
+        t = self.times[None, :]
+        # The window repeats each w once per v: the trigonometry is done per distinct w only.
+        w_distinct, which = np.unique(w, return_inverse=True)
+        theta_distinct = w_distinct[:, None] * t
+        sin, cos = np.sin(theta_distinct)[which], np.cos(theta_distinct)[which]
+        v = v[:, None]
+        w = w[:, None]
+        theta = theta_distinct[which]
+        straight = np.abs(w) < 1e-9
+        w_safe = np.where(straight, 1.0, w)
+        x = np.where(straight, v * t, v / w_safe * sin)
+        y = np.where(straight, 0.0, v / w_safe * (1.0 - cos))
+        return x, y, theta
+
+    def decide(self, scan_ranges: np.ndarray, angles: np.ndarray, goal: tuple[float, float],
+               velocity: tuple[float, float]) -> DwaDecision:
+        """One control step: the (v, w) command and why. `goal` is (x, y) in the robot frame [m],
+        `velocity` the current (v, w). Non-finite goal or velocity raise ValueError."""
+        c = self.cfg
+        gx, gy = float(goal[0]), float(goal[1])
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            raise ValueError(f"goal must be finite, got {goal!r}")
+        if not all(math.isfinite(float(x)) for x in velocity):
+            raise ValueError(f"velocity must be finite, got {velocity!r}")
+        goal_distance = math.hypot(gx, gy)
+        if goal_distance <= c.goal_tolerance:
+            return DwaDecision(0.0, 0.0, "goal", 0, float("nan"))
+
+        points = self._nearby_points(scan_ranges, angles)
+        v, w = self.window(velocity)
+        x, y, theta = self.rollout(v, w)  # (N, T)
+        clearance, clearance_now = self._clearances(x, y, points)
+        admissible = self._admissible(v, w, clearance, clearance_now)
+        count = int(admissible.sum())
+        if count == 0:
+            return self._recovery(gx, gy, velocity)
+        score = self._scores(v, x, y, theta, clearance, (gx, gy), goal_distance)
+        score = np.where(admissible, score, -np.inf)
+        best = int(np.argmax(score))
+        bv, bw = float(v[best]), float(w[best])
+        if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
+            # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
+            # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
+            return self._recovery(gx, gy, velocity, count)
+        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+
+    def _clearances(self, x: np.ndarray, y: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
+        """Clearance (to the robot's disc) at every step of every arc, (N, T), and right now."""
+        if not len(points):
+            return np.full(x.shape, np.inf), math.inf
+        clearance = nearest_distances(x, y, points) - self.robot_radius  # (N, T)
+        clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
+        return clearance, clearance_now
+
+    def _admissible(self, v: np.ndarray, w: np.ndarray, clearance: np.ndarray, clearance_now: float) -> np.ndarray:
+        """(N,) bool: the arcs the robot can brake on before their first collision (Fox's admissibility)."""
+        c = self.cfg
+        collide_radius = self.robot_radius + c.safety_margin
+        # First collision on each arc; a step only counts as a collision when it is inside the
+        # margin AND closer than now, so a robot already inside its margin may still back away.
+        margin = c.safety_margin
+        hits = (clearance < margin) & (clearance < clearance_now - 1e-9)
+        any_hit = hits.any(axis=1)
+        first = np.where(any_hit, hits.argmax(axis=1), len(self.times))
+        # Time to the last collision-free step (0 when the first step already collides).
+        # Arcs that hit nothing within the horizon get a free time far beyond any braking need.
+        t_free = np.where(any_hit, np.where(first > 0, self.times[np.maximum(first - 1, 0)], 0.0), 1e6)
+        dist = np.abs(v) * t_free
+        ang = np.abs(w) * t_free
+        # Fox's v <= sqrt(2 dist a) says the robot can brake from v within dist. The command is held
+        # for one control period before the next decision can brake, so that period's travel counts too:
+        # v T + v^2 / (2 a) <= dist (the same for w and the angle swept before the collision).
+        speed, turn = np.abs(v), np.abs(w)
+        stop_dist = speed * self.period + speed * speed / (2.0 * c.linear_acceleration)
+        stop_angle = turn * self.period + turn * turn / (2.0 * c.angular_acceleration)
+        admissible = (stop_dist <= dist + 1e-12) & ((stop_angle <= ang + 1e-12) | (speed < 1e-9))
+        # A pure rotation never sweeps the (circular) footprint into anything new.
+        admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
+        return admissible
+
+    def _scores(self, v: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, clearance: np.ndarray,
+                goal: tuple[float, float], goal_distance: float) -> np.ndarray:
+        """(N,) the weighted sum of heading, clearance, velocity and progress of every arc."""
+        c = self.cfg
+        gx, gy = goal
+        # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
+        ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
+        to_goal = np.arctan2(gy - ey, gx - ex) - eth
+        heading = 1.0 - np.abs(wrap_angle(to_goal)) / math.pi
+        goal_d = np.hypot(gx - x, gy - y)  # (N, T)
+        reached = goal_d.min(axis=1) <= max(c.goal_tolerance, 1e-3)
+        heading = np.where(reached, 1.0, heading)
+        best_reach = max(abs(c.max_linear_velocity), abs(c.min_linear_velocity)) * float(self.times[-1])
+        progress = np.clip((goal_distance - goal_d.min(axis=1)) / max(best_reach, 1e-9), -1.0, 1.0)
+        clear = np.clip(np.min(clearance, axis=1) - c.safety_margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
+        speed = np.clip(v / max(c.max_linear_velocity, 1e-9), 0.0, 1.0)
+        score = c.heading_weight * heading + c.clearance_weight * clear + c.velocity_weight * speed
+        return score + c.progress_weight * progress
+
+
+class MatrixDwaPlanner(NumpyDwaPlanner):
     """The numpy planner before the compiled distances (the reference, see the module docstring)."""
 
     def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,10 +199,10 @@ def record_situations(config: Config, scenarios: int, seconds: float) -> list[tu
     return out
 
 
-def _planners(config: Config) -> tuple[DWAPlanner, MatrixDwaPlanner]:
+def _planners(config: Config) -> tuple[DWAPlanner, NumpyDwaPlanner, MatrixDwaPlanner]:
     a = config.arena
     args = (config.dwa, a.robot_radius, a.range_max, a.laser_offset_x)
-    return DWAPlanner(*args), MatrixDwaPlanner(*args)
+    return DWAPlanner(*args), NumpyDwaPlanner(*args), MatrixDwaPlanner(*args)
 
 
 def test_distances_match_the_matrix_product_on_random_points():
@@ -109,24 +216,51 @@ def test_distances_match_the_matrix_product_on_random_points():
     assert np.isinf(nearest_distances(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((0, 2)))).all()
 
 
-def test_clearances_and_decisions_match_the_reference_on_recorded_situations():
+def _decision(d) -> tuple:
+    return d.v, d.w, d.status, d.admissible, d.score if math.isfinite(d.score) else None
+
+
+def test_clearances_and_decisions_match_the_references_on_recorded_situations():
     config = Config()
     situations = record_situations(config, scenarios=2, seconds=10.0)  # (bench/dwa_speed.py records more)
     assert len(situations) > 100
-    new, ref = _planners(config)
+    new, numpy_ref, matrix_ref = _planners(config)
     statuses = set()
     for ranges, angles, goal, velocity in situations:
-        points = new._nearby_points(ranges, angles)
-        np.testing.assert_array_equal(points, ref._nearby_points(ranges, angles))
-        v, w = new.window(velocity)
-        arcs = new.rollout(v, w)
-        for mine, theirs in zip(arcs, ref.rollout(v, w), strict=True):
+        points = numpy_ref._nearby_points(ranges, angles)
+        np.testing.assert_array_equal(points, matrix_ref._nearby_points(ranges, angles))
+        v, w = numpy_ref.window(velocity)
+        arcs = numpy_ref.rollout(v, w)
+        for mine, theirs in zip(arcs, matrix_ref.rollout(v, w), strict=True):
             np.testing.assert_array_equal(mine, theirs)
-        mine, now = new._clearances(arcs[0], arcs[1], points)
-        theirs, ref_now = ref._clearances(arcs[0], arcs[1], points)
+        mine, now = numpy_ref._clearances(arcs[0], arcs[1], points)
+        theirs, ref_now = matrix_ref._clearances(arcs[0], arcs[1], points)
         np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-9)
         assert now == ref_now
-        d, e = new.decide(ranges, angles, goal, velocity), ref.decide(ranges, angles, goal, velocity)
+        d, e = numpy_ref.decide(ranges, angles, goal, velocity), matrix_ref.decide(ranges, angles, goal, velocity)
         assert (d.v, d.w, d.status, d.admissible) == (e.v, e.w, e.status, e.admissible)
+        # The compiled evaluation: the numpy planner's decision bit for bit, its score included.
+        assert _decision(new.decide(ranges, angles, goal, velocity)) == _decision(d)
         statuses.add(d.status)
     assert "ok" in statuses  # the situations include real choices, not only goals and recoveries
+
+
+def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
+    # Random clutter, goals and velocities (inside and outside the limits): empty scans, walls at the
+    # robot, every beam a hit.
+    config = Config()
+    new, numpy_ref, _ = _planners(config)
+    rng = np.random.default_rng(3)
+    angles = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    statuses = set()
+    for case in range(300):
+        ranges = rng.uniform(0.05 + 0.3 * (case % 3), 3.5, 360)
+        ranges[rng.random(360) < (case % 5) / 4.0] = 3.5  # no hit
+        goal = tuple(rng.uniform(-3.0, 3.0, 2)) if case % 50 != 5 else (0.01, -0.02)
+        velocity = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1.8, 1.8)))
+        if case % 10 == 0:  # standing, boxed in, facing the goal: stuck, the recovery turns
+            ranges, goal, velocity = np.full(360, 0.16 + case / 3000.0), (2.0, 0.0), (0.0, 0.0)
+        d, e = new.decide(ranges, angles, goal, velocity), numpy_ref.decide(ranges, angles, goal, velocity)
+        assert _decision(d) == _decision(e), case
+        statuses.add(d.status)
+    assert statuses == {"ok", "recovery", "goal"}
