@@ -18,17 +18,19 @@ Extra obstacles seen by the laser can be marked on a copy of the grid (`with_poi
 
 from __future__ import annotations
 
-import heapq
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from common.geometry import segment_distances
 
 _SQRT2 = math.sqrt(2.0)
-_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))
+# The 8 moves (row step, column step, length) in the order A* tries them.
+_MOVES_DI = np.array([1, -1, 0, 0, 1, 1, -1, -1])
+_MOVES_DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1])
+_MOVES_STEP = np.array([1.0, 1.0, 1.0, 1.0, _SQRT2, _SQRT2, _SQRT2, _SQRT2])
 
 
 @dataclass(frozen=True)
@@ -170,84 +172,176 @@ class GlobalPlanner:
             if not len(free):
                 return PlanResult(np.empty((0, 2)), "start in obstacle")
             s = tuple(free[np.argmin(np.hypot(free[:, 0] - s[0], free[:, 1] - s[1]))])
-        cells = self._astar(s, g)
-        if cells is None:
+        cells = _astar(self.cell_cost, self.lethal, int(s[0]), int(s[1]), int(g[0]), int(g[1]))
+        if not len(cells):
             return PlanResult(np.empty((0, 2)), "no path")
-        pruned = self._prune(cells)
+        pruned = cells[_prune(self.cell_cost, cells)].tolist()
         points = [start] + [self.centre_of(i, j) for i, j in pruned[1:-1]] + [goal]
         path = np.asarray(points, dtype=np.float64)
-        return PlanResult(path, "ok", float(self._path_cost(cells)))
+        return PlanResult(path, "ok", _path_cost(self.cell_cost, cells) * self.resolution)
 
-    def _astar(self, s: tuple[int, int], g: tuple[int, int]) -> list[tuple[int, int]] | None:
-        rows, cols = self.cell_cost.shape
-        cost = self.cell_cost
-        lethal = self.lethal
-        best = {s: 0.0}
-        parent: dict[tuple[int, int], tuple[int, int]] = {}
-        gi, gj = g
 
-        def h(i: int, j: int) -> float:  # octile distance: admissible for unit-cost 8-connected moves
-            di, dj = abs(i - gi), abs(j - gj)
-            return (di + dj) + (_SQRT2 - 2.0) * min(di, dj)
+# ---- compiled search ------------------------------------------------------------------------------
+# The open list of `_astar`: a binary min-heap of (f, d, i, j) rows ordered lexicographically, as Python's
+# heapq orders the tuples (f, d, (i, j)) the search was first written with; entries with equal keys are the
+# same cell at the same cost, so any heap pops the same sequence and ties break as they always did.
 
-        heap = [(h(*s), 0.0, s)]
-        closed = set()
-        while heap:
-            _, d, cell = heapq.heappop(heap)
-            if cell in closed:
-                continue
-            if cell == g:
-                path = [cell]
-                while cell in parent:
-                    cell = parent[cell]
-                    path.append(cell)
-                return path[::-1]
-            closed.add(cell)
-            i, j = cell
-            for di, dj, step in _NEIGHBOURS:
-                ni, nj = i + di, j + dj
-                if not (0 <= ni < rows and 0 <= nj < cols) or lethal[ni, nj]:
-                    continue
-                if di and dj and (lethal[i, nj] or lethal[ni, j]):
-                    continue  # no corner cutting past a lethal cell
-                nd = d + step * 0.5 * (cost[i, j] + cost[ni, nj])
-                if nd < best.get((ni, nj), math.inf):
-                    best[(ni, nj)] = nd
-                    parent[(ni, nj)] = cell
-                    heapq.heappush(heap, (nd + h(ni, nj), nd, (ni, nj)))
-        return None
 
-    def _path_cost(self, cells: list[tuple[int, int]]) -> float:
-        total = 0.0
-        for (i, j), (k, m) in zip(cells, cells[1:], strict=False):
-            total += math.hypot(k - i, m - j) * 0.5 * (self.cell_cost[i, j] + self.cell_cost[k, m])
-        return total * self.resolution
+@njit(cache=True)
+def _before(keys: np.ndarray, cells: np.ndarray, a: int, b: int) -> bool:
+    if keys[a, 0] != keys[b, 0]:
+        return keys[a, 0] < keys[b, 0]
+    if keys[a, 1] != keys[b, 1]:
+        return keys[a, 1] < keys[b, 1]
+    if cells[a, 0] != cells[b, 0]:
+        return cells[a, 0] < cells[b, 0]
+    return cells[a, 1] < cells[b, 1]
 
-    def _line_ok(self, a: tuple[int, int], b: tuple[int, int]) -> bool:
-        """The straight segment between two cell centres stays out of lethal cells and never enters
-        a cell costlier than both ends (so pruning does not cut through the inflated margin)."""
-        n = int(max(abs(b[0] - a[0]), abs(b[1] - a[1])) * 2) + 1
-        ii = np.rint(np.linspace(a[0], b[0], n + 1)).astype(int)
-        jj = np.rint(np.linspace(a[1], b[1], n + 1)).astype(int)
-        c = self.cell_cost[ii, jj]
-        limit = max(self.cell_cost[a], self.cell_cost[b]) + 1e-9
-        return bool(np.all(np.isfinite(c)) and np.all(c <= limit))
 
-    def _prune(self, cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        """Greedy line-of-sight pruning: from each kept cell jump to the farthest visible one."""
-        if len(cells) <= 2:
-            return cells
-        kept = [cells[0]]
+@njit(cache=True)
+def _swap(keys: np.ndarray, cells: np.ndarray, a: int, b: int) -> None:
+    for c in range(2):
+        keys[a, c], keys[b, c] = keys[b, c], keys[a, c]
+        cells[a, c], cells[b, c] = cells[b, c], cells[a, c]
+
+
+@njit(cache=True)
+def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: int) -> np.ndarray:
+    """8-connected A* from cell (si, sj) to (gi, gj) on `cost` (inf where lethal), no corner cutting past
+    a lethal cell, the octile heuristic: the cells of the cheapest path (K, 2), (0, 2) when there is none.
+    A move costs its length times the mean of its two cells' costs."""
+    rows, cols = cost.shape
+    best = np.full((rows, cols), np.inf)
+    parent = np.full((rows, cols, 2), -1, dtype=np.int64)
+    closed = np.zeros((rows, cols), dtype=np.bool_)
+    capacity = 1024
+    keys = np.empty((capacity, 2))
+    cells = np.empty((capacity, 2), dtype=np.int64)
+    size = 1
+    keys[0, 0] = _octile(si, sj, gi, gj)
+    keys[0, 1] = 0.0
+    cells[0, 0], cells[0, 1] = si, sj
+    best[si, sj] = 0.0
+    while size:
+        d, i, j = keys[0, 1], cells[0, 0], cells[0, 1]
+        size -= 1  # pop: the last entry to the root, sifted down
+        keys[0], cells[0] = keys[size], cells[size]
         k = 0
-        while k < len(cells) - 1:
-            nxt = k + 1
-            for m in range(len(cells) - 1, k + 1, -1):
-                if self._line_ok(cells[k], cells[m]):
-                    nxt = m
-                    break
-            kept.append(cells[nxt])
-            k = nxt
-        return kept
+        while True:
+            child = 2 * k + 1
+            if child >= size:
+                break
+            if child + 1 < size and _before(keys, cells, child + 1, child):
+                child += 1
+            if not _before(keys, cells, child, k):
+                break
+            _swap(keys, cells, k, child)
+            k = child
+        if closed[i, j]:
+            continue
+        if i == gi and j == gj:
+            length = 1
+            while parent[i, j, 0] >= 0:
+                i, j = parent[i, j, 0], parent[i, j, 1]
+                length += 1
+            path = np.empty((length, 2), dtype=np.int64)
+            i, j = gi, gj
+            for m in range(length - 1, -1, -1):
+                path[m, 0], path[m, 1] = i, j
+                if m:
+                    i, j = parent[i, j, 0], parent[i, j, 1]
+            return path
+        closed[i, j] = True
+        for n in range(8):
+            di, dj, step = _MOVES_DI[n], _MOVES_DJ[n], _MOVES_STEP[n]
+            ni, nj = i + di, j + dj
+            if not (0 <= ni < rows and 0 <= nj < cols) or lethal[ni, nj]:
+                continue
+            if di != 0 and dj != 0 and (lethal[i, nj] or lethal[ni, j]):
+                continue
+            nd = d + step * 0.5 * (cost[i, j] + cost[ni, nj])
+            if nd < best[ni, nj]:
+                best[ni, nj] = nd
+                parent[ni, nj, 0], parent[ni, nj, 1] = i, j
+                if size == capacity:  # grow the heap
+                    capacity *= 2
+                    grown_keys = np.empty((capacity, 2))
+                    grown_cells = np.empty((capacity, 2), dtype=np.int64)
+                    grown_keys[:size] = keys[:size]
+                    grown_cells[:size] = cells[:size]
+                    keys, cells = grown_keys, grown_cells
+                keys[size, 0] = nd + _octile(ni, nj, gi, gj)
+                keys[size, 1] = nd
+                cells[size, 0], cells[size, 1] = ni, nj
+                k = size
+                size += 1
+                while k > 0:  # push: sifted up
+                    up = (k - 1) // 2
+                    if not _before(keys, cells, k, up):
+                        break
+                    _swap(keys, cells, k, up)
+                    k = up
+    return np.empty((0, 2), dtype=np.int64)
+
+
+@njit(cache=True)
+def _octile(i: int, j: int, gi: int, gj: int) -> float:
+    """The octile distance to the goal: admissible for unit-cost 8-connected moves."""
+    di, dj = abs(i - gi), abs(j - gj)
+    return float(di + dj) + (_SQRT2 - 2.0) * float(min(di, dj))
+
+
+@njit(cache=True)
+def _line_ok(cost: np.ndarray, ai: int, aj: int, bi: int, bj: int) -> bool:
+    """The straight segment between two cell centres stays out of lethal cells and never enters a cell
+    costlier than both ends (so pruning does not cut through the inflated margin). The segment is
+    sampled at twice the cells it spans, each sample rounded to its cell as numpy's
+    rint(linspace(a, b, n + 1)) does (the arithmetic of the numpy check this replaced)."""
+    n = int(max(abs(bi - ai), abs(bj - aj)) * 2) + 1
+    limit = max(cost[ai, aj], cost[bi, bj]) + 1e-9
+    step_i = (bi - ai) / n
+    step_j = (bj - aj) / n
+    for k in range(n + 1):
+        if k == n:
+            ii, jj = bi, bj
+        else:
+            ii = int(np.rint(k * step_i + ai)) if step_i != 0.0 else ai
+            jj = int(np.rint(k * step_j + aj)) if step_j != 0.0 else aj
+        c = cost[ii, jj]
+        if not (math.isfinite(c) and c <= limit):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _prune(cost: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight pruning of a cell path (K, 2): from each kept cell jump to the farthest
+    visible one. The indices of the kept cells, the first and last included."""
+    count = len(cells)
+    if count <= 2:
+        return np.arange(count)
+    kept = [0]
+    k = 0
+    while k < count - 1:
+        nxt = k + 1
+        for m in range(count - 1, k + 1, -1):
+            if _line_ok(cost, cells[k, 0], cells[k, 1], cells[m, 0], cells[m, 1]):
+                nxt = m
+                break
+        kept.append(nxt)
+        k = nxt
+    return np.array(kept)
+
+
+@njit(cache=True)
+def _path_cost(cost: np.ndarray, cells: np.ndarray) -> float:
+    """The summed move costs of a cell path (in cells; times the resolution for metres)."""
+    total = 0.0
+    for m in range(len(cells) - 1):
+        i, j, k, n = cells[m, 0], cells[m, 1], cells[m + 1, 0], cells[m + 1, 1]
+        step = _SQRT2 if i != k and j != n else (1.0 if i != k or j != n else 0.0)
+        total += step * 0.5 * (cost[i, j] + cost[k, n])
+    return total
 
 
 def static_geometry(scenario) -> tuple[tuple[float, float, float, float], list, list, list]:
