@@ -44,6 +44,13 @@ class DwaDecision:
     score: float  # best score, NaN when none
 
 
+# `_cell_points`' 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
+# _CELL_OFFSET into [0, _CELL_SPAN).
+_CELL_OFFSET = 1 << 20
+_CELL_SPAN = 1 << 21
+_TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
+
+
 def scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float = 0.0) -> np.ndarray:
     """Laser ranges -> (P, 2) hit points in the robot frame, from the laser `laser_x` [m] ahead of the
     centre (`arena.laser_offset_x`); beams that read range_max (no hit), 0, NaN or infinity are dropped."""
@@ -51,10 +58,63 @@ def scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, las
     angles = np.asarray(angles, dtype=np.float64)
     if ranges.shape != angles.shape:
         raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
-    hit = np.isfinite(ranges) & (ranges < range_max - 1e-6) & (ranges > 0.0)
-    r = ranges[hit]
-    a = angles[hit]
-    return np.stack([laser_x + r * np.cos(a), r * np.sin(a)], axis=1)
+    return _scan_points(ranges.ravel(), angles.ravel(), float(range_max), float(laser_x), np.inf)
+
+
+@njit(cache=True)
+def _is_hit(r: float, range_max: float) -> bool:
+    """A beam that returned a hit: finite, in (0, range_max)."""
+    return math.isfinite(r) and r < range_max - 1e-6 and r > 0.0
+
+
+@njit(cache=True)
+def _scan_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float,
+                 within_sq: float) -> np.ndarray:
+    """The hits of a scan as points (P, 2) in the robot frame, those whose squared distance from the
+    robot is below `within_sq`, in beam order."""
+    points = np.empty((ranges.size, 2))
+    n = 0
+    for i in range(ranges.size):
+        r = ranges[i]
+        if _is_hit(r, range_max):
+            x, y = laser_x + r * math.cos(angles[i]), r * math.sin(angles[i])
+            if x * x + y * y < within_sq:
+                points[n, 0], points[n, 1] = x, y
+                n += 1
+    return points[:n].copy()
+
+
+@njit(cache=True)
+def _cell_points(points: np.ndarray) -> np.ndarray:
+    """One point per 1 cm cell, at the cell's centre: the cells deduplicated by one integer key each,
+    sorted like the rows (x, y)."""
+    keys = np.empty(len(points), dtype=np.int64)
+    for m in range(len(points)):
+        cx = int(np.rint(points[m, 0] * 100.0)) + _CELL_OFFSET
+        cy = int(np.rint(points[m, 1] * 100.0)) + _CELL_OFFSET
+        keys[m] = cx * _CELL_SPAN + cy
+    keys = np.unique(keys)
+    cells = np.empty((keys.size, 2))
+    for m in range(keys.size):
+        cells[m, 0] = (keys[m] // _CELL_SPAN - _CELL_OFFSET) / 100.0
+        cells[m, 1] = (keys[m] % _CELL_SPAN - _CELL_OFFSET) / 100.0
+    return cells
+
+
+@njit(cache=True)
+def _axis(lo: float, hi: float, num: int) -> np.ndarray:
+    """One axis of the window: `num` >= 2 samples spaced evenly over [lo, hi] (numpy's linspace, to the
+    bit), the one nearest 0 made 0 exactly when 0 is in [lo, hi]; the distinct values, ascending."""
+    values = np.empty(num)
+    div = num - 1
+    delta = hi - lo
+    step = delta / div
+    for k in range(num):
+        values[k] = (k * step if step != 0.0 else k / div * delta) + lo
+    values[num - 1] = hi
+    if lo <= 0.0 <= hi:
+        values[np.argmin(np.abs(values))] = 0.0
+    return np.unique(values)
 
 
 def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: float | None = None) -> np.ndarray:
@@ -62,13 +122,6 @@ def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: f
     if angle_increment is None:
         angle_increment = 2.0 * math.pi / num_beams
     return angle_min + angle_increment * np.arange(num_beams, dtype=np.float64)
-
-
-# `_nearby_points`' 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
-# _CELL_OFFSET into [0, _CELL_SPAN).
-_CELL_OFFSET = 1 << 20
-_CELL_SPAN = 1 << 21
-_TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
 
 
 @njit(cache=True)
@@ -85,83 +138,103 @@ def _nearest_distances(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.nd
 
 
 @njit(cache=True)
-def _evaluate(v: np.ndarray, w: np.ndarray, times: np.ndarray, qx: np.ndarray, qy: np.ndarray, limits: np.ndarray,
-              gx: float, gy: float, goal_distance: float) -> tuple[int, int, float]:
-    """Steps 3-5 for every (v, w) sample at once: (admissible count, index of the best admissible sample
-    (-1 if none), its score). `limits` is `DWAPlanner._limits`. Each sample's arc is rolled out in closed
-    form, its clearance taken at every step to the nearest point (qx, qy), its admissibility and score
-    computed as the module docstring says; the arithmetic is that of the numpy planner it replaced,
-    operation for operation, so the choice is the same bit for bit (tests/deploy/test_dwa_kernel.py)."""
+def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray, qy: np.ndarray,
+              limits: np.ndarray, gx: float, gy: float, goal_distance: float) -> tuple[int, int, float]:
+    """Steps 3-5 for every sample (vs[a], ws[b]) of the grid at once: (admissible count, index a * len(ws) + b
+    of the best admissible sample (-1 if none), its score). `limits` is `DWAPlanner._limits`.
+
+    Each sample's arc is rolled out in closed form, its clearance taken at every step to the nearest
+    point (qx, qy), its admissibility and score computed as the module docstring says, with the arithmetic
+    of the numpy planner this replaced operation for operation: the choice and its score are the same bit
+    for bit (tests/deploy/test_dwa_kernel.py). Distances at or beyond `cutoff` (robot radius + margin +
+    clearance cap, plus 1e-6) change no decision (no collision, the clearance score capped), so a point is
+    skipped for the steps it provably cannot come that close to: the poses of one speed at one time all lie
+    within a known radius of the robot, and a point farther than that radius + cutoff from the robot is
+    at least cutoff from all of them."""
     radius, margin, period, lin_acc, ang_acc = limits[0], limits[1], limits[2], limits[3], limits[4]
     goal_tolerance, best_reach, cap, v_max = limits[5], limits[6], limits[7], limits[8]
     heading_w, clearance_w, velocity_w, progress_w = limits[9], limits[10], limits[11], limits[12]
-    n, steps = v.size, times.size
-    px = np.empty(n * steps)
-    py = np.empty(n * steps)
-    theta = np.empty(n * steps)
-    for i in range(n):
-        straight = abs(w[i]) < 1e-9
+    cutoff = radius + margin + cap + 1e-6
+    nv, nw, steps = vs.size, ws.size, times.size
+    # The rollout, laid out [v][time][w]: one speed's poses at one time are contiguous (a block).
+    theta = np.empty((nw, steps))
+    sin = np.empty((nw, steps))
+    cos = np.empty((nw, steps))
+    for b in range(nw):
         for k in range(steps):
-            t = times[k]
-            th = w[i] * t
-            theta[i * steps + k] = th
-            if straight:
-                px[i * steps + k] = v[i] * t
-                py[i * steps + k] = 0.0
-            else:
-                px[i * steps + k] = v[i] / w[i] * math.sin(th)
-                py[i * steps + k] = v[i] / w[i] * (1.0 - math.cos(th))
-    # The nearest point of every step: one pass over all steps per point (the inner loop vectorizes).
-    nearest = np.full(n * steps, np.inf)
+            theta[b, k] = ws[b] * times[k]
+            sin[b, k] = math.sin(theta[b, k])
+            cos[b, k] = math.cos(theta[b, k])
+    px = np.empty((nv, steps, nw))
+    py = np.empty((nv, steps, nw))
+    block_reach = np.zeros((nv, steps))  # the farthest pose of each block from the robot
+    for a in range(nv):
+        for k in range(steps):
+            for b in range(nw):
+                if abs(ws[b]) < 1e-9:
+                    x, y = vs[a] * times[k], 0.0
+                else:
+                    x, y = vs[a] / ws[b] * sin[b, k], vs[a] / ws[b] * (1.0 - cos[b, k])
+                px[a, k, b], py[a, k, b] = x, y
+                block_reach[a, k] = max(block_reach[a, k], math.sqrt(x * x + y * y))
+    # Squared distance of every pose to its nearest point (exact below cutoff): per point, the blocks it
+    # can reach; within a block the loop over w carries no reduction, so it vectorizes.
+    nearest = np.full((nv, steps, nw), np.inf)
     now_sq = np.inf
     for j in range(qx.size):
-        a, b = qx[j], qy[j]
-        now_sq = min(now_sq, a * a + b * b)
-        for k in range(n * steps):
-            dx = px[k] - a
-            dy = py[k] - b
-            nearest[k] = min(nearest[k], dx * dx + dy * dy)
+        qa, qb = qx[j], qy[j]
+        now_sq = min(now_sq, qa * qa + qb * qb)
+        rho = math.sqrt(qa * qa + qb * qb)
+        for a in range(nv):
+            for k in range(steps):
+                if rho - block_reach[a, k] >= cutoff + 1e-9:
+                    continue
+                for b in range(nw):
+                    dx = px[a, k, b] - qa
+                    dy = py[a, k, b] - qb
+                    nearest[a, k, b] = min(nearest[a, k, b], dx * dx + dy * dy)
     clearance_now = math.sqrt(now_sq) - radius if qx.size else np.inf
     collide_radius = radius + margin
     reach_tolerance = max(goal_tolerance, 1e-3)
     count, best, best_score = 0, -1, -np.inf
-    for i in range(n):
-        # Va: the first step inside the margin and closer than now; the robot must brake before it.
-        first = steps
-        lowest = np.inf  # the arc's least clearance
-        closest = np.inf  # the arc's least distance to the goal
-        for k in range(steps):
-            clearance = math.sqrt(nearest[i * steps + k]) - radius if qx.size else np.inf
-            if first == steps and clearance < margin and clearance < clearance_now - 1e-9:
-                first = k
-            lowest = min(lowest, clearance)
-            closest = min(closest, math.hypot(gx - px[i * steps + k], gy - py[i * steps + k]))
-        if first < steps:
-            t_free = times[max(first - 1, 0)] if first > 0 else 0.0
-        else:
-            t_free = 1e6
-        speed, turn = abs(v[i]), abs(w[i])
-        dist = speed * t_free
-        ang = turn * t_free
-        stop_dist = speed * period + speed * speed / (2.0 * lin_acc)
-        stop_angle = turn * period + turn * turn / (2.0 * ang_acc)
-        admissible = (stop_dist <= dist + 1e-12) and ((stop_angle <= ang + 1e-12) or (speed < 1e-9))
-        admissible = admissible or (speed < 1e-9 and clearance_now > -collide_radius)
-        if not admissible:
-            continue
-        count += 1
-        end = i * steps + steps - 1
-        to_goal = math.atan2(gy - py[end], gx - px[end]) - theta[end]
-        heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
-        if closest <= reach_tolerance:
-            heading = 1.0
-        progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
-        clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
-        forward = min(max(v[i] / max(v_max, 1e-9), 0.0), 1.0)
-        score = heading_w * heading + clearance_w * clear + velocity_w * forward
-        score = score + progress_w * progress
-        if score > best_score or best < 0:
-            best, best_score = i, score
+    for a in range(nv):
+        for b in range(nw):
+            v, w = vs[a], ws[b]
+            # Va: the first step inside the margin and closer than now; the robot must brake before it.
+            first = steps
+            lowest = np.inf  # the arc's least clearance
+            closest = np.inf  # the arc's least distance to the goal
+            for k in range(steps):
+                clearance = math.sqrt(nearest[a, k, b]) - radius if qx.size else np.inf
+                if first == steps and clearance < margin and clearance < clearance_now - 1e-9:
+                    first = k
+                lowest = min(lowest, clearance)
+                closest = min(closest, math.hypot(gx - px[a, k, b], gy - py[a, k, b]))
+            if first < steps:
+                t_free = times[max(first - 1, 0)] if first > 0 else 0.0
+            else:
+                t_free = 1e6
+            speed, turn = abs(v), abs(w)
+            dist = speed * t_free
+            ang = turn * t_free
+            stop_dist = speed * period + speed * speed / (2.0 * lin_acc)
+            stop_angle = turn * period + turn * turn / (2.0 * ang_acc)
+            admissible = (stop_dist <= dist + 1e-12) and ((stop_angle <= ang + 1e-12) or (speed < 1e-9))
+            admissible = admissible or (speed < 1e-9 and clearance_now > -collide_radius)
+            if not admissible:
+                continue
+            count += 1
+            to_goal = math.atan2(gy - py[a, steps - 1, b], gx - px[a, steps - 1, b]) - theta[b, steps - 1]
+            heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
+            if closest <= reach_tolerance:
+                heading = 1.0
+            progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
+            clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
+            forward = min(max(v / max(v_max, 1e-9), 0.0), 1.0)
+            score = heading_w * heading + clearance_w * clear + velocity_w * forward
+            score = score + progress_w * progress
+            if score > best_score or best < 0:
+                best, best_score = a * nw + b, score
     return count, best, best_score
 
 
@@ -211,7 +284,12 @@ class DWAPlanner:
 
     # ---- the window -----------------------------------------------------------------------
     def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays. The grid always contains
+        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays, v-major."""
+        vs, ws = self.grid(velocity)
+        return np.repeat(vs, len(ws)), np.tile(ws, len(vs))
+
+    def grid(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """The window's distinct linear and angular velocities, each ascending. The grid always contains
         the velocities closest to the current one and (when reachable) v = 0 and w = 0 exactly."""
         c = self.cfg
         v0, w0 = float(velocity[0]), float(velocity[1])
@@ -225,14 +303,7 @@ class DWAPlanner:
             v_lo = v_hi = min(max(v0, c.min_linear_velocity), c.max_linear_velocity)
         if w_lo > w_hi:
             w_lo = w_hi = min(max(w0, -c.max_angular_velocity), c.max_angular_velocity)
-        vs = np.linspace(v_lo, v_hi, c.linear_samples)
-        ws = np.linspace(w_lo, w_hi, c.angular_samples)
-        if v_lo <= 0.0 <= v_hi:
-            vs[np.argmin(np.abs(vs))] = 0.0
-        if w_lo <= 0.0 <= w_hi:
-            ws[np.argmin(np.abs(ws))] = 0.0
-        vs, ws = np.unique(vs), np.unique(ws)
-        return np.repeat(vs, len(ws)), np.tile(ws, len(vs))  # the (v, w) grid, v-major
+        return _axis(v_lo, v_hi, c.linear_samples), _axis(w_lo, w_hi, c.angular_samples)
 
     def decide(self, scan_ranges: np.ndarray, angles: np.ndarray, goal: tuple[float, float],
                velocity: tuple[float, float]) -> DwaDecision:
@@ -249,12 +320,12 @@ class DWAPlanner:
             return DwaDecision(0.0, 0.0, "goal", 0, float("nan"))
 
         points = self._nearby_points(scan_ranges, angles)
-        v, w = self.window(velocity)
-        count, best, score = _evaluate(v, w, self.times, np.ascontiguousarray(points[:, 0]),
+        vs, ws = self.grid(velocity)
+        count, best, score = _evaluate(vs, ws, self.times, np.ascontiguousarray(points[:, 0]),
                                        np.ascontiguousarray(points[:, 1]), self._limits, gx, gy, goal_distance)
         if count == 0:
             return self._recovery(gx, gy, velocity)
-        bv, bw = float(v[best]), float(w[best])
+        bv, bw = float(vs[best // len(ws)]), float(ws[best % len(ws)])
         if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
             # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
             # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
@@ -263,17 +334,12 @@ class DWAPlanner:
 
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2)."""
-        points = scan_to_points(scan_ranges, angles, self.range_max, self.laser_x)
-        if not len(points):
-            return points
-        near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
-        # One point per 1 cm cell: close walls return many nearly identical hits. The cells are
-        # deduplicated by one integer key per cell (sorted like the rows (x, y), which np.unique's
-        # axis=0 does ten times slower).
-        cells = np.round(points[near] * 100.0).astype(np.int64) + _CELL_OFFSET
-        keys = np.unique(cells[:, 0] * _CELL_SPAN + cells[:, 1])
-        cells = np.stack([keys // _CELL_SPAN, keys % _CELL_SPAN], axis=1) - _CELL_OFFSET
-        return cells.astype(np.float64) / 100.0
+        ranges = np.asarray(scan_ranges, dtype=np.float64).ravel()
+        angles = np.asarray(angles, dtype=np.float64).ravel()
+        if ranges.shape != angles.shape:
+            raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
+        # One point per 1 cm cell: close walls return many nearly identical hits.
+        return _cell_points(_scan_points(ranges, angles, self.range_max, self.laser_x, self.relevant_range**2))
 
     def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
         """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the

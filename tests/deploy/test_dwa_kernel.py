@@ -17,14 +17,57 @@ from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import wrap_angle
 from deploy.baselines.controllers import DwaController, NavController
-from deploy.baselines.dwa import DwaDecision, DWAPlanner, nearest_distances, scan_to_points
+from deploy.baselines.dwa import _CELL_OFFSET, _CELL_SPAN, DwaDecision, DWAPlanner, nearest_distances, scan_to_points
 from deploy.evaluation.direct import run_direct
 from deploy.evaluation.protocol import seeded_protocol
 
 
+def numpy_scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float = 0.0) -> np.ndarray:
+    """`scan_to_points` as it was in numpy."""
+    ranges = np.asarray(ranges, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    hit = np.isfinite(ranges) & (ranges < range_max - 1e-6) & (ranges > 0.0)
+    r = ranges[hit]
+    a = angles[hit]
+    return np.stack([laser_x + r * np.cos(a), r * np.sin(a)], axis=1)
+
+
 class NumpyDwaPlanner(DWAPlanner):
-    """The numpy planner before the compiled evaluation (`_evaluate`): rollouts, clearances, admissibility and
-    scores as (N, T) arrays, the distances compiled (the reference of the compiled evaluation)."""
+    """The numpy planner before the compiled evaluation (`_evaluate`, `_axis`, `_scan_points`, `_cell_points`):
+    window, rollouts, clearances, admissibility and scores as numpy arrays, the distances compiled (the
+    reference of the compiled planner)."""
+
+    def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        c = self.cfg
+        v0, w0 = float(velocity[0]), float(velocity[1])
+        dv = c.linear_acceleration * self.period
+        dw = c.angular_acceleration * self.period
+        v_lo = max(c.min_linear_velocity, v0 - dv)
+        v_hi = min(c.max_linear_velocity, v0 + dv)
+        w_lo = max(-c.max_angular_velocity, w0 - dw)
+        w_hi = min(c.max_angular_velocity, w0 + dw)
+        if v_lo > v_hi:
+            v_lo = v_hi = min(max(v0, c.min_linear_velocity), c.max_linear_velocity)
+        if w_lo > w_hi:
+            w_lo = w_hi = min(max(w0, -c.max_angular_velocity), c.max_angular_velocity)
+        vs = np.linspace(v_lo, v_hi, c.linear_samples)
+        ws = np.linspace(w_lo, w_hi, c.angular_samples)
+        if v_lo <= 0.0 <= v_hi:
+            vs[np.argmin(np.abs(vs))] = 0.0
+        if w_lo <= 0.0 <= w_hi:
+            ws[np.argmin(np.abs(ws))] = 0.0
+        vs, ws = np.unique(vs), np.unique(ws)
+        return np.repeat(vs, len(ws)), np.tile(ws, len(vs))
+
+    def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        points = numpy_scan_to_points(scan_ranges, angles, self.range_max, self.laser_x)
+        if not len(points):
+            return points
+        near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
+        cells = np.round(points[near] * 100.0).astype(np.int64) + _CELL_OFFSET
+        keys = np.unique(cells[:, 0] * _CELL_SPAN + cells[:, 1])
+        cells = np.stack([keys // _CELL_SPAN, keys % _CELL_SPAN], axis=1) - _CELL_OFFSET
+        return cells.astype(np.float64) / 100.0
 
     def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closed-form constant-velocity arcs from the robot frame origin: x, y, theta, each (N, T)."""
@@ -143,7 +186,7 @@ class MatrixDwaPlanner(NumpyDwaPlanner):
         return x, y, theta
 
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
-        points = scan_to_points(scan_ranges, angles, self.range_max, self.laser_x)
+        points = numpy_scan_to_points(scan_ranges, angles, self.range_max, self.laser_x)
         if len(points):
             near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
             points = np.unique(np.round(points[near] * 100.0), axis=0) / 100.0 if near.any() else points[near]
@@ -239,7 +282,12 @@ def test_clearances_and_decisions_match_the_references_on_recorded_situations():
         assert now == ref_now
         d, e = numpy_ref.decide(ranges, angles, goal, velocity), matrix_ref.decide(ranges, angles, goal, velocity)
         assert (d.v, d.w, d.status, d.admissible) == (e.v, e.w, e.status, e.admissible)
-        # The compiled evaluation: the numpy planner's decision bit for bit, its score included.
+        # The compiled planner: the numpy planner's points, window and decision bit for bit, its score included.
+        np.testing.assert_array_equal(scan_to_points(ranges, angles, new.range_max, new.laser_x),
+                                      numpy_scan_to_points(ranges, angles, new.range_max, new.laser_x))
+        np.testing.assert_array_equal(new._nearby_points(ranges, angles), points)
+        for mine, theirs in zip(new.window(velocity), (v, w), strict=True):
+            np.testing.assert_array_equal(mine, theirs)
         assert _decision(new.decide(ranges, angles, goal, velocity)) == _decision(d)
         statuses.add(d.status)
     assert "ok" in statuses  # the situations include real choices, not only goals and recoveries
@@ -260,6 +308,9 @@ def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
         velocity = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1.8, 1.8)))
         if case % 10 == 0:  # standing, boxed in, facing the goal: stuck, the recovery turns
             ranges, goal, velocity = np.full(360, 0.16 + case / 3000.0), (2.0, 0.0), (0.0, 0.0)
+        for mine, theirs in zip(new.window(velocity), numpy_ref.window(velocity), strict=True):
+            np.testing.assert_array_equal(mine, theirs)
+        np.testing.assert_array_equal(new._nearby_points(ranges, angles), numpy_ref._nearby_points(ranges, angles))
         d, e = new.decide(ranges, angles, goal, velocity), numpy_ref.decide(ranges, angles, goal, velocity)
         assert _decision(d) == _decision(e), case
         statuses.add(d.status)
