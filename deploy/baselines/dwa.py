@@ -148,13 +148,12 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
     of the numpy planner this replaced operation for operation: the choice and its score are the same bit
     for bit (tests/deploy/test_dwa_kernel.py). Distances at or beyond `cutoff` (robot radius + margin +
     clearance cap, plus 1e-6) change no decision (no collision, the clearance score capped), so a point is
-    skipped for the steps it provably cannot come that close to: the poses of one speed at one time all lie
-    within a known radius of the robot, and a point farther than that radius + cutoff from the robot is
-    at least cutoff from all of them."""
+    skipped for the steps it provably cannot come that close to: the poses of one speed at one time (a
+    block) lie in a known box, and a point at least cutoff from the box is at least cutoff from them all."""
     radius, margin, period, lin_acc, ang_acc = limits[0], limits[1], limits[2], limits[3], limits[4]
     goal_tolerance, best_reach, cap, v_max = limits[5], limits[6], limits[7], limits[8]
     heading_w, clearance_w, velocity_w, progress_w = limits[9], limits[10], limits[11], limits[12]
-    cutoff = radius + margin + cap + 1e-6
+    skip_sq = (radius + margin + cap + 1e-6 + 1e-9) ** 2  # the cutoff, with 1e-9 for rounding
     nv, nw, steps = vs.size, ws.size, times.size
     # The rollout, laid out [v][time][w]: one speed's poses at one time are contiguous (a block).
     theta = np.empty((nw, steps))
@@ -167,16 +166,19 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             cos[b, k] = math.cos(theta[b, k])
     px = np.empty((nv, steps, nw))
     py = np.empty((nv, steps, nw))
-    block_reach = np.zeros((nv, steps))  # the farthest pose of each block from the robot
+    box = np.empty((nv, steps, 4))  # each block's bounding box: x min, x max, y min, y max
     for a in range(nv):
         for k in range(steps):
+            box[a, k, 0] = box[a, k, 2] = np.inf
+            box[a, k, 1] = box[a, k, 3] = -np.inf
             for b in range(nw):
                 if abs(ws[b]) < 1e-9:
                     x, y = vs[a] * times[k], 0.0
                 else:
                     x, y = vs[a] / ws[b] * sin[b, k], vs[a] / ws[b] * (1.0 - cos[b, k])
                 px[a, k, b], py[a, k, b] = x, y
-                block_reach[a, k] = max(block_reach[a, k], math.sqrt(x * x + y * y))
+                box[a, k, 0], box[a, k, 1] = min(box[a, k, 0], x), max(box[a, k, 1], x)
+                box[a, k, 2], box[a, k, 3] = min(box[a, k, 2], y), max(box[a, k, 3], y)
     # Squared distance of every pose to its nearest point (exact below cutoff): per point, the blocks it
     # can reach; within a block the loop over w carries no reduction, so it vectorizes.
     nearest = np.full((nv, steps, nw), np.inf)
@@ -184,16 +186,17 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
     for j in range(qx.size):
         qa, qb = qx[j], qy[j]
         now_sq = min(now_sq, qa * qa + qb * qb)
-        rho = math.sqrt(qa * qa + qb * qb)
         for a in range(nv):
             for k in range(steps):
-                if rho - block_reach[a, k] >= cutoff + 1e-9:
+                gap_x = max(box[a, k, 0] - qa, qa - box[a, k, 1], 0.0)
+                gap_y = max(box[a, k, 2] - qb, qb - box[a, k, 3], 0.0)
+                if gap_x * gap_x + gap_y * gap_y >= skip_sq:  # the point's gap to the block's box
                     continue
                 for b in range(nw):
                     dx = px[a, k, b] - qa
                     dy = py[a, k, b] - qb
                     nearest[a, k, b] = min(nearest[a, k, b], dx * dx + dy * dy)
-    clearance_now = math.sqrt(now_sq) - radius if qx.size else np.inf
+    clearance_now = math.sqrt(now_sq) - radius  # inf without points
     collide_radius = radius + margin
     reach_tolerance = max(goal_tolerance, 1e-3)
     count, best, best_score = 0, -1, -np.inf
@@ -202,14 +205,25 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             v, w = vs[a], ws[b]
             # Va: the first step inside the margin and closer than now; the robot must brake before it.
             first = steps
-            lowest = np.inf  # the arc's least clearance
-            closest = np.inf  # the arc's least distance to the goal
+            least = np.inf  # the arc's least squared distance to a point
+            least_goal = np.inf  # and to the goal
             for k in range(steps):
-                clearance = math.sqrt(nearest[a, k, b]) - radius if qx.size else np.inf
-                if first == steps and clearance < margin and clearance < clearance_now - 1e-9:
-                    first = k
-                lowest = min(lowest, clearance)
-                closest = min(closest, math.hypot(gx - px[a, k, b], gy - py[a, k, b]))
+                near = nearest[a, k, b]
+                least = min(least, near)
+                if first == steps and near < skip_sq:  # beyond, no collision (the cutoff exceeds the margin)
+                    clearance = math.sqrt(near) - radius
+                    if clearance < margin and clearance < clearance_now - 1e-9:
+                        first = k
+                dx, dy = gx - px[a, k, b], gy - py[a, k, b]
+                least_goal = min(least_goal, dx * dx + dy * dy)
+            lowest = math.sqrt(least) - radius  # the least clearance (sqrt and - are monotone)
+            # The least distance to the goal as the numpy planner took it, the least of every step's hypot:
+            # hypot is faithful, so that step's squared distance is within a few ulps of the least.
+            closest = np.inf
+            for k in range(steps):
+                dx, dy = gx - px[a, k, b], gy - py[a, k, b]
+                if dx * dx + dy * dy <= least_goal * (1.0 + 1e-12) + 1e-290:
+                    closest = min(closest, math.hypot(dx, dy))
             if first < steps:
                 t_free = times[max(first - 1, 0)] if first > 0 else 0.0
             else:
