@@ -126,23 +126,10 @@ class GlobalPlanner:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if not len(points):
             return self
-        rows, cols = self.distance.shape
-        res = self.resolution
         reach = self.robot_radius + self.inflation + radius
-        # Points that fall in the same cell mark the same disc (to within half a cell): one per cell.
-        cells = np.unique(np.floor((points - np.asarray(self.origin)) / res).astype(np.int64), axis=0)
-        k = int(math.ceil(reach / res)) + 1
-        di, dj = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
-        di, dj = di.ravel(), dj.ravel()
-        ii = cells[:, 1:2] + di[None, :]
-        jj = cells[:, 0:1] + dj[None, :]
-        # Distance from each stencil cell's centre to the hit, taken at its cell's centre.
-        values = np.maximum(np.hypot(di, dj)[None, :] * res - radius, 0.0) + np.zeros_like(ii, dtype=np.float64)
-        inside = (ii >= 0) & (ii < rows) & (jj >= 0) & (jj < cols) & (values < reach)
-        distance = self.distance.copy()
-        np.minimum.at(distance, (ii[inside], jj[inside]), values[inside])
-        return GlobalPlanner(distance, self.origin, self.resolution, self.robot_radius, self.inflation,
-                             self.inflation_cost)
+        distance = _marked(self.distance, self.origin[0], self.origin[1], self.resolution, points, float(radius), reach)
+        return type(self)(distance, self.origin, self.resolution, self.robot_radius, self.inflation,
+                          self.inflation_cost)
 
     # ---- coordinates ---------------------------------------------------------------------------
     def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
@@ -179,6 +166,27 @@ class GlobalPlanner:
         points = [start] + [self.centre_of(i, j) for i, j in pruned[1:-1]] + [goal]
         path = np.asarray(points, dtype=np.float64)
         return PlanResult(path, "ok", _path_cost(self.cell_cost, cells) * self.resolution)
+
+
+@njit(cache=True)
+def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points: np.ndarray, radius: float,
+            reach: float) -> np.ndarray:
+    """A copy of `distance` with discs of `radius` at `points` (P, 2): every cell centre within `reach` of a
+    point's cell centre takes the distance to that disc (taken between cell centres) where it is nearer.
+    A cell's value only falls, so points sharing a cell mark it once."""
+    rows, cols = distance.shape
+    marked = distance.copy()
+    k = int(math.ceil(reach / res)) + 1
+    for p in range(len(points)):
+        ci = int(math.floor((points[p, 1] - y_min) / res))
+        cj = int(math.floor((points[p, 0] - x_min) / res))
+        for di in range(-k, k + 1):
+            for dj in range(-k, k + 1):
+                i, j = ci + di, cj + dj
+                value = max(math.hypot(di, dj) * res - radius, 0.0)
+                if 0 <= i < rows and 0 <= j < cols and value < reach:
+                    marked[i, j] = min(marked[i, j], value)
+    return marked
 
 
 # ---- compiled search ------------------------------------------------------------------------------

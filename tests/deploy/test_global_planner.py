@@ -26,7 +26,28 @@ _NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
 
 
 class ReferencePlanner(GlobalPlanner):
-    """`GlobalPlanner` with the search as it was: A* on heapq and dicts, pruning with numpy segments."""
+    """`GlobalPlanner` with the marking and the search as they were: laser hits marked with numpy, A* on heapq
+    and dicts, pruning with numpy segments."""
+
+    def with_points(self, points: np.ndarray, radius: float) -> GlobalPlanner:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if not len(points):
+            return self
+        rows, cols = self.distance.shape
+        res = self.resolution
+        reach = self.robot_radius + self.inflation + radius
+        cells = np.unique(np.floor((points - np.asarray(self.origin)) / res).astype(np.int64), axis=0)
+        k = int(math.ceil(reach / res)) + 1
+        di, dj = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+        di, dj = di.ravel(), dj.ravel()
+        ii = cells[:, 1:2] + di[None, :]
+        jj = cells[:, 0:1] + dj[None, :]
+        values = np.maximum(np.hypot(di, dj)[None, :] * res - radius, 0.0) + np.zeros_like(ii, dtype=np.float64)
+        inside = (ii >= 0) & (ii < rows) & (jj >= 0) & (jj < cols) & (values < reach)
+        distance = self.distance.copy()
+        np.minimum.at(distance, (ii[inside], jj[inside]), values[inside])
+        return ReferencePlanner(distance, self.origin, self.resolution, self.robot_radius, self.inflation,
+                                self.inflation_cost)
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> PlanResult:
         s = self.cell_of(*start)
@@ -233,8 +254,23 @@ def test_compiled_search_plans_as_the_reference_on_nav_replans():
         run_direct(_RecordingNav(config, asked), case.scenario, config, case.case_id)
     assert len(asked) > 20
     for static_map, map_points, start, goal in asked:
+        ref_map = ReferencePlanner(static_map.distance, static_map.origin, static_map.resolution,
+                                   static_map.robot_radius, static_map.inflation, static_map.inflation_cost)
         marked = static_map.with_points(map_points, config.nav.laser_obstacle_radius)
-        for grid in (marked, static_map):
-            ref = ReferencePlanner(grid.distance, grid.origin, grid.resolution, grid.robot_radius, grid.inflation,
-                                   grid.inflation_cost)
+        ref_marked = ref_map.with_points(map_points, config.nav.laser_obstacle_radius)
+        np.testing.assert_array_equal(marked.distance, ref_marked.distance)
+        for grid, ref in ((marked, ref_marked), (static_map, ref_map)):
             _same_plan(grid.plan(start, goal), ref.plan(start, goal))
+
+
+def test_marking_matches_the_reference_on_random_points():
+    # Points inside, on the edge of and outside the map, several in one cell, radius 0 and beyond a cell.
+    rng = np.random.default_rng(5)
+    gp = GlobalPlanner.from_geometry((-2, -1.5, 2.5, 2), [WALL], [[1.0, 1.0, 0.3]], 0.05, 0.11, 0.05)
+    ref = ReferencePlanner(gp.distance, gp.origin, gp.resolution, gp.robot_radius, gp.inflation)
+    for case in range(40):
+        points = rng.uniform(-2.6, 3.1, (int(rng.integers(1, 200)), 2))
+        points[: len(points) // 3] = np.round(points[: len(points) // 3], 1)  # shared cells
+        radius = (0.0, 0.05, 0.2)[case % 3]
+        np.testing.assert_array_equal(gp.with_points(points, radius).distance,
+                                      ref.with_points(points, radius).distance)
