@@ -25,9 +25,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from common.config import Config, DwaConfig, NavConfig
-from common.geometry import point_to_robot_frame, to_world_frame
 from deploy.baselines.dwa import DWAPlanner, scan_to_points
 from deploy.baselines.global_planner import GlobalPlanner, PlanResult
 
@@ -101,49 +101,14 @@ class NavStack:
         if not len(map_points) or len(self.path) < 2:
             return False
         ahead = self._path_ahead(pose, self.cfg.blocked_distance)
-        if len(ahead) < 2:
-            return False
-        a = ahead[:-1][:, None, :]
-        b = ahead[1:][:, None, :]
-        p = map_points[None, :, :]
-        ab = b - a
-        t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-        d = np.hypot(*(a + t[..., None] * ab - p).transpose(2, 0, 1))
-        return bool((d < self.robot_radius).any())
+        return len(ahead) >= 2 and _near_polyline(ahead, map_points, self.robot_radius)
 
     # ---- following -----------------------------------------------------------------------------
-    def _project(self, xy: np.ndarray) -> tuple[int, np.ndarray]:
-        """The nearest point on the path from the current segment on (progress only moves forward)."""
-        best_k, best_p, best_d = self.progress, self.path[self.progress], math.inf
-        # Every remaining segment at once; then the first that is nearer by more than 1e-9 than all before it.
-        a, b = self.path[self.progress:-1], self.path[self.progress + 1:]
-        ab = b - a
-        along = (xy - a)[:, 0] * ab[:, 0] + (xy - a)[:, 1] * ab[:, 1]
-        t = np.clip(along / np.maximum(ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], 1e-12), 0.0, 1.0)
-        p = a + t[:, None] * ab
-        d = np.hypot(xy[0] - p[:, 0], xy[1] - p[:, 1])
-        for i, di in enumerate(d.tolist()):
-            if di < best_d - 1e-9:
-                best_k, best_p, best_d = self.progress + i, p[i], di
-        return best_k, best_p
-
     def _path_ahead(self, pose: tuple[float, float, float], distance: float) -> np.ndarray:
         """The path from the robot's projection on for `distance` metres (a polyline)."""
-        xy = np.array(pose[:2], dtype=np.float64)
-        k, p = self._project(xy)
+        k, x, y = _project(self.path, self.progress, float(pose[0]), float(pose[1]))
         self.progress = k
-        points = [p]
-        left = distance
-        prev = p
-        for q in self.path[k + 1:]:
-            seg = float(np.hypot(*(q - prev)))
-            if seg >= left:
-                points.append(prev + (q - prev) * (left / max(seg, 1e-12)))
-                return np.asarray(points)
-            points.append(q)
-            left -= seg
-            prev = q
-        return np.asarray(points)
+        return _along(self.path, k, x, y, float(distance))
 
     def local_goal(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         """The lookahead point on the path (map frame)."""
@@ -162,7 +127,7 @@ class NavStack:
         if self.failed is not None:
             return NavCommand(0.0, 0.0, "no path", self.failed.reason)
         points = scan_to_points(ranges, angles, self.range_max, self.laser_x)
-        map_points = to_world_frame(np.array([pose], dtype=np.float64), points[None])[0]
+        map_points = _to_world(points, float(pose[0]), float(pose[1]), float(pose[2]))
         since = now - self.last_plan_time
         # Blocked paths replan at once, but at most twice per period (a human standing on the path
         # would otherwise trigger a replan every step).
@@ -172,9 +137,89 @@ class NavStack:
             if not result.ok:
                 return NavCommand(0.0, 0.0, "no path", result.reason)
         target = self.local_goal(pose)
-        d = self.local.decide(ranges, angles, point_to_robot_frame(pose, target), velocity)
+        d = self.local.decide(ranges, angles, _to_robot(pose, target), velocity)
         at_goal = math.hypot(pose[0] - self.goal[0], pose[1] - self.goal[1]) <= self.local.cfg.goal_tolerance
         if d.status == "goal" and not at_goal:
             # At the lookahead point but not at the goal (the path ended short): aim at the goal itself.
-            d = self.local.decide(ranges, angles, point_to_robot_frame(pose, self.goal), velocity)
+            d = self.local.decide(ranges, angles, _to_robot(pose, self.goal), velocity)
         return NavCommand(d.v, d.w, d.status)
+
+
+# ---- compiled geometry: common.geometry's and the numpy stack's arithmetic, operation for operation --------
+# (tests/deploy/test_nav_kernel.py replays nav runs through the numpy stack and this one: the same commands
+# and paths bit for bit).
+
+
+@njit(cache=True)
+def _to_world(points: np.ndarray, x: float, y: float, theta: float) -> np.ndarray:
+    """Robot-frame points (P, 2) of a robot at (x, y, theta) in the world (`to_world_frame`)."""
+    c, s = math.cos(theta), math.sin(theta)
+    out = np.empty_like(points)
+    for m in range(len(points)):
+        out[m, 0] = x + c * points[m, 0] - s * points[m, 1]
+        out[m, 1] = y + s * points[m, 0] + c * points[m, 1]
+    return out
+
+
+@njit(cache=True)
+def _robot_frame(x: float, y: float, theta: float, px: float, py: float) -> tuple[float, float]:
+    """One world point seen from the pose (x, y, theta) (`point_to_robot_frame`)."""
+    dx, dy = px - x, py - y
+    c, s = math.cos(theta), math.sin(theta)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def _to_robot(pose: tuple[float, float, float], point: tuple[float, float]) -> tuple[float, float]:
+    return _robot_frame(float(pose[0]), float(pose[1]), float(pose[2]), float(point[0]), float(point[1]))
+
+
+@njit(cache=True)
+def _project(path: np.ndarray, progress: int, x: float, y: float) -> tuple[int, float, float]:
+    """The nearest point (x', y') of `path` (K, 2) to (x, y) from segment `progress` on, and its segment: the
+    first segment nearer by more than 1e-9 than all before it (progress only moves forward)."""
+    best_k, best_x, best_y, best_d = progress, path[progress, 0], path[progress, 1], np.inf
+    for k in range(progress, len(path) - 1):
+        ax, ay = path[k, 0], path[k, 1]
+        abx, aby = path[k + 1, 0] - ax, path[k + 1, 1] - ay
+        along = (x - ax) * abx + (y - ay) * aby
+        t = min(max(along / max(abx * abx + aby * aby, 1e-12), 0.0), 1.0)
+        px, py = ax + t * abx, ay + t * aby
+        d = math.hypot(x - px, y - py)
+        if d < best_d - 1e-9:
+            best_k, best_x, best_y, best_d = k, px, py, d
+    return best_k, best_x, best_y
+
+
+@njit(cache=True)
+def _along(path: np.ndarray, k: int, x: float, y: float, distance: float) -> np.ndarray:
+    """The polyline from (x, y) on segment k of `path` along the path for `distance` metres."""
+    out = np.empty((len(path) - k + 1, 2))
+    out[0, 0], out[0, 1] = x, y
+    n = 1
+    left = distance
+    for m in range(k + 1, len(path)):
+        qx, qy = path[m, 0], path[m, 1]
+        seg = math.hypot(qx - x, qy - y)
+        if seg >= left:
+            scale = left / max(seg, 1e-12)
+            out[n, 0], out[n, 1] = x + (qx - x) * scale, y + (qy - y) * scale
+            return out[: n + 1].copy()
+        out[n, 0], out[n, 1] = qx, qy
+        n += 1
+        left -= seg
+        x, y = qx, qy
+    return out[:n].copy()
+
+
+@njit(cache=True)
+def _near_polyline(line: np.ndarray, points: np.ndarray, radius: float) -> bool:
+    """Some point (P, 2) within `radius` of the polyline (K, 2)."""
+    for s in range(len(line) - 1):
+        ax, ay = line[s, 0], line[s, 1]
+        abx, aby = line[s + 1, 0] - ax, line[s + 1, 1] - ay
+        for m in range(len(points)):
+            px, py = points[m, 0], points[m, 1]
+            t = min(max(((px - ax) * abx + (py - ay) * aby) / max(abx * abx + aby * aby, 1e-12), 0.0), 1.0)
+            if math.hypot(ax + t * abx - px, ay + t * aby - py) < radius:
+                return True
+    return False
