@@ -173,17 +173,27 @@ def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points
             reach: float) -> np.ndarray:
     """A copy of `distance` with discs of `radius` at `points` (P, 2): every cell centre within `reach` of a
     point's cell centre takes the distance to that disc (taken between cell centres) where it is nearer.
-    A cell's value only falls, so points sharing a cell mark it once."""
+    Points sharing a cell mark the same disc: each cell is marked once."""
     rows, cols = distance.shape
     marked = distance.copy()
     k = int(math.ceil(reach / res)) + 1
+    stencil = np.empty((2 * k + 1, 2 * k + 1))
+    for di in range(-k, k + 1):
+        for dj in range(-k, k + 1):
+            stencil[di + k, dj + k] = max(math.hypot(di, dj) * res - radius, 0.0)
+    # The points' cells as one integer key each (row-major, offset to stay non-negative), deduplicated.
+    offset = 1 << 30
+    keys = np.empty(len(points), dtype=np.int64)
     for p in range(len(points)):
         ci = int(math.floor((points[p, 1] - y_min) / res))
         cj = int(math.floor((points[p, 0] - x_min) / res))
+        keys[p] = (ci + offset) * (2 * offset) + cj + offset
+    for key in np.unique(keys):
+        ci, cj = key // (2 * offset) - offset, key % (2 * offset) - offset
         for di in range(-k, k + 1):
             for dj in range(-k, k + 1):
                 i, j = ci + di, cj + dj
-                value = max(math.hypot(di, dj) * res - radius, 0.0)
+                value = stencil[di + k, dj + k]
                 if 0 <= i < rows and 0 <= j < cols and value < reach:
                     marked[i, j] = min(marked[i, j], value)
     return marked
