@@ -44,10 +44,6 @@ class DwaDecision:
     score: float  # best score, NaN when none
 
 
-# `_cell_points`' 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
-# _CELL_OFFSET into [0, _CELL_SPAN).
-_CELL_OFFSET = 1 << 20
-_CELL_SPAN = 1 << 21
 _TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
 
 
@@ -85,26 +81,27 @@ def _scan_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser
 
 
 @njit(cache=True)
-def _cell_points(points: np.ndarray) -> np.ndarray:
-    """One point per 1 cm cell, at the cell's centre: the cells deduplicated by one integer key each,
-    sorted like the rows (x, y)."""
-    keys = np.empty(len(points), dtype=np.int64)
+def _cell_points(points: np.ndarray, within: float) -> np.ndarray:
+    """One point per 1 cm cell, at the cell's centre, in the order of their first point: points (P, 2) all
+    closer than `within` [m] to the robot; their cells are marked on a grid of that reach."""
+    reach = int(math.ceil(within * 100.0)) + 1
+    seen = np.zeros((2 * reach + 1, 2 * reach + 1), dtype=np.bool_)
+    cells = np.empty_like(points)
+    n = 0
     for m in range(len(points)):
-        cx = int(np.rint(points[m, 0] * 100.0)) + _CELL_OFFSET
-        cy = int(np.rint(points[m, 1] * 100.0)) + _CELL_OFFSET
-        keys[m] = cx * _CELL_SPAN + cy
-    keys = np.unique(keys)
-    cells = np.empty((keys.size, 2))
-    for m in range(keys.size):
-        cells[m, 0] = (keys[m] // _CELL_SPAN - _CELL_OFFSET) / 100.0
-        cells[m, 1] = (keys[m] % _CELL_SPAN - _CELL_OFFSET) / 100.0
-    return cells
+        cx, cy = int(np.rint(points[m, 0] * 100.0)), int(np.rint(points[m, 1] * 100.0))
+        if seen[cx + reach, cy + reach]:
+            continue
+        seen[cx + reach, cy + reach] = True
+        cells[n, 0], cells[n, 1] = cx / 100.0, cy / 100.0
+        n += 1
+    return cells[:n].copy()
 
 
 @njit(cache=True)
 def _axis(lo: float, hi: float, num: int) -> np.ndarray:
     """One axis of the window: `num` >= 2 samples spaced evenly over [lo, hi] (numpy's linspace, to the
-    bit), the one nearest 0 made 0 exactly when 0 is in [lo, hi]; the distinct values, ascending."""
+    bit), the first one nearest 0 made 0 exactly when 0 is in [lo, hi]; the distinct values, ascending."""
     values = np.empty(num)
     div = num - 1
     delta = hi - lo
@@ -113,8 +110,23 @@ def _axis(lo: float, hi: float, num: int) -> np.ndarray:
         values[k] = (k * step if step != 0.0 else k / div * delta) + lo
     values[num - 1] = hi
     if lo <= 0.0 <= hi:
-        values[np.argmin(np.abs(values))] = 0.0
-    return np.unique(values)
+        nearest = 0
+        for k in range(num):
+            if abs(values[k]) < abs(values[nearest]):
+                nearest = k
+        values[nearest] = 0.0
+    for k in range(1, num):  # insertion sort: linspace is ascending already, this only guards rounding
+        x, m = values[k], k
+        while m > 0 and values[m - 1] > x:
+            values[m] = values[m - 1]
+            m -= 1
+        values[m] = x
+    distinct = 1
+    for k in range(1, num):
+        if values[k] != values[distinct - 1]:
+            values[distinct] = values[k]
+            distinct += 1
+    return values[:distinct].copy()
 
 
 def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: float | None = None) -> np.ndarray:
@@ -347,13 +359,15 @@ class DWAPlanner:
         return DwaDecision(bv, bw, "ok", count, score)
 
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
-        """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2)."""
+        """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2). Their order is
+        no matter: the planner only takes least distances to them."""
         ranges = np.asarray(scan_ranges, dtype=np.float64).ravel()
         angles = np.asarray(angles, dtype=np.float64).ravel()
         if ranges.shape != angles.shape:
             raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
         # One point per 1 cm cell: close walls return many nearly identical hits.
-        return _cell_points(_scan_points(ranges, angles, self.range_max, self.laser_x, self.relevant_range**2))
+        near = _scan_points(ranges, angles, self.range_max, self.laser_x, self.relevant_range**2)
+        return _cell_points(near, self.relevant_range)
 
     def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
         """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the

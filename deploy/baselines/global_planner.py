@@ -173,7 +173,7 @@ def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points
             reach: float) -> np.ndarray:
     """A copy of `distance` with discs of `radius` at `points` (P, 2): every cell centre within `reach` of a
     point's cell centre takes the distance to that disc (taken between cell centres) where it is nearer.
-    Points sharing a cell mark the same disc: each cell is marked once."""
+    Points sharing a cell mark the same disc: each cell of the map is marked around once."""
     rows, cols = distance.shape
     marked = distance.copy()
     k = int(math.ceil(reach / res)) + 1
@@ -181,15 +181,14 @@ def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points
     for di in range(-k, k + 1):
         for dj in range(-k, k + 1):
             stencil[di + k, dj + k] = max(math.hypot(di, dj) * res - radius, 0.0)
-    # The points' cells as one integer key each (row-major, offset to stay non-negative), deduplicated.
-    offset = 1 << 30
-    keys = np.empty(len(points), dtype=np.int64)
+    seen = np.zeros((rows, cols), dtype=np.bool_)  # the map's cells already marked around
     for p in range(len(points)):
         ci = int(math.floor((points[p, 1] - y_min) / res))
         cj = int(math.floor((points[p, 0] - x_min) / res))
-        keys[p] = (ci + offset) * (2 * offset) + cj + offset
-    for key in np.unique(keys):
-        ci, cj = key // (2 * offset) - offset, key % (2 * offset) - offset
+        if 0 <= ci < rows and 0 <= cj < cols:
+            if seen[ci, cj]:
+                continue
+            seen[ci, cj] = True
         for di in range(-k, k + 1):
             for dj in range(-k, k + 1):
                 i, j = ci + di, cj + dj
@@ -230,7 +229,7 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
     A move costs its length times the mean of its two cells' costs."""
     rows, cols = cost.shape
     best = np.full((rows, cols), np.inf)
-    parent = np.full((rows, cols, 2), -1, dtype=np.int64)
+    parent = -np.ones((rows, cols, 2), dtype=np.int64)
     closed = np.zeros((rows, cols), dtype=np.bool_)
     capacity = 1024
     keys = np.empty((capacity, 2))
@@ -243,7 +242,8 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
     while size:
         d, i, j = keys[0, 1], cells[0, 0], cells[0, 1]
         size -= 1  # pop: the last entry to the root, sifted down
-        keys[0], cells[0] = keys[size], cells[size]
+        for c in range(2):
+            keys[0, c], cells[0, c] = keys[size, c], cells[size, c]
         k = 0
         while True:
             child = 2 * k + 1
@@ -285,8 +285,9 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
                     capacity *= 2
                     grown_keys = np.empty((capacity, 2))
                     grown_cells = np.empty((capacity, 2), dtype=np.int64)
-                    grown_keys[:size] = keys[:size]
-                    grown_cells[:size] = cells[:size]
+                    for m in range(size):
+                        for c in range(2):
+                            grown_keys[m, c], grown_cells[m, c] = keys[m, c], cells[m, c]
                     keys, cells = grown_keys, grown_cells
                 keys[size, 0] = nd + _octile(ni, nj, gi, gj)
                 keys[size, 1] = nd

@@ -17,9 +17,19 @@ from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import wrap_angle
 from deploy.baselines.controllers import DwaController, NavController
-from deploy.baselines.dwa import _CELL_OFFSET, _CELL_SPAN, DwaDecision, DWAPlanner, nearest_distances, scan_to_points
+from deploy.baselines.dwa import DwaDecision, DWAPlanner, nearest_distances, scan_to_points
 from deploy.evaluation.direct import run_direct
 from deploy.evaluation.protocol import seeded_protocol
+
+# The numpy planner's 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
+# _CELL_OFFSET into [0, _CELL_SPAN).
+_CELL_OFFSET = 1 << 20
+_CELL_SPAN = 1 << 21
+
+
+def by_rows(points: np.ndarray) -> np.ndarray:
+    """Points (P, 2) sorted by (x, y): the numpy planner's order."""
+    return points[np.lexsort((points[:, 1], points[:, 0]))]
 
 
 def numpy_scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float = 0.0) -> np.ndarray:
@@ -285,7 +295,7 @@ def test_clearances_and_decisions_match_the_references_on_recorded_situations():
         # The compiled planner: the numpy planner's points, window and decision bit for bit, its score included.
         np.testing.assert_array_equal(scan_to_points(ranges, angles, new.range_max, new.laser_x),
                                       numpy_scan_to_points(ranges, angles, new.range_max, new.laser_x))
-        np.testing.assert_array_equal(new._nearby_points(ranges, angles), points)
+        np.testing.assert_array_equal(by_rows(new._nearby_points(ranges, angles)), points)
         for mine, theirs in zip(new.window(velocity), (v, w), strict=True):
             np.testing.assert_array_equal(mine, theirs)
         assert _decision(new.decide(ranges, angles, goal, velocity)) == _decision(d)
@@ -310,7 +320,8 @@ def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
             ranges, goal, velocity = np.full(360, 0.16 + case / 3000.0), (2.0, 0.0), (0.0, 0.0)
         for mine, theirs in zip(new.window(velocity), numpy_ref.window(velocity), strict=True):
             np.testing.assert_array_equal(mine, theirs)
-        np.testing.assert_array_equal(new._nearby_points(ranges, angles), numpy_ref._nearby_points(ranges, angles))
+        np.testing.assert_array_equal(by_rows(new._nearby_points(ranges, angles)),
+                                      numpy_ref._nearby_points(ranges, angles))
         d, e = new.decide(ranges, angles, goal, velocity), numpy_ref.decide(ranges, angles, goal, velocity)
         assert _decision(d) == _decision(e), case
         statuses.add(d.status)
