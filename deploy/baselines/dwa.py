@@ -1,13 +1,14 @@
-"""Dynamic Window Approach local planner (Fox, Burgard, Thrun 1997), vectorized in numpy.
+"""Dynamic Window Approach local planner (Fox, Burgard, Thrun 1997), compiled with numba.
 
 The search happens in velocity space, one control period at a time:
 
 1. Vs: the velocity limits (the agent's: |v| <= 0.15 m/s, |w| <= 1.5 rad/s).
 2. Vd: the dynamic window, the velocities reachable within one control period from the current
    velocity given the acceleration limits.
-3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time`; all samples x
-   all time steps are computed at once (closed-form arcs); the distance from every arc step to its
-   nearest laser point is one compiled loop (`nearest_distances`), the planner's hot spot.
+3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time` (closed form), and
+   the distance from every arc step to its nearest laser point taken: with steps 4 and 5, one compiled
+   loop over all samples (`_evaluate`), the arithmetic of the numpy planner it replaced (issue 18) kept
+   operation for operation, so that it decides the same to the bit (tests/deploy/test_dwa_kernel.py).
 4. Va: a sample is admissible only if the robot can still brake before the first collision on its
    arc: Fox's |v| <= sqrt(2 dist(v, w) a_v) and |w| <= sqrt(2 angle(v, w) a_w), with one control
    period of travel at the commanded velocity added (the command holds until the next decision).
@@ -137,19 +138,6 @@ def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: f
 
 
 @njit(cache=True)
-def _nearest_distances(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
-    # One pass over all poses per point: the inner loop carries no reduction, so it can vectorize.
-    best = np.full(px.size, np.inf)
-    for j in range(qx.size):
-        a, b = qx[j], qy[j]
-        for k in range(px.size):
-            dx = px[k] - a
-            dy = py[k] - b
-            best[k] = min(best[k], dx * dx + dy * dy)
-    return np.sqrt(best)
-
-
-@njit(cache=True)
 def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray, qy: np.ndarray,
               limits: np.ndarray, gx: float, gy: float, goal_distance: float) -> tuple[int, int, float]:
     """Steps 3-5 for every sample (vs[a], ws[b]) of the grid at once: (admissible count, index a * len(ws) + b
@@ -262,17 +250,6 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             if score > best_score or best < 0:
                 best, best_score = a * nw + b, score
     return count, best, best_score
-
-
-def nearest_distances(x: np.ndarray, y: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Distance from every pose (x, y) (arrays of one shape) to the nearest of `points` (P, 2), inf
-    where P == 0: the DWA step's hot spot, about 12x faster than the numpy matrix product it replaced
-    (docs/benchmarks.md, "Evaluation speed")."""
-    px = np.ascontiguousarray(x, dtype=np.float64).ravel()
-    py = np.ascontiguousarray(y, dtype=np.float64).ravel()
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    qx, qy = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
-    return _nearest_distances(px, py, qx, qy).reshape(np.shape(x))
 
 
 class DWAPlanner:

@@ -1,10 +1,12 @@
-"""DWA's compiled distances decide as the plain numpy planner did: clearances to 1e-9, the same commands.
+"""DWA's compiled planner decides as the numpy planners before it did: the same commands and scores, bit for bit.
 
-`MatrixDwaPlanner` is the planner as it was before `nearest_distances` (issue 18): the clearance of every
-arc step as one (N*T, P) matrix product, the rollout's trigonometry on every sample, the 1 cm cells
-deduplicated row-wise. It is the reference here and the "before" of `bench/dwa_speed.py`. The recorded
-situations are real: the scans, goals and velocities `DWAPlanner.decide` receives while dwa and nav drive
-seeded `semantic` scenarios (moving humans and robots) in the simulator.
+Two references, each the planner as it was: `NumpyDwaPlanner` before the compiled evaluation (issue 18's
+second step: window, rollouts, admissibility and scores as numpy arrays, the clearances from the compiled
+`nearest_distances`), and `MatrixDwaPlanner` before that (the clearance of every arc step as one (N*T, P)
+matrix product, the rollout's trigonometry on every sample, the 1 cm cells deduplicated row-wise). They
+are the "before" of `bench/dwa_speed.py`. The recorded situations are real: the scans, goals and
+velocities `DWAPlanner.decide` receives while dwa and nav drive seeded `semantic` scenarios (moving humans
+and robots) in the simulator.
 """
 
 from __future__ import annotations
@@ -12,14 +14,40 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import wrap_angle
 from deploy.baselines.controllers import DwaController, NavController
-from deploy.baselines.dwa import DwaDecision, DWAPlanner, nearest_distances, scan_to_points
+from deploy.baselines.dwa import DwaDecision, DWAPlanner, scan_to_points
 from deploy.evaluation.direct import run_direct
 from deploy.evaluation.protocol import seeded_protocol
+
+
+@njit(cache=True)
+def _nearest_distances(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    # One pass over all poses per point: the inner loop carries no reduction, so it can vectorize.
+    best = np.full(px.size, np.inf)
+    for j in range(qx.size):
+        a, b = qx[j], qy[j]
+        for k in range(px.size):
+            dx = px[k] - a
+            dy = py[k] - b
+            best[k] = min(best[k], dx * dx + dy * dy)
+    return np.sqrt(best)
+
+
+def nearest_distances(x: np.ndarray, y: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance from every pose (x, y) (arrays of one shape) to the nearest of `points` (P, 2), inf
+    where P == 0: the numpy planner's compiled distances (about 12x faster than the matrix product
+    before them, docs/benchmarks.md, "Evaluation speed")."""
+    px = np.ascontiguousarray(x, dtype=np.float64).ravel()
+    py = np.ascontiguousarray(y, dtype=np.float64).ravel()
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    qx, qy = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
+    return _nearest_distances(px, py, qx, qy).reshape(np.shape(x))
+
 
 # The numpy planner's 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
 # _CELL_OFFSET into [0, _CELL_SPAN).
