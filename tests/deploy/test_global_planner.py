@@ -244,14 +244,21 @@ class _RecordingNav(NavController):
         stack.replan = recording
 
 
+def record_replans(config: Config, families: list[str], scenarios: int, seconds: float) -> list[tuple]:
+    """(static map, laser hits in the map frame, start, goal) of every replan nav makes while driving the
+    first `scenarios` seeded cases of each family for up to `seconds` of simulated time each."""
+    config.evaluation.time_limit_s = seconds
+    asked: list[tuple] = []
+    for case in seeded_protocol(config, families, scenarios):
+        run_direct(_RecordingNav(config, asked), case.scenario, config, case.case_id)
+    return asked
+
+
 def test_compiled_search_plans_as_the_reference_on_nav_replans():
     # Every replan nav makes while driving seeded crowd and semantic cases: the marked map and the static
     # one, as NavStack.replan plans on them.
     config = Config()
-    config.evaluation.time_limit_s = 20.0
-    asked: list[tuple] = []
-    for case in seeded_protocol(config, ["crowd", "semantic"], 2):
-        run_direct(_RecordingNav(config, asked), case.scenario, config, case.case_id)
+    asked = record_replans(config, ["crowd", "semantic"], 2, 20.0)
     assert len(asked) > 20
     for static_map, map_points, start, goal in asked:
         ref_map = ReferencePlanner(static_map.distance, static_map.origin, static_map.resolution,
