@@ -9,7 +9,12 @@ crowd and semantic cases in the simulator.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -192,3 +197,39 @@ def test_compiled_following_matches_the_numpy_one_on_random_paths():
         assert new.local_goal(pose) == ref.local_goal(pose)
         np.testing.assert_array_equal(_to_world(points, *pose), to_world_frame(np.array([pose]), points[None])[0])
         assert _to_robot(pose, tuple(path[0])) == point_to_robot_frame(pose, tuple(path[0]))
+
+
+_CALL_EVERY_KERNEL = """
+import json
+import numpy as np
+from common.arena.scenario import Scenario
+from common.config import Config
+from deploy.baselines import dwa, global_planner, nav
+from deploy.baselines.dwa import beam_angles
+config = Config()
+stack = nav.NavStack.from_scenario(config, Scenario(size=4.0, obstacles=[], movers=[], robot_pose=(-1.0, 0.0, 0.0),
+                                                    goal=(1.0, 0.5)))
+ranges = np.full(360, 0.5)
+for now in (0.0, 0.6, 1.2):
+    stack.step((-1.0, 0.0, 0.0), (0.05, 0.1), ranges, beam_angles(), now, goal=(1.0, 0.5))
+stack.replan((-1.0, 0.0, 0.0), np.array([[0.0, 0.0]]), 2.0)
+stats = {}
+for module in (dwa, global_planner, nav):
+    for name, kernel in vars(module).items():
+        if hasattr(kernel, "stats") and kernel.signatures:
+            stats[module.__name__ + "." + name] = [sum(kernel.stats.cache_misses.values()),
+                                                   sum(kernel.stats.cache_hits.values())]
+print(json.dumps(stats))
+"""
+
+
+def test_a_fresh_process_loads_every_baseline_kernel_from_the_cache():
+    # The first process compiles what is not cached yet; a second one must find every kernel it calls
+    # in the cache (next to the modules, in __pycache__): no compilation at a planner's start.
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    for _ in range(2):  # warm, then fresh
+        out = subprocess.run([sys.executable, "-c", _CALL_EVERY_KERNEL], env=env, capture_output=True, text=True,
+                             timeout=600, check=True)
+    stats = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(stats) >= 10, stats  # dwa's, the global planner's and nav's kernels all ran
+    assert all(misses == 0 and hits >= 1 for misses, hits in stats.values()), stats
