@@ -75,12 +75,8 @@ class GlobalPlanner:
         self.robot_radius = float(robot_radius)
         self.inflation = float(inflation)
         self.inflation_cost = float(inflation_cost)
-        self.lethal = distance < robot_radius
-        if inflation > 0:
-            excess = np.clip((robot_radius + inflation - distance) / inflation, 0.0, 1.0)
-        else:
-            excess = np.zeros_like(distance)
-        self.cell_cost = np.where(self.lethal, np.inf, 1.0 + inflation_cost * excess)
+        self.lethal, self.cell_cost = _costs(np.asarray(distance, dtype=np.float64), self.robot_radius,
+                                             self.inflation, self.inflation_cost)
 
     # ---- construction ------------------------------------------------------------------------
     @classmethod
@@ -169,6 +165,23 @@ class GlobalPlanner:
 
 
 @njit(cache=True)
+def _costs(distance: np.ndarray, robot_radius: float, inflation: float,
+           inflation_cost: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two layers of the grid from each cell's distance: lethal (closer than the robot radius) and
+    the cell cost (inf where lethal, 1 + `inflation_cost` * the inflation excess in [0, 1] elsewhere)."""
+    lethal = np.empty(distance.shape, dtype=np.bool_)
+    cost = np.empty(distance.shape)
+    for i in range(distance.shape[0]):
+        for j in range(distance.shape[1]):
+            lethal[i, j] = distance[i, j] < robot_radius
+            excess = 0.0
+            if inflation > 0:
+                excess = min(max((robot_radius + inflation - distance[i, j]) / inflation, 0.0), 1.0)
+            cost[i, j] = np.inf if lethal[i, j] else 1.0 + inflation_cost * excess
+    return lethal, cost
+
+
+@njit(cache=True)
 def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points: np.ndarray, radius: float,
             reach: float) -> np.ndarray:
     """A copy of `distance` with discs of `radius` at `points` (P, 2): every cell centre within `reach` of a
@@ -199,27 +212,26 @@ def _marked(distance: np.ndarray, x_min: float, y_min: float, res: float, points
 
 
 # ---- compiled search ------------------------------------------------------------------------------
-# The open list of `_astar`: a binary min-heap of (f, d, i, j) rows ordered lexicographically, as Python's
-# heapq orders the tuples (f, d, (i, j)) the search was first written with; entries with equal keys are the
-# same cell at the same cost, so any heap pops the same sequence and ties break as they always did.
+# The open list of `_astar`: a binary min-heap of (f, d, cell) ordered lexicographically, the cell as its
+# row-major index (i * cols + j, which orders as (i, j) does), as Python's heapq ordered the tuples
+# (f, d, (i, j)) the search was first written with; entries with equal keys are the same cell at the same
+# cost, so any heap pops the same sequence and ties break as they always did.
 
 
 @njit(cache=True)
-def _before(keys: np.ndarray, cells: np.ndarray, a: int, b: int) -> bool:
-    if keys[a, 0] != keys[b, 0]:
-        return keys[a, 0] < keys[b, 0]
-    if keys[a, 1] != keys[b, 1]:
-        return keys[a, 1] < keys[b, 1]
-    if cells[a, 0] != cells[b, 0]:
-        return cells[a, 0] < cells[b, 0]
-    return cells[a, 1] < cells[b, 1]
+def _before(f: np.ndarray, d: np.ndarray, cell: np.ndarray, a: int, b: int) -> bool:
+    if f[a] != f[b]:
+        return f[a] < f[b]
+    if d[a] != d[b]:
+        return d[a] < d[b]
+    return cell[a] < cell[b]
 
 
 @njit(cache=True)
-def _swap(keys: np.ndarray, cells: np.ndarray, a: int, b: int) -> None:
-    for c in range(2):
-        keys[a, c], keys[b, c] = keys[b, c], keys[a, c]
-        cells[a, c], cells[b, c] = cells[b, c], cells[a, c]
+def _swap(f: np.ndarray, d: np.ndarray, cell: np.ndarray, a: int, b: int) -> None:
+    f[a], f[b] = f[b], f[a]
+    d[a], d[b] = d[b], d[a]
+    cell[a], cell[b] = cell[b], cell[a]
 
 
 @njit(cache=True)
@@ -228,79 +240,80 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
     a lethal cell, the octile heuristic: the cells of the cheapest path (K, 2), (0, 2) when there is none.
     A move costs its length times the mean of its two cells' costs."""
     rows, cols = cost.shape
-    best = np.full((rows, cols), np.inf)
-    parent = -np.ones((rows, cols, 2), dtype=np.int64)
-    closed = np.zeros((rows, cols), dtype=np.bool_)
+    best = np.full(rows * cols, np.inf)
+    parent = np.full(rows * cols, -1)
+    closed = np.zeros(rows * cols, dtype=np.bool_)
     capacity = 1024
-    keys = np.empty((capacity, 2))
-    cells = np.empty((capacity, 2), dtype=np.int64)
+    f = np.empty(capacity)
+    d = np.empty(capacity)
+    cell = np.empty(capacity, dtype=np.int64)
+    f[0], d[0], cell[0] = _octile(si, sj, gi, gj), 0.0, si * cols + sj
     size = 1
-    keys[0, 0] = _octile(si, sj, gi, gj)
-    keys[0, 1] = 0.0
-    cells[0, 0], cells[0, 1] = si, sj
-    best[si, sj] = 0.0
+    best[si * cols + sj] = 0.0
+    goal = gi * cols + gj
     while size:
-        d, i, j = keys[0, 1], cells[0, 0], cells[0, 1]
+        here, dist = cell[0], d[0]
         size -= 1  # pop: the last entry to the root, sifted down
-        for c in range(2):
-            keys[0, c], cells[0, c] = keys[size, c], cells[size, c]
+        f[0], d[0], cell[0] = f[size], d[size], cell[size]
         k = 0
         while True:
             child = 2 * k + 1
             if child >= size:
                 break
-            if child + 1 < size and _before(keys, cells, child + 1, child):
+            if child + 1 < size and _before(f, d, cell, child + 1, child):
                 child += 1
-            if not _before(keys, cells, child, k):
+            if not _before(f, d, cell, child, k):
                 break
-            _swap(keys, cells, k, child)
+            _swap(f, d, cell, k, child)
             k = child
-        if closed[i, j]:
+        if closed[here]:
             continue
-        if i == gi and j == gj:
+        if here == goal:
             length = 1
-            while parent[i, j, 0] >= 0:
-                i, j = parent[i, j, 0], parent[i, j, 1]
+            while parent[here] >= 0:
+                here = parent[here]
                 length += 1
             path = np.empty((length, 2), dtype=np.int64)
-            i, j = gi, gj
+            here = goal
             for m in range(length - 1, -1, -1):
-                path[m, 0], path[m, 1] = i, j
-                if m:
-                    i, j = parent[i, j, 0], parent[i, j, 1]
+                path[m, 0], path[m, 1] = here // cols, here % cols
+                here = parent[here]
             return path
-        closed[i, j] = True
+        closed[here] = True
+        i, j = here // cols, here % cols
         for n in range(8):
             di, dj, step = _MOVES_DI[n], _MOVES_DJ[n], _MOVES_STEP[n]
             ni, nj = i + di, j + dj
             if not (0 <= ni < rows and 0 <= nj < cols) or lethal[ni, nj]:
                 continue
             if di != 0 and dj != 0 and (lethal[i, nj] or lethal[ni, j]):
-                continue
-            nd = d + step * 0.5 * (cost[i, j] + cost[ni, nj])
-            if nd < best[ni, nj]:
-                best[ni, nj] = nd
-                parent[ni, nj, 0], parent[ni, nj, 1] = i, j
+                continue  # no corner cutting past a lethal cell
+            nd = dist + step * 0.5 * (cost[i, j] + cost[ni, nj])
+            there = ni * cols + nj
+            if nd < best[there]:
+                best[there] = nd
+                parent[there] = here
                 if size == capacity:  # grow the heap
                     capacity *= 2
-                    grown_keys = np.empty((capacity, 2))
-                    grown_cells = np.empty((capacity, 2), dtype=np.int64)
-                    for m in range(size):
-                        for c in range(2):
-                            grown_keys[m, c], grown_cells[m, c] = keys[m, c], cells[m, c]
-                    keys, cells = grown_keys, grown_cells
-                keys[size, 0] = nd + _octile(ni, nj, gi, gj)
-                keys[size, 1] = nd
-                cells[size, 0], cells[size, 1] = ni, nj
+                    f, d, cell = _grown(f, capacity), _grown(d, capacity), _grown(cell, capacity)
+                f[size], d[size], cell[size] = nd + _octile(ni, nj, gi, gj), nd, there
                 k = size
                 size += 1
                 while k > 0:  # push: sifted up
                     up = (k - 1) // 2
-                    if not _before(keys, cells, k, up):
+                    if not _before(f, d, cell, k, up):
                         break
-                    _swap(keys, cells, k, up)
+                    _swap(f, d, cell, k, up)
                     k = up
     return np.empty((0, 2), dtype=np.int64)
+
+
+@njit(cache=True)
+def _grown(values: np.ndarray, capacity: int) -> np.ndarray:
+    grown = np.empty(capacity, dtype=values.dtype)
+    for m in range(len(values)):
+        grown[m] = values[m]
+    return grown
 
 
 @njit(cache=True)

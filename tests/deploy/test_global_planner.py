@@ -26,8 +26,18 @@ _NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
 
 
 class ReferencePlanner(GlobalPlanner):
-    """`GlobalPlanner` with the marking and the search as they were: laser hits marked with numpy, A* on heapq
-    and dicts, pruning with numpy segments."""
+    """`GlobalPlanner` with the layers, the marking and the search as they were: the costs and the laser hits
+    marked with numpy, A* on heapq and dicts, pruning with numpy segments."""
+
+    def __init__(self, distance: np.ndarray, origin: tuple[float, float], resolution: float,
+                 robot_radius: float, inflation: float, inflation_cost: float = 5.0):
+        super().__init__(distance, origin, resolution, robot_radius, inflation, inflation_cost)
+        self.lethal = distance < robot_radius
+        if inflation > 0:
+            excess = np.clip((robot_radius + inflation - distance) / inflation, 0.0, 1.0)
+        else:
+            excess = np.zeros_like(distance)
+        self.cell_cost = np.where(self.lethal, np.inf, 1.0 + inflation_cost * excess)
 
     def with_points(self, points: np.ndarray, radius: float) -> GlobalPlanner:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -208,6 +218,8 @@ def test_compiled_search_plans_the_reference_cells_on_random_grids():
         rows, cols = int(rng.integers(2, 40)), int(rng.integers(2, 40))
         gp = _random_planner(rng, rows, cols, case % 3)
         ref = ReferencePlanner(gp.distance, gp.origin, gp.resolution, gp.robot_radius, gp.inflation)
+        np.testing.assert_array_equal(gp.lethal, ref.lethal)
+        np.testing.assert_array_equal(gp.cell_cost, ref.cell_cost)
         for _ in range(4):
             s = (int(rng.integers(0, rows)), int(rng.integers(0, cols)))
             g = (int(rng.integers(0, rows)), int(rng.integers(0, cols)))
@@ -268,6 +280,15 @@ def test_compiled_search_plans_as_the_reference_on_nav_replans():
         np.testing.assert_array_equal(marked.distance, ref_marked.distance)
         for grid, ref in ((marked, ref_marked), (static_map, ref_map)):
             _same_plan(grid.plan(start, goal), ref.plan(start, goal))
+
+
+def test_layers_match_the_reference_without_inflation():
+    distance = np.random.default_rng(2).uniform(0.0, 0.3, (30, 20))
+    for inflation, cost in ((0.0, 5.0), (0.05, 0.0), (0.2, 7.5)):
+        gp = GlobalPlanner(distance, (0.0, 0.0), 0.05, 0.11, inflation, cost)
+        ref = ReferencePlanner(distance, (0.0, 0.0), 0.05, 0.11, inflation, cost)
+        np.testing.assert_array_equal(gp.lethal, ref.lethal)
+        np.testing.assert_array_equal(gp.cell_cost, ref.cell_cost)
 
 
 def test_marking_matches_the_reference_on_random_points():
