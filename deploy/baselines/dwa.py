@@ -286,14 +286,10 @@ class DWAPlanner:
                                  cfg.velocity_weight, cfg.progress_weight], dtype=np.float64)
 
     # ---- the window -----------------------------------------------------------------------
-    def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays, v-major."""
-        vs, ws = self.grid(velocity)
-        return np.repeat(vs, len(ws)), np.tile(ws, len(vs))
-
     def grid(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """The window's distinct linear and angular velocities, each ascending. The grid always contains
-        the velocities closest to the current one and (when reachable) v = 0 and w = 0 exactly."""
+        """The (v, w) samples of Vs ∩ Vd as a grid: its distinct linear and angular velocities, each
+        ascending. The grid always contains the velocities closest to the current one and (when
+        reachable) v = 0 and w = 0 exactly."""
         c = self.cfg
         v0, w0 = float(velocity[0]), float(velocity[1])
         dv = c.linear_acceleration * self.period

@@ -76,6 +76,7 @@ class NumpyDwaPlanner(DWAPlanner):
     reference of the compiled planner)."""
 
     def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays, v-major."""
         c = self.cfg
         v0, w0 = float(velocity[0]), float(velocity[1])
         dv = c.linear_acceleration * self.period
@@ -324,8 +325,8 @@ def test_clearances_and_decisions_match_the_references_on_recorded_situations():
         np.testing.assert_array_equal(scan_to_points(ranges, angles, new.range_max, new.laser_x),
                                       numpy_scan_to_points(ranges, angles, new.range_max, new.laser_x))
         np.testing.assert_array_equal(by_rows(new._nearby_points(ranges, angles)), points)
-        for mine, theirs in zip(new.window(velocity), (v, w), strict=True):
-            np.testing.assert_array_equal(mine, theirs)
+        for mine, theirs in zip(new.grid(velocity), (v, w), strict=True):
+            np.testing.assert_array_equal(mine, np.unique(theirs))
         assert _decision(new.decide(ranges, angles, goal, velocity)) == _decision(d)
         statuses.add(d.status)
     assert "ok" in statuses  # the situations include real choices, not only goals and recoveries
@@ -346,8 +347,8 @@ def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
         velocity = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1.8, 1.8)))
         if case % 10 == 0:  # standing, boxed in, facing the goal: stuck, the recovery turns
             ranges, goal, velocity = np.full(360, 0.16 + case / 3000.0), (2.0, 0.0), (0.0, 0.0)
-        for mine, theirs in zip(new.window(velocity), numpy_ref.window(velocity), strict=True):
-            np.testing.assert_array_equal(mine, theirs)
+        for mine, theirs in zip(new.grid(velocity), numpy_ref.window(velocity), strict=True):
+            np.testing.assert_array_equal(mine, np.unique(theirs))
         np.testing.assert_array_equal(by_rows(new._nearby_points(ranges, angles)),
                                       numpy_ref._nearby_points(ranges, angles))
         d, e = new.decide(ranges, angles, goal, velocity), numpy_ref.decide(ranges, angles, goal, velocity)
