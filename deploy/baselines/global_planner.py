@@ -14,6 +14,10 @@ A* searches the 8-connected grid (no corner cutting between two lethal cells); t
 then pruned by line of sight (a straight segment replaces cells it can skip without entering a lethal
 or costlier cell), so the local planner follows a few straight legs rather than a staircase.
 Extra obstacles seen by the laser can be marked on a copy of the grid (`with_points`) for replanning.
+
+The layers, the marking, A* and the pruning are compiled (numba, cached next to this file), with the
+arithmetic and the tie-breaking of the numpy and pure-Python code they replaced (issue 18): the same grids,
+cells and paths bit for bit (tests/deploy/test_global_planner.py).
 """
 
 from __future__ import annotations

@@ -13,6 +13,9 @@ As the Turtlebot3 navigation stack the paper compared against:
 - no path on the static map (the goal walled in, or inside an obstacle) ends the run cleanly with
   status "no path", as the paper's navigation stack shut down.
 
+The per-step geometry (the projection on the path, the path ahead, the blocked test, the frame changes) is
+compiled with the arithmetic of the numpy code it replaced (issue 18; tests/deploy/test_nav_kernel.py).
+
 Localization: the stack is given the robot's pose in the map frame. Through the bridge that is the
 bridge's odometry (`odom`, starting at the scenario's start pose, with its drift): the real stack would
 correct drift with AMCL on the same pre-built map; here the drift is small (1-2 %) and the choice is
