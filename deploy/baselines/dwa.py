@@ -238,13 +238,19 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             if not admissible:
                 continue
             count += 1
-            to_goal = math.atan2(gy - py[a, steps - 1, b], gx - px[a, steps - 1, b]) - theta[b, steps - 1]
-            heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
-            if closest <= reach_tolerance:
-                heading = 1.0
             progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
             clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
             forward = min(max(v / max(v_max, 1e-9), 0.0), 1.0)
+            # The score with the best heading (1) bounds this sample's from above, rounding included (each
+            # operation is monotone, the weights >= 0): below the best so far, it cannot win, and its
+            # heading (atan2 and a modulo) is not needed.
+            bound = heading_w * 1.0 + clearance_w * clear + velocity_w * forward
+            if best >= 0 and bound + progress_w * progress < best_score:
+                continue
+            heading = 1.0
+            if closest > reach_tolerance:
+                to_goal = math.atan2(gy - py[a, steps - 1, b], gx - px[a, steps - 1, b]) - theta[b, steps - 1]
+                heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
             score = heading_w * heading + clearance_w * clear + velocity_w * forward
             score = score + progress_w * progress
             if score > best_score or best < 0:
