@@ -143,19 +143,20 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
     """Steps 3-5 for every sample (vs[a], ws[b]) of the grid at once: (admissible count, index a * len(ws) + b
     of the best admissible sample (-1 if none), its score). `limits` is `DWAPlanner._limits`.
 
-    Each sample's arc is rolled out in closed form, its clearance taken at every step to the nearest
-    point (qx, qy), its admissibility and score computed as the module docstring says, with the arithmetic
-    of the numpy planner this replaced operation for operation: the choice and its score are the same bit
-    for bit (tests/deploy/test_dwa_kernel.py). Distances at or beyond `cutoff` (robot radius + margin +
-    clearance cap, plus 1e-6) change no decision (no collision, the clearance score capped), so a point is
-    skipped for the steps it provably cannot come that close to: the poses of one speed at one time (a
-    block) lie in a known box, and a point at least cutoff from the box is at least cutoff from them all."""
+    Each sample's arc is rolled out in closed form, its clearance taken to the nearest point (qx, qy), its
+    admissibility and score computed as the module docstring says, with the arithmetic of the numpy planner
+    this replaced operation for operation: the choice and its score are the same bit for bit
+    (tests/deploy/test_dwa_kernel.py). Of the clearances, a decision only looks at the arc's least (its
+    score, capped beyond `cutoff`: robot radius + margin + clearance cap) and at the steps closer than the
+    margin (its first collision). So each arc takes its least distance over the points that can lower it
+    (a point at least the least so far, or cutoff, from the arc's bounding box cannot), and only an arc that
+    comes within the margin looks at its steps one by one, to the points within the margin of its box."""
     radius, margin, period, lin_acc, ang_acc = limits[0], limits[1], limits[2], limits[3], limits[4]
     goal_tolerance, best_reach, cap, v_max = limits[5], limits[6], limits[7], limits[8]
     heading_w, clearance_w, velocity_w, progress_w = limits[9], limits[10], limits[11], limits[12]
     skip_sq = (radius + margin + cap + 1e-6 + 1e-9) ** 2  # the cutoff, with 1e-9 for rounding
+    hit_sq = (radius + margin + 1e-6 + 1e-9) ** 2  # beyond, no step collides
     nv, nw, steps = vs.size, ws.size, times.size
-    # The rollout, laid out [v][time][w]: one speed's poses at one time are contiguous (a block).
     theta = np.empty((nw, steps))
     sin = np.empty((nw, steps))
     cos = np.empty((nw, steps))
@@ -164,66 +165,64 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             theta[b, k] = ws[b] * times[k]
             sin[b, k] = math.sin(theta[b, k])
             cos[b, k] = math.cos(theta[b, k])
-    px = np.empty((nv, steps, nw))
-    py = np.empty((nv, steps, nw))
-    box = np.empty((nv, steps, 4))  # each block's bounding box: x min, x max, y min, y max
-    for a in range(nv):
-        for k in range(steps):
-            box[a, k, 0] = box[a, k, 2] = np.inf
-            box[a, k, 1] = box[a, k, 3] = -np.inf
-            for b in range(nw):
-                if abs(ws[b]) < 1e-9:
-                    x, y = vs[a] * times[k], 0.0
-                else:
-                    x, y = vs[a] / ws[b] * sin[b, k], vs[a] / ws[b] * (1.0 - cos[b, k])
-                px[a, k, b], py[a, k, b] = x, y
-                box[a, k, 0], box[a, k, 1] = min(box[a, k, 0], x), max(box[a, k, 1], x)
-                box[a, k, 2], box[a, k, 3] = min(box[a, k, 2], y), max(box[a, k, 3], y)
-    # Squared distance of every pose to its nearest point (exact below cutoff): per point, the blocks it
-    # can reach; within a block the loop over w carries no reduction, so it vectorizes.
-    nearest = np.full((nv, steps, nw), np.inf)
-    now_sq = np.inf
+    now_sq, closest_point = np.inf, 0
     for j in range(qx.size):
-        qa, qb = qx[j], qy[j]
-        now_sq = min(now_sq, qa * qa + qb * qb)
-        for a in range(nv):
-            for k in range(steps):
-                gap_x = max(box[a, k, 0] - qa, qa - box[a, k, 1], 0.0)
-                gap_y = max(box[a, k, 2] - qb, qb - box[a, k, 3], 0.0)
-                if gap_x * gap_x + gap_y * gap_y >= skip_sq:  # the point's gap to the block's box
-                    continue
-                for b in range(nw):
-                    dx = px[a, k, b] - qa
-                    dy = py[a, k, b] - qb
-                    nearest[a, k, b] = min(nearest[a, k, b], dx * dx + dy * dy)
+        if qx[j] * qx[j] + qy[j] * qy[j] < now_sq:
+            now_sq, closest_point = qx[j] * qx[j] + qy[j] * qy[j], j
     clearance_now = math.sqrt(now_sq) - radius  # inf without points
     collide_radius = radius + margin
     reach_tolerance = max(goal_tolerance, 1e-3)
+    px = np.empty(steps)
+    py = np.empty(steps)
+    nearest = np.empty(steps)
     count, best, best_score = 0, -1, -np.inf
     for a in range(nv):
         for b in range(nw):
             v, w = vs[a], ws[b]
+            # The arc, and its bounding box.
+            x_lo = y_lo = np.inf
+            x_hi = y_hi = -np.inf
+            for k in range(steps):
+                if abs(w) < 1e-9:
+                    px[k], py[k] = v * times[k], 0.0
+                else:
+                    px[k], py[k] = v / w * sin[b, k], v / w * (1.0 - cos[b, k])
+                x_lo, x_hi = min(x_lo, px[k]), max(x_hi, px[k])
+                y_lo, y_hi = min(y_lo, py[k]), max(y_hi, py[k])
+            # The arc's least squared distance to a point (exact below the cutoff).
+            least = np.inf
+            for m in range(qx.size):  # the point closest to the robot first: it lowers the bound early
+                j = closest_point if m == 0 else (m - 1 if m <= closest_point else m)
+                qa, qb = qx[j], qy[j]
+                gap_x = max(x_lo - qa, qa - x_hi, 0.0)
+                gap_y = max(y_lo - qb, qb - y_hi, 0.0)
+                gap = gap_x * gap_x + gap_y * gap_y
+                if gap >= skip_sq or gap > least * (1.0 + 1e-9):
+                    continue
+                for k in range(steps):
+                    dx, dy = px[k] - qa, py[k] - qb
+                    least = min(least, dx * dx + dy * dy)
+            lowest = math.sqrt(least) - radius  # the least clearance (sqrt and - are monotone)
             # Va: the first step inside the margin and closer than now; the robot must brake before it.
             first = steps
-            least = np.inf  # the arc's least squared distance to a point
-            least_goal = np.inf  # and to the goal
-            for k in range(steps):
-                near = nearest[a, k, b]
-                least = min(least, near)
-                if first == steps and near < skip_sq:  # beyond, no collision (the cutoff exceeds the margin)
-                    clearance = math.sqrt(near) - radius
-                    if clearance < margin and clearance < clearance_now - 1e-9:
-                        first = k
-                dx, dy = gx - px[a, k, b], gy - py[a, k, b]
-                least_goal = min(least_goal, dx * dx + dy * dy)
-            lowest = math.sqrt(least) - radius  # the least clearance (sqrt and - are monotone)
-            # The least distance to the goal as the numpy planner took it, the least of every step's hypot:
-            # hypot is faithful, so that step's squared distance is within a few ulps of the least.
-            closest = np.inf
-            for k in range(steps):
-                dx, dy = gx - px[a, k, b], gy - py[a, k, b]
-                if dx * dx + dy * dy <= least_goal * (1.0 + 1e-12) + 1e-290:
-                    closest = min(closest, math.hypot(dx, dy))
+            if least < hit_sq:
+                for k in range(steps):
+                    nearest[k] = np.inf
+                for j in range(qx.size):
+                    qa, qb = qx[j], qy[j]
+                    gap_x = max(x_lo - qa, qa - x_hi, 0.0)
+                    gap_y = max(y_lo - qb, qb - y_hi, 0.0)
+                    if gap_x * gap_x + gap_y * gap_y >= hit_sq:
+                        continue
+                    for k in range(steps):
+                        dx, dy = px[k] - qa, py[k] - qb
+                        nearest[k] = min(nearest[k], dx * dx + dy * dy)
+                for k in range(steps):
+                    if nearest[k] < hit_sq:
+                        clearance = math.sqrt(nearest[k]) - radius
+                        if clearance < margin and clearance < clearance_now - 1e-9:
+                            first = k
+                            break
             if first < steps:
                 t_free = times[max(first - 1, 0)] if first > 0 else 0.0
             else:
@@ -238,6 +237,17 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
             if not admissible:
                 continue
             count += 1
+            # The least distance to the goal as the numpy planner took it, the least of every step's hypot:
+            # hypot is faithful, so that step's squared distance is within a few ulps of the least.
+            least_goal = np.inf
+            for k in range(steps):
+                dx, dy = gx - px[k], gy - py[k]
+                least_goal = min(least_goal, dx * dx + dy * dy)
+            closest = np.inf
+            for k in range(steps):
+                dx, dy = gx - px[k], gy - py[k]
+                if dx * dx + dy * dy <= least_goal * (1.0 + 1e-12) + 1e-290:
+                    closest = min(closest, math.hypot(dx, dy))
             progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
             clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
             forward = min(max(v / max(v_max, 1e-9), 0.0), 1.0)
@@ -249,7 +259,7 @@ def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray,
                 continue
             heading = 1.0
             if closest > reach_tolerance:
-                to_goal = math.atan2(gy - py[a, steps - 1, b], gx - px[a, steps - 1, b]) - theta[b, steps - 1]
+                to_goal = math.atan2(gy - py[steps - 1], gx - px[steps - 1]) - theta[b, steps - 1]
                 heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
             score = heading_w * heading + clearance_w * clear + velocity_w * forward
             score = score + progress_w * progress
