@@ -8,14 +8,36 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import point_to_robot_frame
-from deploy.baselines.dwa import DWAPlanner
+from deploy.baselines.dwa import DWAPlanner, beam_angles
 from deploy.baselines.nav import NavStack
 from deploy.control.controller import Command, Sensed
 
 CLASSIC_KINDS = ("dwa", "nav")
+
+_warm = False  # this process has run every kernel once
+
+
+def warm_up(config: Config) -> None:
+    """Run every compiled kernel of the classic planners once in this process, on a small made-up
+    situation (an empty arena, a wall of laser hits half a metre around): numba compiles them (about 13 s
+    of CPU after an edit of deploy/baselines) or loads them from its cache (about 0.15 s). Controllers
+    are built before the bridge's lock-step starts (`deploy.control.planner.make_controller`), so their
+    first control step is not the one that waits for it."""
+    global _warm
+    if _warm:
+        return
+    scenario = Scenario(size=4.0, obstacles=[], movers=[], robot_pose=(-1.0, 0.0, 0.0), goal=(1.0, 0.5))
+    stack = NavStack.from_scenario(config, scenario)
+    ranges = np.full(config.arena.num_beams, 0.5)
+    for now in (0.0, 0.6, 1.2):  # the first plan, the blocked test, a replan with the hits marked
+        stack.step(scenario.robot_pose, (0.05, 0.1), ranges, beam_angles(config.arena.num_beams), now,
+                   goal=scenario.goal)
+    _warm = True
 
 
 class DwaController:
@@ -24,6 +46,7 @@ class DwaController:
     name = "dwa"
 
     def __init__(self, config: Config):
+        warm_up(config)
         self.config = config
         self.planner = DWAPlanner(config.dwa, config.arena.robot_radius, config.arena.range_max,
                                   config.arena.laser_offset_x)
@@ -42,6 +65,7 @@ class NavController:
     name = "nav"
 
     def __init__(self, config: Config):
+        warm_up(config)
         self.config = config
         self.stack: NavStack | None = None
 

@@ -51,11 +51,18 @@ _TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
 def scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float = 0.0) -> np.ndarray:
     """Laser ranges -> (P, 2) hit points in the robot frame, from the laser `laser_x` [m] ahead of the
     centre (`arena.laser_offset_x`); beams that read range_max (no hit), 0, NaN or infinity are dropped."""
+    ranges, angles = _kernel_scan(ranges, angles)
+    return _scan_points(ranges, angles, float(range_max), float(laser_x), np.inf)
+
+
+def _kernel_scan(ranges: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A scan as the kernels take it: flat, contiguous, writable float64 (one compiled signature, whatever
+    the caller's arrays)."""
     ranges = np.asarray(ranges, dtype=np.float64)
     angles = np.asarray(angles, dtype=np.float64)
     if ranges.shape != angles.shape:
         raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
-    return _scan_points(ranges.ravel(), angles.ravel(), float(range_max), float(laser_x), np.inf)
+    return np.require(ranges.ravel(), requirements="CW"), np.require(angles.ravel(), requirements="CW")
 
 
 @njit(cache=True)
@@ -350,10 +357,7 @@ class DWAPlanner:
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2). Their order is
         no matter: the planner only takes least distances to them."""
-        ranges = np.asarray(scan_ranges, dtype=np.float64).ravel()
-        angles = np.asarray(angles, dtype=np.float64).ravel()
-        if ranges.shape != angles.shape:
-            raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
+        ranges, angles = _kernel_scan(scan_ranges, angles)
         # One point per 1 cm cell: close walls return many nearly identical hits.
         near = _scan_points(ranges, angles, self.range_max, self.laser_x, self.relevant_range**2)
         return _cell_points(near, self.relevant_range)

@@ -247,7 +247,9 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
     best = np.full(rows * cols, np.inf)
     parent = np.full(rows * cols, -1)
     closed = np.zeros(rows * cols, dtype=np.bool_)
-    capacity = 1024
+    # Every push follows a strict improvement, each closed cell improves at most its 8 neighbours: at most
+    # 8 * cells + 1 entries (allocated, not touched, so only the pages used cost anything).
+    capacity = 8 * rows * cols + 1
     f = np.empty(capacity)
     d = np.empty(capacity)
     cell = np.empty(capacity, dtype=np.int64)
@@ -297,9 +299,6 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
             if nd < best[there]:
                 best[there] = nd
                 parent[there] = here
-                if size == capacity:  # grow the heap
-                    capacity *= 2
-                    f, d, cell = _grown(f, capacity), _grown(d, capacity), _grown(cell, capacity)
                 f[size], d[size], cell[size] = nd + _octile(ni, nj, gi, gj), nd, there
                 k = size
                 size += 1
@@ -310,14 +309,6 @@ def _astar(cost: np.ndarray, lethal: np.ndarray, si: int, sj: int, gi: int, gj: 
                     _swap(f, d, cell, k, up)
                     k = up
     return np.empty((0, 2), dtype=np.int64)
-
-
-@njit(cache=True)
-def _grown(values: np.ndarray, capacity: int) -> np.ndarray:
-    grown = np.empty(capacity, dtype=values.dtype)
-    for m in range(len(values)):
-        grown[m] = values[m]
-    return grown
 
 
 @njit(cache=True)

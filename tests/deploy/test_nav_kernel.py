@@ -199,37 +199,36 @@ def test_compiled_following_matches_the_numpy_one_on_random_paths():
         assert _to_robot(pose, tuple(path[0])) == point_to_robot_frame(pose, tuple(path[0]))
 
 
-_CALL_EVERY_KERNEL = """
+_BUILD_A_CONTROLLER = """
 import json
-import numpy as np
-from common.arena.scenario import Scenario
+from numba.core.registry import CPUDispatcher
 from common.config import Config
-from deploy.baselines import dwa, global_planner, nav
-from deploy.baselines.dwa import beam_angles
-config = Config()
-stack = nav.NavStack.from_scenario(config, Scenario(size=4.0, obstacles=[], movers=[], robot_pose=(-1.0, 0.0, 0.0),
-                                                    goal=(1.0, 0.5)))
-ranges = np.full(360, 0.5)
-for now in (0.0, 0.6, 1.2):
-    stack.step((-1.0, 0.0, 0.0), (0.05, 0.1), ranges, beam_angles(), now, goal=(1.0, 0.5))
-stack.replan((-1.0, 0.0, 0.0), np.array([[0.0, 0.0]]), 2.0)
+from deploy.baselines import controllers, dwa, global_planner, nav
+controllers.DwaController(Config())  # warms every kernel up
 stats = {}
 for module in (dwa, global_planner, nav):
     for name, kernel in vars(module).items():
-        if hasattr(kernel, "stats") and kernel.signatures:
-            stats[module.__name__ + "." + name] = [sum(kernel.stats.cache_misses.values()),
+        if isinstance(kernel, CPUDispatcher):
+            stats[module.__name__ + "." + name] = [len(kernel.signatures), sum(kernel.stats.cache_misses.values()),
                                                    sum(kernel.stats.cache_hits.values())]
 print(json.dumps(stats))
 """
 
 
-def test_a_fresh_process_loads_every_baseline_kernel_from_the_cache():
-    # The first process compiles what is not cached yet; a second one must find every kernel it calls
-    # in the cache (next to the modules, in __pycache__): no compilation at a planner's start.
+def test_a_controller_loads_every_baseline_kernel_from_the_cache_when_built():
+    # Building a controller runs every kernel once (before the bridge's lock-step starts). The first process
+    # compiles what is not cached yet; a second one must find every kernel in the cache (next to the
+    # modules, in __pycache__): no compilation at a planner's start.
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     for _ in range(2):  # warm, then fresh
-        out = subprocess.run([sys.executable, "-c", _CALL_EVERY_KERNEL], env=env, capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", _BUILD_A_CONTROLLER], env=env, capture_output=True, text=True,
                              timeout=600, check=True)
     stats = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(stats) >= 10, stats  # dwa's, the global planner's and nav's kernels all ran
-    assert all(misses == 0 and hits >= 1 for misses, hits in stats.values()), stats
+    called = {f"deploy.baselines.{name}" for name in (
+        "dwa._scan_points", "dwa._cell_points", "dwa._axis", "dwa._evaluate", "global_planner._costs",
+        "global_planner._marked", "global_planner._astar", "global_planner._prune", "global_planner._path_cost",
+        "nav._to_world", "nav._robot_frame", "nav._project", "nav._along", "nav._near_polyline")}
+    assert called <= set(stats), stats  # the kernels the planners call from Python
+    for name, (signatures, misses, hits) in stats.items():
+        # One compiled signature each, loaded, none compiled; the rest run only inside other kernels.
+        assert (signatures, misses, hits >= 1) == (1, 0, True) if name in called else signatures == 0, (name, stats)
