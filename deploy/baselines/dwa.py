@@ -98,9 +98,10 @@ def _cell_points(points: np.ndarray, within: float) -> np.ndarray:
     n = 0
     for m in range(len(points)):
         cx, cy = int(np.rint(points[m, 0] * 100.0)), int(np.rint(points[m, 1] * 100.0))
-        if seen[cx + reach, cy + reach]:
-            continue
-        seen[cx + reach, cy + reach] = True
+        if abs(cx) <= reach and abs(cy) <= reach:  # always, for points within reach (else kept as is)
+            if seen[cx + reach, cy + reach]:
+                continue
+            seen[cx + reach, cy + reach] = True
         cells[n, 0], cells[n, 1] = cx / 100.0, cy / 100.0
         n += 1
     return cells[:n].copy()

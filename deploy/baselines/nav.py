@@ -109,6 +109,8 @@ class NavStack:
     # ---- following -----------------------------------------------------------------------------
     def _path_ahead(self, pose: tuple[float, float, float], distance: float) -> np.ndarray:
         """The path from the robot's projection on for `distance` metres (a polyline)."""
+        if not len(self.path):
+            raise RuntimeError("NavStack has no path to follow (start() failed or was not called)")
         k, x, y = _project(self.path, self.progress, float(pose[0]), float(pose[1]))
         self.progress = k
         return _along(self.path, k, x, y, float(distance))
