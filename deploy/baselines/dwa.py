@@ -62,7 +62,8 @@ def _kernel_scan(ranges: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np
     angles = np.asarray(angles, dtype=np.float64)
     if ranges.shape != angles.shape:
         raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
-    return np.require(ranges.ravel(), requirements="CW"), np.require(angles.ravel(), requirements="CW")
+    ranges, angles = ranges.ravel(), angles.ravel()  # contiguous (a copy where they were not)
+    return (ranges if ranges.flags.writeable else ranges.copy()), (angles if angles.flags.writeable else angles.copy())
 
 
 @njit(cache=True)

@@ -20,7 +20,7 @@ from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import wrap_angle
 from deploy.baselines.controllers import DwaController, NavController
-from deploy.baselines.dwa import DwaDecision, DWAPlanner, scan_to_points
+from deploy.baselines.dwa import DwaDecision, DWAPlanner, _cell_points, _scan_points, scan_to_points
 from deploy.evaluation.direct import run_direct
 from deploy.evaluation.protocol import seeded_protocol
 
@@ -347,6 +347,8 @@ def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
         velocity = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1.8, 1.8)))
         if case % 10 == 0:  # standing, boxed in, facing the goal: stuck, the recovery turns
             ranges, goal, velocity = np.full(360, 0.16 + case / 3000.0), (2.0, 0.0), (0.0, 0.0)
+        if case % 7 == 0:  # a read-only float32 scan (as from a message buffer): the same, no new signature
+            ranges = np.frombuffer(ranges.astype(np.float32).tobytes(), dtype=np.float32)
         for mine, theirs in zip(new.grid(velocity), numpy_ref.window(velocity), strict=True):
             np.testing.assert_array_equal(mine, np.unique(theirs))
         np.testing.assert_array_equal(by_rows(new._nearby_points(ranges, angles)),
@@ -355,3 +357,4 @@ def test_compiled_evaluation_matches_the_numpy_planner_on_random_scans():
         assert _decision(d) == _decision(e), case
         statuses.add(d.status)
     assert statuses == {"ok", "recovery", "goal"}
+    assert len(_scan_points.signatures) == len(_cell_points.signatures) == 1
