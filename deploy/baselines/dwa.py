@@ -1,13 +1,14 @@
-"""Dynamic Window Approach local planner (Fox, Burgard, Thrun 1997), vectorized in numpy.
+"""Dynamic Window Approach local planner (Fox, Burgard, Thrun 1997), compiled with numba.
 
 The search happens in velocity space, one control period at a time:
 
 1. Vs: the velocity limits (the agent's: |v| <= 0.15 m/s, |w| <= 1.5 rad/s).
 2. Vd: the dynamic window, the velocities reachable within one control period from the current
    velocity given the acceleration limits.
-3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time`; all samples x
-   all time steps are computed at once (closed-form arcs); the distance from every arc step to its
-   nearest laser point is one compiled loop (`nearest_distances`), the planner's hot spot.
+3. Each (v, w) sample of Vs ∩ Vd is rolled out as a circular arc over `sim_time` (closed form), and
+   the distance from every arc step to its nearest laser point taken: with steps 4 and 5, one compiled
+   loop over all samples (`_evaluate`), the arithmetic of the numpy planner it replaced (issue 18) kept
+   operation for operation, so that it decides the same to the bit (tests/deploy/test_dwa_kernel.py).
 4. Va: a sample is admissible only if the robot can still brake before the first collision on its
    arc: Fox's |v| <= sqrt(2 dist(v, w) a_v) and |w| <= sqrt(2 angle(v, w) a_w), with one control
    period of travel at the commanded velocity added (the command holds until the next decision).
@@ -31,7 +32,6 @@ import numpy as np
 from numba import njit
 
 from common.config import DwaConfig
-from common.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -45,17 +45,98 @@ class DwaDecision:
     score: float  # best score, NaN when none
 
 
+_TWO_PI = 2 * math.pi  # common.geometry's, for wrap_angle's arithmetic
+
+
 def scan_to_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float = 0.0) -> np.ndarray:
     """Laser ranges -> (P, 2) hit points in the robot frame, from the laser `laser_x` [m] ahead of the
     centre (`arena.laser_offset_x`); beams that read range_max (no hit), 0, NaN or infinity are dropped."""
+    ranges, angles = _kernel_scan(ranges, angles)
+    return _scan_points(ranges, angles, float(range_max), float(laser_x), np.inf)
+
+
+def _kernel_scan(ranges: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A scan as the kernels take it: flat, contiguous, writable float64 (one compiled signature, whatever
+    the caller's arrays)."""
     ranges = np.asarray(ranges, dtype=np.float64)
     angles = np.asarray(angles, dtype=np.float64)
     if ranges.shape != angles.shape:
         raise ValueError(f"ranges {ranges.shape} and angles {angles.shape} differ in shape")
-    hit = np.isfinite(ranges) & (ranges < range_max - 1e-6) & (ranges > 0.0)
-    r = ranges[hit]
-    a = angles[hit]
-    return np.stack([laser_x + r * np.cos(a), r * np.sin(a)], axis=1)
+    ranges, angles = ranges.ravel(), angles.ravel()  # contiguous (a copy where they were not)
+    return (ranges if ranges.flags.writeable else ranges.copy()), (angles if angles.flags.writeable else angles.copy())
+
+
+@njit(cache=True)
+def _is_hit(r: float, range_max: float) -> bool:
+    """A beam that returned a hit: finite, in (0, range_max)."""
+    return math.isfinite(r) and r < range_max - 1e-6 and r > 0.0
+
+
+@njit(cache=True)
+def _scan_points(ranges: np.ndarray, angles: np.ndarray, range_max: float, laser_x: float,
+                 within_sq: float) -> np.ndarray:
+    """The hits of a scan as points (P, 2) in the robot frame, those whose squared distance from the
+    robot is below `within_sq`, in beam order."""
+    points = np.empty((ranges.size, 2))
+    n = 0
+    for i in range(ranges.size):
+        r = ranges[i]
+        if _is_hit(r, range_max):
+            x, y = laser_x + r * math.cos(angles[i]), r * math.sin(angles[i])
+            if x * x + y * y < within_sq:
+                points[n, 0], points[n, 1] = x, y
+                n += 1
+    return points[:n].copy()
+
+
+@njit(cache=True)
+def _cell_points(points: np.ndarray, within: float) -> np.ndarray:
+    """One point per 1 cm cell, at the cell's centre, in the order of their first point: points (P, 2) all
+    closer than `within` [m] to the robot; their cells are marked on a grid of that reach."""
+    reach = int(math.ceil(within * 100.0)) + 1
+    seen = np.zeros((2 * reach + 1, 2 * reach + 1), dtype=np.bool_)
+    cells = np.empty_like(points)
+    n = 0
+    for m in range(len(points)):
+        cx, cy = int(np.rint(points[m, 0] * 100.0)), int(np.rint(points[m, 1] * 100.0))
+        if abs(cx) <= reach and abs(cy) <= reach:  # always, for points within reach (else kept as is)
+            if seen[cx + reach, cy + reach]:
+                continue
+            seen[cx + reach, cy + reach] = True
+        cells[n, 0], cells[n, 1] = cx / 100.0, cy / 100.0
+        n += 1
+    return cells[:n].copy()
+
+
+@njit(cache=True)
+def _axis(lo: float, hi: float, num: int) -> np.ndarray:
+    """One axis of the window: `num` >= 2 samples spaced evenly over [lo, hi] (numpy's linspace, to the
+    bit), the first one nearest 0 made 0 exactly when 0 is in [lo, hi]; the distinct values, ascending."""
+    values = np.empty(num)
+    div = num - 1
+    delta = hi - lo
+    step = delta / div
+    for k in range(num):
+        values[k] = (k * step if step != 0.0 else k / div * delta) + lo
+    values[num - 1] = hi
+    if lo <= 0.0 <= hi:
+        nearest = 0
+        for k in range(num):
+            if abs(values[k]) < abs(values[nearest]):
+                nearest = k
+        values[nearest] = 0.0
+    for k in range(1, num):  # insertion sort: linspace is ascending already, this only guards rounding
+        x, m = values[k], k
+        while m > 0 and values[m - 1] > x:
+            values[m] = values[m - 1]
+            m -= 1
+        values[m] = x
+    distinct = 1
+    for k in range(1, num):
+        if values[k] != values[distinct - 1]:
+            values[distinct] = values[k]
+            distinct += 1
+    return values[:distinct].copy()
 
 
 def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: float | None = None) -> np.ndarray:
@@ -65,34 +146,135 @@ def beam_angles(num_beams: int = 360, angle_min: float = 0.0, angle_increment: f
     return angle_min + angle_increment * np.arange(num_beams, dtype=np.float64)
 
 
-# `_nearby_points`' 1 cm cells as one integer key: each cell index (|index| < 2^20, i.e. +-10 km) shifted by
-# _CELL_OFFSET into [0, _CELL_SPAN).
-_CELL_OFFSET = 1 << 20
-_CELL_SPAN = 1 << 21
-
-
 @njit(cache=True)
-def _nearest_distances(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
-    # One pass over all poses per point: the inner loop carries no reduction, so it can vectorize.
-    best = np.full(px.size, np.inf)
+def _evaluate(vs: np.ndarray, ws: np.ndarray, times: np.ndarray, qx: np.ndarray, qy: np.ndarray,
+              limits: np.ndarray, gx: float, gy: float, goal_distance: float) -> tuple[int, int, float]:
+    """Steps 3-5 for every sample (vs[a], ws[b]) of the grid at once: (admissible count, index a * len(ws) + b
+    of the best admissible sample (-1 if none), its score). `limits` is `DWAPlanner._limits`.
+
+    Each sample's arc is rolled out in closed form, its clearance taken to the nearest point (qx, qy), its
+    admissibility and score computed as the module docstring says, with the arithmetic of the numpy planner
+    this replaced operation for operation: the choice and its score are the same bit for bit
+    (tests/deploy/test_dwa_kernel.py). Of the clearances, a decision only looks at the arc's least (its
+    score, capped beyond `cutoff`: robot radius + margin + clearance cap) and at the steps closer than the
+    margin (its first collision). So each arc takes its least distance over the points that can lower it
+    (a point at least the least so far, or cutoff, from the arc's bounding box cannot), and only an arc that
+    comes within the margin looks at its steps one by one, to the points within the margin of its box."""
+    radius, margin, period, lin_acc, ang_acc = limits[0], limits[1], limits[2], limits[3], limits[4]
+    goal_tolerance, best_reach, cap, v_max = limits[5], limits[6], limits[7], limits[8]
+    heading_w, clearance_w, velocity_w, progress_w = limits[9], limits[10], limits[11], limits[12]
+    skip_sq = (radius + margin + cap + 1e-6 + 1e-9) ** 2  # the cutoff, with 1e-9 for rounding
+    hit_sq = (radius + margin + 1e-6 + 1e-9) ** 2  # beyond, no step collides
+    nv, nw, steps = vs.size, ws.size, times.size
+    theta = np.empty((nw, steps))
+    sin = np.empty((nw, steps))
+    cos = np.empty((nw, steps))
+    for b in range(nw):
+        for k in range(steps):
+            theta[b, k] = ws[b] * times[k]
+            sin[b, k] = math.sin(theta[b, k])
+            cos[b, k] = math.cos(theta[b, k])
+    now_sq, closest_point = np.inf, 0
     for j in range(qx.size):
-        a, b = qx[j], qy[j]
-        for k in range(px.size):
-            dx = px[k] - a
-            dy = py[k] - b
-            best[k] = min(best[k], dx * dx + dy * dy)
-    return np.sqrt(best)
-
-
-def nearest_distances(x: np.ndarray, y: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Distance from every pose (x, y) (arrays of one shape) to the nearest of `points` (P, 2), inf
-    where P == 0: the DWA step's hot spot, about 12x faster than the numpy matrix product it replaced
-    (docs/benchmarks.md, "Evaluation speed")."""
-    px = np.ascontiguousarray(x, dtype=np.float64).ravel()
-    py = np.ascontiguousarray(y, dtype=np.float64).ravel()
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    qx, qy = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
-    return _nearest_distances(px, py, qx, qy).reshape(np.shape(x))
+        if qx[j] * qx[j] + qy[j] * qy[j] < now_sq:
+            now_sq, closest_point = qx[j] * qx[j] + qy[j] * qy[j], j
+    clearance_now = math.sqrt(now_sq) - radius  # inf without points
+    collide_radius = radius + margin
+    reach_tolerance = max(goal_tolerance, 1e-3)
+    px = np.empty(steps)
+    py = np.empty(steps)
+    nearest = np.empty(steps)
+    count, best, best_score = 0, -1, -np.inf
+    for a in range(nv):
+        for b in range(nw):
+            v, w = vs[a], ws[b]
+            # The arc, and its bounding box.
+            x_lo = y_lo = np.inf
+            x_hi = y_hi = -np.inf
+            for k in range(steps):
+                if abs(w) < 1e-9:
+                    px[k], py[k] = v * times[k], 0.0
+                else:
+                    px[k], py[k] = v / w * sin[b, k], v / w * (1.0 - cos[b, k])
+                x_lo, x_hi = min(x_lo, px[k]), max(x_hi, px[k])
+                y_lo, y_hi = min(y_lo, py[k]), max(y_hi, py[k])
+            # The arc's least squared distance to a point (exact below the cutoff).
+            least = np.inf
+            for m in range(qx.size):  # the point closest to the robot first: it lowers the bound early
+                j = closest_point if m == 0 else (m - 1 if m <= closest_point else m)
+                qa, qb = qx[j], qy[j]
+                gap_x = max(x_lo - qa, qa - x_hi, 0.0)
+                gap_y = max(y_lo - qb, qb - y_hi, 0.0)
+                gap = gap_x * gap_x + gap_y * gap_y
+                if gap >= skip_sq or gap > least * (1.0 + 1e-9):
+                    continue
+                for k in range(steps):
+                    dx, dy = px[k] - qa, py[k] - qb
+                    least = min(least, dx * dx + dy * dy)
+            lowest = math.sqrt(least) - radius  # the least clearance (sqrt and - are monotone)
+            # Va: the first step inside the margin and closer than now; the robot must brake before it.
+            first = steps
+            if least < hit_sq:
+                for k in range(steps):
+                    nearest[k] = np.inf
+                for j in range(qx.size):
+                    qa, qb = qx[j], qy[j]
+                    gap_x = max(x_lo - qa, qa - x_hi, 0.0)
+                    gap_y = max(y_lo - qb, qb - y_hi, 0.0)
+                    if gap_x * gap_x + gap_y * gap_y >= hit_sq:
+                        continue
+                    for k in range(steps):
+                        dx, dy = px[k] - qa, py[k] - qb
+                        nearest[k] = min(nearest[k], dx * dx + dy * dy)
+                for k in range(steps):
+                    if nearest[k] < hit_sq:
+                        clearance = math.sqrt(nearest[k]) - radius
+                        if clearance < margin and clearance < clearance_now - 1e-9:
+                            first = k
+                            break
+            if first < steps:
+                t_free = times[max(first - 1, 0)] if first > 0 else 0.0
+            else:
+                t_free = 1e6
+            speed, turn = abs(v), abs(w)
+            dist = speed * t_free
+            ang = turn * t_free
+            stop_dist = speed * period + speed * speed / (2.0 * lin_acc)
+            stop_angle = turn * period + turn * turn / (2.0 * ang_acc)
+            admissible = (stop_dist <= dist + 1e-12) and ((stop_angle <= ang + 1e-12) or (speed < 1e-9))
+            admissible = admissible or (speed < 1e-9 and clearance_now > -collide_radius)
+            if not admissible:
+                continue
+            count += 1
+            # The least distance to the goal as the numpy planner took it, the least of every step's hypot:
+            # hypot is faithful, so that step's squared distance is within a few ulps of the least.
+            least_goal = np.inf
+            for k in range(steps):
+                dx, dy = gx - px[k], gy - py[k]
+                least_goal = min(least_goal, dx * dx + dy * dy)
+            closest = np.inf
+            for k in range(steps):
+                dx, dy = gx - px[k], gy - py[k]
+                if dx * dx + dy * dy <= least_goal * (1.0 + 1e-12) + 1e-290:
+                    closest = min(closest, math.hypot(dx, dy))
+            progress = min(max((goal_distance - closest) / max(best_reach, 1e-9), -1.0), 1.0)
+            clear = min(max(lowest - margin, 0.0), cap) / max(cap, 1e-9)
+            forward = min(max(v / max(v_max, 1e-9), 0.0), 1.0)
+            # The score with the best heading (1) bounds this sample's from above, rounding included (each
+            # operation is monotone, the weights >= 0): below the best so far, it cannot win, and its
+            # heading (atan2 and a modulo) is not needed.
+            bound = heading_w * 1.0 + clearance_w * clear + velocity_w * forward
+            if best >= 0 and bound + progress_w * progress < best_score:
+                continue
+            heading = 1.0
+            if closest > reach_tolerance:
+                to_goal = math.atan2(gy - py[steps - 1], gx - px[steps - 1]) - theta[b, steps - 1]
+                heading = 1.0 - abs(math.pi - ((math.pi - to_goal) % _TWO_PI)) / math.pi
+            score = heading_w * heading + clearance_w * clear + velocity_w * forward
+            score = score + progress_w * progress
+            if score > best_score or best < 0:
+                best, best_score = a * nw + b, score
+    return count, best, best_score
 
 
 class DWAPlanner:
@@ -121,11 +303,18 @@ class DWAPlanner:
         # Obstacles farther than this cannot touch any arc nor change its (capped) clearance score.
         max_reach = max(abs(cfg.max_linear_velocity), abs(cfg.min_linear_velocity)) * cfg.sim_time
         self.relevant_range = max_reach + self.robot_radius + cfg.safety_margin + cfg.clearance_cap
+        # `_evaluate`'s limits, in its order.
+        best_reach = max(abs(cfg.max_linear_velocity), abs(cfg.min_linear_velocity)) * float(self.times[-1])
+        self._limits = np.array([self.robot_radius, cfg.safety_margin, self.period, cfg.linear_acceleration,
+                                 cfg.angular_acceleration, cfg.goal_tolerance, best_reach, cfg.clearance_cap,
+                                 cfg.max_linear_velocity, cfg.heading_weight, cfg.clearance_weight,
+                                 cfg.velocity_weight, cfg.progress_weight], dtype=np.float64)
 
     # ---- the window -----------------------------------------------------------------------
-    def window(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """The (v, w) samples of Vs ∩ Vd, flattened to two (N,) arrays. The grid always contains
-        the velocities closest to the current one and (when reachable) v = 0 and w = 0 exactly."""
+    def grid(self, velocity: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """The (v, w) samples of Vs ∩ Vd as a grid: its distinct linear and angular velocities, each
+        ascending. The grid always contains the velocities closest to the current one and (when
+        reachable) v = 0 and w = 0 exactly."""
         c = self.cfg
         v0, w0 = float(velocity[0]), float(velocity[1])
         dv = c.linear_acceleration * self.period
@@ -138,31 +327,7 @@ class DWAPlanner:
             v_lo = v_hi = min(max(v0, c.min_linear_velocity), c.max_linear_velocity)
         if w_lo > w_hi:
             w_lo = w_hi = min(max(w0, -c.max_angular_velocity), c.max_angular_velocity)
-        vs = np.linspace(v_lo, v_hi, c.linear_samples)
-        ws = np.linspace(w_lo, w_hi, c.angular_samples)
-        if v_lo <= 0.0 <= v_hi:
-            vs[np.argmin(np.abs(vs))] = 0.0
-        if w_lo <= 0.0 <= w_hi:
-            ws[np.argmin(np.abs(ws))] = 0.0
-        vs, ws = np.unique(vs), np.unique(ws)
-        return np.repeat(vs, len(ws)), np.tile(ws, len(vs))  # the (v, w) grid, v-major
-
-    # ---- rollouts -------------------------------------------------------------------------
-    def rollout(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closed-form constant-velocity arcs from the robot frame origin: x, y, theta, each (N, T)."""
-        t = self.times[None, :]
-        # The window repeats each w once per v: the trigonometry is done per distinct w only.
-        w_distinct, which = np.unique(w, return_inverse=True)
-        theta_distinct = w_distinct[:, None] * t
-        sin, cos = np.sin(theta_distinct)[which], np.cos(theta_distinct)[which]
-        v = v[:, None]
-        w = w[:, None]
-        theta = theta_distinct[which]
-        straight = np.abs(w) < 1e-9
-        w_safe = np.where(straight, 1.0, w)
-        x = np.where(straight, v * t, v / w_safe * sin)
-        y = np.where(straight, 0.0, v / w_safe * (1.0 - cos))
-        return x, y, theta
+        return _axis(v_lo, v_hi, c.linear_samples), _axis(w_lo, w_hi, c.angular_samples)
 
     def decide(self, scan_ranges: np.ndarray, angles: np.ndarray, goal: tuple[float, float],
                velocity: tuple[float, float]) -> DwaDecision:
@@ -179,89 +344,25 @@ class DWAPlanner:
             return DwaDecision(0.0, 0.0, "goal", 0, float("nan"))
 
         points = self._nearby_points(scan_ranges, angles)
-        v, w = self.window(velocity)
-        x, y, theta = self.rollout(v, w)  # (N, T)
-        clearance, clearance_now = self._clearances(x, y, points)
-        admissible = self._admissible(v, w, clearance, clearance_now)
-        count = int(admissible.sum())
+        vs, ws = self.grid(velocity)
+        count, best, score = _evaluate(vs, ws, self.times, np.ascontiguousarray(points[:, 0]),
+                                       np.ascontiguousarray(points[:, 1]), self._limits, gx, gy, goal_distance)
         if count == 0:
             return self._recovery(gx, gy, velocity)
-        score = self._scores(v, x, y, theta, clearance, (gx, gy), goal_distance)
-        score = np.where(admissible, score, -np.inf)
-        best = int(np.argmax(score))
-        bv, bw = float(v[best]), float(w[best])
+        bv, bw = float(vs[best // len(ws)]), float(ws[best % len(ws)])
         if abs(bv) < 1e-3 and abs(bw) < 1e-3 and abs(float(velocity[0])) < 1e-3 and abs(float(velocity[1])) < 1e-3:
             # Stuck in a local minimum (standing, and standing still scores best): turn on the spot
             # towards the goal, as PythonRobotics' robot_stuck_flag does, instead of waiting forever.
             return self._recovery(gx, gy, velocity, count)
-        return DwaDecision(bv, bw, "ok", count, float(score[best]))
+        return DwaDecision(bv, bw, "ok", count, score)
 
     def _nearby_points(self, scan_ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
-        """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2)."""
-        points = scan_to_points(scan_ranges, angles, self.range_max, self.laser_x)
-        if not len(points):
-            return points
-        near = np.einsum("ij,ij->i", points, points) < self.relevant_range**2
-        # One point per 1 cm cell: close walls return many nearly identical hits. The cells are
-        # deduplicated by one integer key per cell (sorted like the rows (x, y), which np.unique's
-        # axis=0 does ten times slower).
-        cells = np.round(points[near] * 100.0).astype(np.int64) + _CELL_OFFSET
-        keys = np.unique(cells[:, 0] * _CELL_SPAN + cells[:, 1])
-        cells = np.stack([keys // _CELL_SPAN, keys % _CELL_SPAN], axis=1) - _CELL_OFFSET
-        return cells.astype(np.float64) / 100.0
-
-    def _clearances(self, x: np.ndarray, y: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
-        """Clearance (to the robot's disc) at every step of every arc, (N, T), and right now."""
-        if not len(points):
-            return np.full(x.shape, np.inf), math.inf
-        clearance = nearest_distances(x, y, points) - self.robot_radius  # (N, T)
-        clearance_now = float(np.sqrt(np.min(np.einsum("ij,ij->i", points, points)))) - self.robot_radius
-        return clearance, clearance_now
-
-    def _admissible(self, v: np.ndarray, w: np.ndarray, clearance: np.ndarray, clearance_now: float) -> np.ndarray:
-        """(N,) bool: the arcs the robot can brake on before their first collision (Fox's admissibility)."""
-        c = self.cfg
-        collide_radius = self.robot_radius + c.safety_margin
-        # First collision on each arc; a step only counts as a collision when it is inside the
-        # margin AND closer than now, so a robot already inside its margin may still back away.
-        margin = c.safety_margin
-        hits = (clearance < margin) & (clearance < clearance_now - 1e-9)
-        any_hit = hits.any(axis=1)
-        first = np.where(any_hit, hits.argmax(axis=1), len(self.times))
-        # Time to the last collision-free step (0 when the first step already collides).
-        # Arcs that hit nothing within the horizon get a free time far beyond any braking need.
-        t_free = np.where(any_hit, np.where(first > 0, self.times[np.maximum(first - 1, 0)], 0.0), 1e6)
-        dist = np.abs(v) * t_free
-        ang = np.abs(w) * t_free
-        # Fox's v <= sqrt(2 dist a) says the robot can brake from v within dist. The command is held
-        # for one control period before the next decision can brake, so that period's travel counts too:
-        # v T + v^2 / (2 a) <= dist (the same for w and the angle swept before the collision).
-        speed, turn = np.abs(v), np.abs(w)
-        stop_dist = speed * self.period + speed * speed / (2.0 * c.linear_acceleration)
-        stop_angle = turn * self.period + turn * turn / (2.0 * c.angular_acceleration)
-        admissible = (stop_dist <= dist + 1e-12) & ((stop_angle <= ang + 1e-12) | (speed < 1e-9))
-        # A pure rotation never sweeps the (circular) footprint into anything new.
-        admissible |= (np.abs(v) < 1e-9) & (clearance_now > -collide_radius)
-        return admissible
-
-    def _scores(self, v: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, clearance: np.ndarray,
-                goal: tuple[float, float], goal_distance: float) -> np.ndarray:
-        """(N,) the weighted sum of heading, clearance, velocity and progress of every arc."""
-        c = self.cfg
-        gx, gy = goal
-        # Heading at the predicted end pose (Fox: 180 deg - |angle to goal|), normalised.
-        ex, ey, eth = x[:, -1], y[:, -1], theta[:, -1]
-        to_goal = np.arctan2(gy - ey, gx - ex) - eth
-        heading = 1.0 - np.abs(wrap_angle(to_goal)) / math.pi
-        goal_d = np.hypot(gx - x, gy - y)  # (N, T)
-        reached = goal_d.min(axis=1) <= max(c.goal_tolerance, 1e-3)
-        heading = np.where(reached, 1.0, heading)
-        best_reach = max(abs(c.max_linear_velocity), abs(c.min_linear_velocity)) * float(self.times[-1])
-        progress = np.clip((goal_distance - goal_d.min(axis=1)) / max(best_reach, 1e-9), -1.0, 1.0)
-        clear = np.clip(np.min(clearance, axis=1) - c.safety_margin, 0.0, c.clearance_cap) / max(c.clearance_cap, 1e-9)
-        speed = np.clip(v / max(c.max_linear_velocity, 1e-9), 0.0, 1.0)
-        score = c.heading_weight * heading + c.clearance_weight * clear + c.velocity_weight * speed
-        return score + c.progress_weight * progress
+        """The scan's hits within `relevant_range` (robot frame), one per 1 cm cell: (P, 2). Their order is
+        no matter: the planner only takes least distances to them."""
+        ranges, angles = _kernel_scan(scan_ranges, angles)
+        # One point per 1 cm cell: close walls return many nearly identical hits.
+        near = _scan_points(ranges, angles, self.range_max, self.laser_x, self.relevant_range**2)
+        return _cell_points(near, self.relevant_range)
 
     def _recovery(self, gx: float, gy: float, velocity: tuple[float, float], admissible: int = 0) -> DwaDecision:
         """Nothing admissible (or stuck): brake as hard as allowed and turn on the spot towards the
