@@ -60,9 +60,9 @@ class RosWire:
         `qos`; `qos=None` for a key that is not a ROS topic (no token).
 
         Not `express`: zenoh batches what is put while its link is busy (a bridge tick's odom, tf,
-        clock and camera samples) into one write. On loopback that took a third of the CPU per put
-        of express publishing (about 21 against 62 us, a burst of 5 per millisecond to another
-        process) at the same round-trip latency (291 against 295 us median); docs/benchmarks.md."""
+        clock and camera samples) into one write. On loopback that took half the CPU per put of
+        express publishing (27 against 55 us, bursts of 5 per millisecond to another process), with
+        no added round-trip delay (241 against 266 us median): `bench/zenoh_put.py`, docs/benchmarks.md."""
         options = dict(encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK,
                        reliability=zenoh.Reliability.RELIABLE)
         if qos is not None and qos.transient_local:
