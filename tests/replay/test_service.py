@@ -6,6 +6,7 @@ The client session announces its actors as an actor process does, with livelines
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -121,23 +122,30 @@ def insert(session, keys, chunk: Chunk, deadline_s: float = 10.0) -> Ack:
 def service(tmp_path):
     """An in-process replay service (its own session, a client of the run) and the run's router session
     (the learner's side, which also stands in for the actors)."""
-    with run_hub(tmp_path, RUN) as hub:
-        config = service_config(hub.zenoh, tmp_path / "replay")
-        stop, ready = threading.Event(), threading.Event()
-        result: dict = {}
-        thread = threading.Thread(target=lambda: result.update(serve(config, config.replay.storage_dir, stop,
-                                                                     ready=ready)), daemon=True)
-        thread.start()
-        keys = Keys(config.zenoh.namespace, RUN)
-        try:
-            assert ready.wait(20)
-            wait_for_replay(hub.session, keys)
-            inc, _tokens = announce(hub.session, keys, "a0", "a1")
-            yield hub.session, keys, thread, result, inc
-        finally:
-            stop.set()
-            thread.join(20)
-            assert not thread.is_alive()
+    with run_hub(tmp_path, RUN) as hub, served(hub, service_config(hub.zenoh, tmp_path / "replay"), "a0",
+                                                "a1") as (keys, thread, result, inc):
+        yield hub.session, keys, thread, result, inc
+
+
+@contextlib.contextmanager
+def served(hub, config, *actors: str):
+    """`serve(config)` on a thread, ready and found by the hub's session, with `actors` announced;
+    yields (keys, the thread, serve()'s final counters once the block has left, the incarnation)."""
+    stop, ready = threading.Event(), threading.Event()
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(serve(config, config.replay.storage_dir, stop,
+                                                                 ready=ready)), daemon=True)
+    thread.start()
+    keys = Keys(config.zenoh.namespace, RUN)
+    try:
+        assert ready.wait(20)
+        wait_for_replay(hub.session, keys)
+        inc, _tokens = announce(hub.session, keys, *actors)
+        yield keys, thread, result, inc
+    finally:
+        stop.set()
+        thread.join(20)
+        assert not thread.is_alive()
 
 
 def test_insert_sample_and_stats(service):

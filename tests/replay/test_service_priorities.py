@@ -6,20 +6,18 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import threading
 
 import msgpack
 import numpy as np
 import torch
 import zenoh
 
-from common.keys import Keys
 from common.wire import Batches, Control, PriorityUpdate, ReplayStats, SampleRequest, decode, encode
 from learner.priorities import PriorityPublisher
-from replay.service import PRIORITY_QUEUE, serve
+from replay.service import PRIORITY_QUEUE
 from tests.faults.fuzz_payloads import wire_variants
 from tests.helpers import wait_for
-from tests.replay.test_service import OBS, RUN, announce, insert, make_chunk, query, service_config, wait_for_replay
+from tests.replay.test_service import OBS, RUN, insert, make_chunk, query, served, service_config
 from tests.run_network import run_hub
 
 CAPACITY = 200  # 220 observation rows: 12 chunks of 16 transitions (18 rows) fit, the 13th evicts the first
@@ -32,21 +30,8 @@ def prioritized_service(tmp_path):
     with run_hub(tmp_path, RUN) as hub:
         config = service_config(hub.zenoh, tmp_path / "replay", prioritized=True)
         config = dataclasses.replace(config, replay=dataclasses.replace(config.replay, capacity=CAPACITY))
-        stop, ready = threading.Event(), threading.Event()
-        result: dict = {}
-        thread = threading.Thread(target=lambda: result.update(serve(config, config.replay.storage_dir, stop,
-                                                                     ready=ready)), daemon=True)
-        thread.start()
-        keys = Keys(config.zenoh.namespace, RUN)
-        try:
-            assert ready.wait(20)
-            wait_for_replay(hub.session, keys)
-            inc, _tokens = announce(hub.session, keys, "a0")
+        with served(hub, config, "a0") as (keys, _thread, result, inc):
             yield hub.session, keys, inc, result
-        finally:
-            stop.set()
-            thread.join(20)
-            assert not thread.is_alive()
 
 
 def chunk(seq: int, inc: str, td: float = 1.0):
