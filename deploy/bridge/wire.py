@@ -60,9 +60,8 @@ class RosWire:
         `qos`; `qos=None` for a key that is not a ROS topic (no token).
 
         Not `express`: zenoh batches what is put while its link is busy (a bridge tick's odom, tf,
-        clock and camera samples) into one write. On loopback that took half the CPU per put of
-        express publishing (27 against 55 us, bursts of 5 per millisecond to another process), with
-        no added round-trip delay (241 against 266 us median): `bench/zenoh_put.py`, docs/benchmarks.md."""
+        clock and camera samples) into one write, at about half the CPU per put and no added
+        round-trip delay (`bench/zenoh_put.py`; figures in docs/benchmarks.md)."""
         options = dict(encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK,
                        reliability=zenoh.Reliability.RELIABLE)
         if qos is not None and qos.transient_local:
