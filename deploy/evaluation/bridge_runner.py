@@ -24,6 +24,7 @@ import dataclasses
 import json
 import logging
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -45,6 +46,8 @@ from deploy.ros import messages as ros
 log = logging.getLogger("deploy.evaluate")
 REPO = Path(__file__).resolve().parents[2]
 CLOCK_COUNTS = ("late_commands", "lockstep_timeouts")  # sim/state counters that say whether a run kept up
+STATE_INBOX = 100_000  # sim/state samples kept for the runner (10 Hz: hours of them)
+WAKE_S = 0.05  # [s] a waiting runner looks at its stop event and the bridge process this often
 LOCKSTEP_PERIOD_WALL_S = 0.5  # [s] a lock-stepped run's wall deadline allows this much per control period
 
 
@@ -118,6 +121,7 @@ class BridgeRunner:
         self.spans: list[tuple[str, str, int, int]] = []  # (planner, case_id, reset time, last state time) [ns]
         self.clock_counts: dict[str, dict[str, int]] = {}  # planner -> CLOCK_COUNTS over its runs
         self._last_state: dict = {}
+        self.states_dropped = 0  # sim/state samples that found the inbox full
         extra = list(bridge_args or [])
         if view is not None and view.url:
             extra += ["--view-connect", view.url, "--view-recording-id", view.recording_id]
@@ -134,9 +138,16 @@ class BridgeRunner:
         self.bridge = _spawn(["-m", "deploy.bridge", "--listen", self.endpoint, *self._bridge_args], self.bridge_log)
         zcfg = dataclasses.replace(self.config.zenoh, connect=[self.endpoint], listen=["tcp/127.0.0.1:0"])
         self.session = open_session(zcfg)
-        handlers = self.zenoh.handlers
-        self.states = self.session.declare_subscriber(self.topics.sim_state, handlers.FifoChannel(100_000))
-        self.statuses = self.session.declare_subscriber(status_key(self.ns), handlers.FifoChannel(10_000))
+        # sim/state wakes the waiting worker when it comes (no polling: the runner waits most of its time)
+        self._states: queue.Queue[bytes] = queue.Queue(STATE_INBOX)
+        self.states = self.session.declare_subscriber(self.topics.sim_state, self._on_state)
+        self.statuses = self.session.declare_subscriber(status_key(self.ns), self.zenoh.handlers.FifoChannel(10_000))
+
+    def _on_state(self, sample) -> None:
+        try:
+            self._states.put_nowait(sample.payload.to_bytes())
+        except queue.Full:  # nobody reads (between planners); the run that follows starts with a reset
+            self.states_dropped += 1
 
     def wait_ready(self, attempts: int = 3) -> None:
         """Until the bridge publishes its first sim/state (started in __init__, so several start at once).
@@ -169,12 +180,12 @@ class BridgeRunner:
                 raise Stopped()
             if self.bridge.poll() is not None:
                 raise RuntimeError(f"the bridge exited with {self.bridge.returncode} (see {self.bridge_log})")
-            sample = self.states.try_recv()
-            if sample is None:
-                time.sleep(0.002)
+            try:
+                payload = self._states.get(timeout=min(WAKE_S, max(0.0, deadline - time.monotonic())))
+            except queue.Empty:
                 continue
             try:
-                self._last_state = ros.decode_json(sample.payload.to_bytes())
+                self._last_state = ros.decode_json(payload)
             except ros.RosDecodeError:
                 continue
             return self._last_state
