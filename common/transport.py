@@ -263,6 +263,19 @@ def _configure_tls(config: zenoh.Config, zcfg: ZenohConfig, files: dict[str, str
     _insert(config, tls + "verify_name_on_connect", bool(zcfg.tls_verify_name))
 
 
+def in_arrival_order(callback):
+    """A subscriber handler that runs `callback` on zenoh's receiving thread (`indirect=False`), so the
+    callbacks of all such subscribers run one at a time in the order their samples arrived.
+
+    zenoh-python's default for a plain function gives each subscriber a Python thread of its own: samples
+    sent in one order (a simulator's scan, then its /clock) may be handled in another, and a follower
+    woken by the clock may act before its scan is in. The price is CPU: the receiving thread takes the
+    GIL for each sample (`bench/zenoh_callback.py`). Only for callbacks that decode, store and notify:
+    one that blocks or calls zenoh would hold up the session's receiving.
+    """
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 def init_logging(level: str = "error") -> None:
     """Route zenoh's own (Rust) log to stderr once per process; RUST_LOG overrides ``level``."""
     global _LOG_INIT

@@ -24,7 +24,7 @@ from typing import Protocol
 
 import zenoh
 
-from common.transport import undeclare
+from common.transport import in_arrival_order, undeclare
 from deploy.ros import messages as ros
 
 log = logging.getLogger(__name__)
@@ -144,7 +144,7 @@ class WallClock:
         self.name = "the wall clock"
         self.clock_seen = False  # a valid /clock sample arrived (and the hint was logged)
         self._closed = threading.Event()
-        self._sub = session.declare_subscriber(key, self._on_clock)
+        self._sub = session.declare_subscriber(key, in_arrival_order(self._on_clock))
 
     @property
     def now_ns(self) -> int:
@@ -191,7 +191,7 @@ class ClockFollower:
         self.rejected = 0
         self.received = 0
         self._closed = False
-        self._sub = session.declare_subscriber(key, self._on_clock)
+        self._sub = session.declare_subscriber(key, in_arrival_order(self._on_clock))
 
     def _on_clock(self, sample: zenoh.Sample) -> None:
         try:

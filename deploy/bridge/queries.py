@@ -24,7 +24,8 @@ log = logging.getLogger("deploy.bridge")
 JSON = zenoh.Encoding.APPLICATION_JSON
 ANSWER_TIMEOUT_S = 10.0
 
-# (kind, payload) -> (ok, JSON-able body); kind is "reset" or "snapshot"
+KINDS = ("reset", "snapshot")
+# (kind, payload) -> (ok, JSON-able body); kind is one of KINDS
 Handler = Callable[[str, bytes], tuple[bool, dict]]
 
 
@@ -39,6 +40,7 @@ class BridgeQueries:
     def __init__(self, session: zenoh.Session, reset_key: str, snapshot_key: str, max_request_bytes: int):
         # each worker waits for its answer before taking the next query: at most one request per worker
         self._requests: queue.Queue = queue.Queue()
+        self._held: list = []  # taken off the queue, waiting for serve_pending to serve their kind
         self._stop = threading.Event()
         self.max_request_bytes = max_request_bytes
         self.oversized = 0
@@ -50,13 +52,20 @@ class BridgeQueries:
         for th in self._threads:
             th.start()
 
-    def serve_pending(self, handler: Handler) -> None:
-        """Answer every query waiting for the main loop (called from the main loop)."""
+    def serve_pending(self, handler: Handler, kinds: tuple[str, ...] = KINDS) -> None:
+        """Answer every query of `kinds` waiting for the main loop (called from the main loop); one of
+        another kind waits, in its order, for a call that serves its kind."""
+        pending, self._held = self._held, []
         while True:
             try:
-                kind, payload, slot, done = self._requests.get_nowait()
+                pending.append(self._requests.get_nowait())
             except queue.Empty:
-                return
+                break
+        for request in pending:
+            if request[0] not in kinds:
+                self._held.append(request)
+                continue
+            kind, payload, slot, done = request
             try:
                 slot["reply"] = handler(kind, payload)
             except Exception as e:

@@ -20,6 +20,8 @@ zenoh, every tick) and the evaluation's direct mode (in-process, every control i
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 
@@ -231,11 +233,18 @@ class SimulatedRobot:
         self.odometry = WheelOdometry(b.odom_drift_linear, b.odom_drift_angular, odometry_rng)
         self.sensor_rng = sensor_rng
 
-    def load(self, scenario: Scenario) -> None:
-        """A new world: the base stands still and the odometry starts at the origin (a fresh bring-up)."""
+    def load(self, scenario: Scenario, noise_seed: int | None = None) -> None:
+        """A new world: the base stands still and the odometry starts at the origin (a fresh bring-up).
+
+        With `noise_seed` (`scenario_seed`) the odometry's drift and the sensors' noise and dropouts
+        start new streams from it, so the same scenario gets the same noise whatever ran before it."""
         self.world.load(scenario)
         self.drive.stop_now()
         self.odometry.reset()
+        if noise_seed is not None:
+            odometry, sensors = np.random.SeedSequence(noise_seed).spawn(2)
+            self.odometry.rng = np.random.default_rng(odometry)
+            self.sensor_rng = np.random.default_rng(sensors)
 
     def step(self, dt: float) -> bool:
         """Drive for dt seconds (acceleration limits, world, odometry); returns whether it collides."""
@@ -258,12 +267,13 @@ class SimulatedRobot:
         ranges = apply_noise(ranges, a.noise, self.sensor_rng, a.range_min, a.range_max)
         return report_no_return_as_zero(ranges, a.range_max) if a.no_return_zero else ranges
 
-    def camera(self) -> tuple[tuple[float, float] | None, np.ndarray, np.ndarray]:
-        """The top-down camera's marker detection of the goal (robot frame, None when it drops out) and
-        the pose-estimation module's visible humans and robots, (H, 2) and (R, 2) in the robot frame."""
+    def camera(self, marker_dropout: bool = True) -> tuple[tuple[float, float] | None, np.ndarray, np.ndarray]:
+        """The top-down camera's marker detection of the goal (robot frame, None when it drops out, which
+        it does only with `marker_dropout`) and the pose-estimation module's visible humans and robots,
+        (H, 2) and (R, 2) in the robot frame."""
         b, a, rng = self.bridge, self.arena, self.sensor_rng
         goal = None
-        if rng.random() >= b.marker_dropout:
+        if rng.random() >= (b.marker_dropout if marker_dropout else 0.0):
             gx, gy = point_to_robot_frame(self.world.robot_pose, self.world.goal)
             goal = (gx + rng.normal(0.0, b.marker_noise), gy + rng.normal(0.0, b.marker_noise))
         circles = np.asarray(self.world.mover_circles, dtype=np.float64).reshape(1, -1, 3)
@@ -273,3 +283,11 @@ class SimulatedRobot:
         humans, robots = codes == MOVER_CODE["human"], codes == MOVER_CODE["robot"]
         visible, reported = detect(relative, humans | robots, a.detection_fov_deg, a.detection_range, noise)
         return goal, reported[visible & humans], reported[visible & robots]
+
+
+def scenario_seed(key: int, scenario: Scenario) -> int:
+    """The seed of a scenario's noise: its JSON's content (the same world, the same seed) and `key`
+    (the bridge's own, from its --seed: another bridge seed, other noise)."""
+    content = json.dumps(scenario.to_dict(), sort_keys=True).encode()
+    digest = hashlib.blake2b(content, digest_size=8, key=key.to_bytes(8, "little")).digest()
+    return int.from_bytes(digest, "little")

@@ -5,16 +5,21 @@ Its time (`deploy.bridge.clock.BridgeClock`) is the wall clock by default, as a 
 `clock` and paced at `time_factor`. One main loop owns the world (nothing else touches it). Each tick
 of `tick_s` seconds (1 / odom_rate_hz, 0.05 s by default) it
 1. drains the received velocity commands (Twist or TwistStamped, told apart by the payload; malformed
-   ones are dropped and counted), serves pending sim/reset and sim/snapshot requests,
+   ones are dropped and counted, and so are those computed for a control instant at or before the
+   latest sim/reset, on the world before it), serves pending sim/reset and sim/snapshot requests
+   (lock-stepped: sim/snapshot only),
 2. runs the watchdog, the drive's acceleration limits and `ArenaWorld.advance`, the wheel odometry,
 3. advances its time (on the wall clock: waits until the tick's time has passed), publishes odom and
    the /tf odom -> base_footprint with the odom's stamp (every tick), scan (every 1/scan_rate_hz),
-   the marker and pose-estimation detections and sim/state (every 1/camera_rate_hz), and last
+   the marker and pose-estimation detections and sim/state (every 1/camera_rate_hz; both counted from
+   the episode's start, their first at its first control instant, where the marker is never missed), and last
    (simulated time) the clock, so a follower woken by a clock value already has every sample stamped
    with it,
 4. (simulated time) with `bridge.lockstep`, at a control instant, waits until the follower's command
-   for it has arrived (`deploy.bridge.lockstep`); then sleeps until the wall clock catches up with
-   the time factor (0: no sleep, the follower's answers pace the clock).
+   for it has arrived (`deploy.bridge.lockstep`) and serves the pending queries, sim/reset among them:
+   a world is loaded only at an instant, so a run does not depend on when its reset arrived; then
+   sleeps until the wall clock catches up with the time factor (0: no sleep, the follower's answers
+   pace the clock).
 Zenoh callbacks only append raw bytes to bounded inboxes; queries are served from worker threads
 that hand them to the main loop and wait for the answer (`deploy.bridge.queries`). What is simulated
 (drive, world, odometry, laser, camera) is `SimulatedRobot`; the bridge is its shell on zenoh.
@@ -43,11 +48,11 @@ from common.arena.scenario import Scenario
 from common.arena.world import ArenaWorld
 from common.config import Config
 from deploy.bridge.clock import NS_PER_S, BridgeClock, seconds_to_ns
-from deploy.bridge.latency import CommandLatency
+from deploy.bridge.latency import CONTROL_ATTACHMENT, CommandLatency
 from deploy.bridge.lockstep import Lockstep
-from deploy.bridge.queries import JSON, BridgeQueries
+from deploy.bridge.queries import JSON, KINDS, BridgeQueries
 from deploy.bridge.requests import RequestError, RequestLimits, parse_reset, parse_snapshot
-from deploy.bridge.robot import SimulatedRobot
+from deploy.bridge.robot import SimulatedRobot, scenario_seed
 from deploy.bridge.wire import RosWire
 from deploy.ros import graph
 from deploy.ros import messages as ros
@@ -64,6 +69,7 @@ class BridgeCounters:
     commands_dropped_backlog: int = 0  # superseded in the inbox before a tick read them
     malformed_cmd_vel: int = 0
     malformed_queries: int = 0  # sim/* requests refused (deploy.bridge.requests)
+    stale_commands: int = 0  # computed for a control instant at or before the latest sim/reset: dropped
     collisions: int = 0  # collision events (not-colliding -> colliding), this episode
     episode: int = 0
 
@@ -93,8 +99,11 @@ class Bridge:
         self.tick_s = 1.0 / b.odom_rate_hz
         self.scan_every = max(1, round(b.odom_rate_hz / b.scan_rate_hz))
         self.camera_every = max(1, round(b.odom_rate_hz / b.camera_rate_hz))
+        self.control_ticks = max(1, round(self.arena.dt / self.tick_s))  # ticks per control period
         self.clock = BridgeClock(b.time_factor, config.ros.use_sim_time)
         self.robot = SimulatedRobot(config, ArenaWorld(config, rng), rng, rng)
+        self._noise_key = int(rng.integers(0, 2**63 - 1))  # with a scenario's content: its noise's seed
+        self._reset_ns = -1  # the simulated time of the latest sim/reset
         self.world, self.drive, self.odometry = self.robot.world, self.robot.drive, self.robot.odometry
         self.counters = BridgeCounters()
         self.last_ranges: np.ndarray | None = None  # the last published scan, as the simulator computed it
@@ -135,10 +144,11 @@ class Bridge:
         return generate_scenario(self.config, rng)
 
     def _load(self, scenario: Scenario) -> None:
-        self.robot.load(scenario)
+        self.robot.load(scenario, scenario_seed(self._noise_key, scenario))
         self.counters.collisions = 0
         self.counters.episode += 1
         self.episode_start_ns = self.clock.now_ns
+        self.episode_ticks = 0  # the sensors' phase counts from here (`tick`)
         self.goal_reached_at_ns: int | None = None
         self.min_clearance = {"human": math.inf, "robot": math.inf}
         self._nearest: tuple[int | None, dict] = (None, {})  # (time [ns], nearest of each kind then), per tick
@@ -171,6 +181,7 @@ class Bridge:
             return False, {"ok": False, "error": str(e)}
         scenario = request.scenario if request.scenario is not None else self._generate(request.seed)
         self._load(scenario)
+        self._reset_ns = self.clock.now_ns
         return True, {"ok": True, "episode": self.counters.episode, "time_ns": self.clock.now_ns,
                       "scenario": scenario.to_dict()}
 
@@ -196,10 +207,13 @@ class Bridge:
             log.info("stopped: %s", self.progress_line(time.monotonic() - wall_start))
 
     def _lockstep_wait(self, stop: threading.Event) -> None:
-        """At a control instant: until the follower's command for it came (serving queries meanwhile)."""
+        """At a control instant: until the follower's command for it came (serving queries meanwhile,
+        and once more after it came: resets wait for an instant, see `tick`)."""
         now = self.clock.now_ns
-        if self.lockstep.wait(now, lambda: self.queries.serve_pending(self._handle_request),
-                              lambda: self.wire.publish(self.topics.clock, ros.encode_clock(now), now), stop):
+        answered = self.lockstep.wait(now, lambda: self.queries.serve_pending(self._handle_request),
+                                      lambda: self.wire.publish(self.topics.clock, ros.encode_clock(now), now), stop)
+        self.queries.serve_pending(self._handle_request)
+        if answered:
             return
         n = self.lockstep.timeouts
         if not stop.is_set() and (n <= 10 or n % 1000 == 0):
@@ -209,7 +223,9 @@ class Bridge:
     def tick(self) -> None:
         b = self.bcfg
         self._drain_commands()
-        self.queries.serve_pending(self._handle_request)
+        # Lock-stepped, a world is loaded only at a control instant (`_lockstep_wait`): where a reset lands
+        # among the ticks would otherwise depend on when it arrived, and so would the run
+        self.queries.serve_pending(self._handle_request, ("snapshot",) if self.lockstep is not None else KINDS)
 
         dt = self.tick_s
         t_before = self.clock.now_s
@@ -231,7 +247,10 @@ class Bridge:
         for kind, (clearance, _) in self._nearest[1].items():
             self.min_clearance[kind] = min(self.min_clearance[kind], clearance)
 
-        tick = self.counters.ticks
+        # Each sensor's frames are counted from the episode's start, the first at its first control instant:
+        # so what a follower has seen at each instant of a run does not depend on when the run began
+        self.episode_ticks += 1
+        tick = self.episode_ticks - self.control_ticks
         t = self.topics
         if tick % self.scan_every == 0:
             self._publish_scan(now)
@@ -240,7 +259,7 @@ class Bridge:
         self.wire.publish(t.tf, ros.encode_tf([ros.planar_transform(ros.ODOM_FRAME, ros.BASE_FRAME,
                                                                     *self.odometry.pose, now)]), now)
         if tick % self.camera_every == 0:
-            self._publish_camera(now)
+            self._publish_camera(now, first=tick == 0)
             self.wire.publish(t.sim_state, ros.encode_json(self.state(now)), now)
         if self.clock.use_sim_time:
             self.wire.publish(t.clock, ros.encode_clock(now), now)
@@ -251,6 +270,9 @@ class Bridge:
             self._inbox.clear()
         now_s = self.clock.now_s
         for payload, attachment, wall in pending:
+            if self._computed_before_reset(attachment):
+                self.counters.stale_commands += 1
+                continue
             try:
                 cmd = ros.decode_any_cmd_vel(payload)
             except ros.RosDecodeError as e:
@@ -272,6 +294,16 @@ class Bridge:
             self.wire.received(self.topics.cmd_vel, msgtype, payload, self.clock.now_ns)
             self.latency.command_received(attachment, wall, self.clock.now_ns)
 
+    def _computed_before_reset(self, attachment: bytes | None) -> bool:
+        """Whether a command names a control instant at or before the latest sim/reset (simulated time):
+        it was computed on the world before, and would drive the new one on it."""
+        if self._reset_ns < 0 or not self.clock.use_sim_time:
+            return False
+        if attachment is None or len(attachment) != CONTROL_ATTACHMENT.size:
+            return False
+        control_ns, _ = CONTROL_ATTACHMENT.unpack(attachment)
+        return control_ns <= self._reset_ns
+
     def _publish_scan(self, now: int) -> None:
         a = self.arena
         ranges = self.last_ranges = self.robot.scan()
@@ -279,9 +311,10 @@ class Bridge:
                                                             1.0 / self.bcfg.scan_rate_hz), now)
         self.latency.scan_published(now, time.monotonic())
 
-    def _publish_camera(self, now: int) -> None:
-        """The top-down camera's marker detection and the pose-estimation module's detections."""
-        goal, humans, robots = self.robot.camera()
+    def _publish_camera(self, now: int, first: bool = False) -> None:
+        """The top-down camera's marker detection and the pose-estimation module's detections; an episode's
+        `first` frame never misses the marker, so no follower starts a world on the last world's goal."""
+        goal, humans, robots = self.robot.camera(marker_dropout=not first)
         if goal is not None:
             self.wire.publish(self.topics.goal, ros.encode_point(*goal, now), now)
         self.wire.publish(self.topics.humans, ros.encode_pose_array(humans, now), now)
@@ -319,6 +352,7 @@ class Bridge:
             "min_human_clearance": _finite_or_none(self.min_clearance["human"]),
             "min_robot_clearance": _finite_or_none(self.min_clearance["robot"]),
             "commands": c.commands,
+            "stale_commands": c.stale_commands,
             "clamped_commands": self.drive.clamped,
             "malformed_cmd_vel": c.malformed_cmd_vel,
             "malformed_queries": c.malformed_queries + self.queries.oversized,

@@ -41,7 +41,7 @@ from common.arena.actions import ACTIONS
 from common.arena.observation import ObservationLayout, arena_layout, layout_for
 from common.cli import EXIT_CONFIG_ERROR, ConfigFlag, add_config_flags
 from common.config import ArenaConfig, Config, ConfigError
-from common.transport import session_scope, undeclare
+from common.transport import in_arrival_order, session_scope, undeclare
 from deploy.bridge.clock import make_clock, seconds_to_ns
 from deploy.bridge.latency import CONTROL_ATTACHMENT
 from deploy.bridge.wire import RosWire
@@ -169,7 +169,8 @@ class Agent:
             t.humans: (ros.POSE_ARRAY, ros.decode_pose_array, lambda m: self.packer.on_detections("human", m)),
             t.robots: (ros.POSE_ARRAY, ros.decode_pose_array, lambda m: self.packer.on_detections("robot", m)),
         }
-        self._subs = [session.declare_subscriber(key, self._callback(key, *h)) for key, h in handlers.items()]
+        self._subs = [session.declare_subscriber(key, in_arrival_order(self._callback(key, *h)))
+                      for key, h in handlers.items()]
         # Every topic announced as zenoh-bridge-ros2dds would (deploy.ros.graph; RosWire.advertise announces
         # the publishers), so a ROS 2 host sees them with their types
         qos = {t.scan: SENSOR_DATA_QOS}

@@ -22,7 +22,7 @@ from common.arena.observation import layout_for
 from common.arena.scenario import Scenario
 from common.config import Config
 from common.geometry import point_to_world_frame
-from common.transport import session_scope, undeclare
+from common.transport import in_arrival_order, session_scope, undeclare
 from deploy.baselines.controllers import CLASSIC_KINDS, DwaController, NavController
 from deploy.baselines.dwa import beam_angles
 from deploy.bridge.clock import make_clock
@@ -105,7 +105,8 @@ class PlannerNode:
             t.goal: (ros.decode_point, self.packer.on_goal),
             t.sim_state: (ros.decode_json, self._on_state),
         }
-        self._subs = [session.declare_subscriber(k, self._callback(k, *h)) for k, h in handlers.items()]
+        self._subs = [session.declare_subscriber(k, in_arrival_order(self._callback(k, *h)))
+                      for k, h in handlers.items()]
 
     def _callback(self, key, decode, apply):
         def on_sample(sample) -> None:  # decode and store only: no zenoh calls here

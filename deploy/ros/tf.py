@@ -25,7 +25,7 @@ from typing import NamedTuple
 import zenoh
 from zenoh import ext
 
-from common.transport import undeclare
+from common.transport import in_arrival_order, undeclare
 from deploy.ros import messages as ros
 
 log = logging.getLogger(__name__)
@@ -168,7 +168,7 @@ class TfListener:
     def __init__(self, session: zenoh.Session, tf_key: str, tf_static_key: str, buffer: TfBuffer | None = None):
         self.buffer = buffer if buffer is not None else TfBuffer()
         self.malformed = 0
-        self._tf = session.declare_subscriber(tf_key, lambda s: self._on(s, static=False))
+        self._tf = session.declare_subscriber(tf_key, in_arrival_order(lambda s: self._on(s, static=False)))
         self._static = ext.declare_advanced_subscriber(
             session, tf_static_key, lambda s: self._on(s, static=True),
             history=ext.HistoryConfig(detect_late_publishers=True))
