@@ -32,7 +32,7 @@ from common.transport import free_loopback_endpoint
 
 PUBLISHERS = 5
 PAYLOAD = 700  # [bytes] about an Odometry or a PoseArray of a few people
-KINDS = ("thread", "direct")  # indirect=True (zenoh-python's default), indirect=False
+KINDS = ("thread", "direct", "drain")  # indirect=True (the default), indirect=False, channels drained
 
 
 def _config(key: str, endpoint: str) -> zenoh.Config:
@@ -52,36 +52,64 @@ def _handler(kind: str, callback):
 
 
 def _peer(role: str, endpoint: str, kind: str, expected: int) -> None:
-    """The other process: count the bursts' samples ("sink", prints its CPU time) or echo each ping."""
+    """The other process: take the bursts ("sink", prints its CPU time) or echo each ping."""
     session = zenoh.open(_config("connect/endpoints", endpoint))
     try:
         done = threading.Event()
         if role == "sink":
             received = [0]
-            lock = threading.Condition()
+            woken = threading.Condition()
             started = []
 
+            def take(payload: bytes) -> None:  # the work of a callback: the bytes, a counter
+                if not started:
+                    started.append(time.process_time())
+                received[0] += len(payload) > 0
+
             def on_sample(sample: zenoh.Sample) -> None:
-                payload = sample.payload.to_bytes()
-                with lock:
-                    if not started:
-                        started.append(time.process_time())
-                    received[0] += len(payload) > 0
-                    lock.notify_all()
+                with woken:
+                    take(sample.payload.to_bytes())
+                    woken.notify_all()
                     if received[0] >= expected:
                         done.set()
 
-            sub = session.declare_subscriber("bench/burst/*", _handler(kind, on_sample))
-            print("ready", flush=True)
-            done.wait(60.0)
+            keys = [f"bench/burst/{i}" for i in range(PUBLISHERS)]  # the last is the burst's clock
+            if kind == "drain":
+                rings = [session.declare_subscriber(k, zenoh.handlers.RingChannel(64)) for k in keys[:-1]]
+                ticks = [0]
+
+                def on_clock(sample: zenoh.Sample) -> None:
+                    with woken:
+                        ticks[0] += 1
+                        woken.notify_all()
+
+                subs = [*rings, session.declare_subscriber(keys[-1], on_clock)]
+                print("ready", flush=True)
+                seen, deadline = 0, time.monotonic() + 60.0
+                while received[0] < expected and time.monotonic() < deadline:
+                    with woken:
+                        while ticks[0] == seen and time.monotonic() < deadline:
+                            woken.wait(0.5)
+                        seen = ticks[0]
+                        take(b"c")
+                    for ring in rings:  # the control thread drains the samples that came before the clock
+                        while (sample := ring.try_recv()) is not None:
+                            take(sample.payload.to_bytes())
+            else:
+                subs = [session.declare_subscriber(k, _handler(kind, on_sample)) for k in keys]
+                print("ready", flush=True)
+                done.wait(60.0)
             cpu = time.process_time() - started[0] if started else float("nan")
             print(json.dumps({"received": received[0], "cpu_s": cpu}), flush=True)
+            for sub in subs:
+                sub.undeclare()
+            return
         else:
             pong = _publisher(session, "bench/pong")
             sub = session.declare_subscriber("bench/ping", _handler(kind, lambda s: pong.put(s.payload.to_bytes())))
             print("ready", flush=True)
             done.wait(3.0 + expected * 0.002)
-        sub.undeclare()
+            sub.undeclare()
     finally:
         session.close()
 

@@ -75,6 +75,11 @@ class BridgeQueries:
                                                               f"{type(e).__name__}: {e}"})
             done.set()
 
+    @property
+    def held(self) -> tuple[str, ...]:
+        """The kinds of the requests taken off the queue and waiting for a call that serves them."""
+        return tuple(request[0] for request in self._held)
+
     def _serve(self, queryable: zenoh.Queryable, kind: str) -> None:
         """Worker thread: hand each query to the main loop, wait for its answer, reply."""
         while not self._stop.is_set():

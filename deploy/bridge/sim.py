@@ -148,7 +148,8 @@ class Bridge:
         self.counters.collisions = 0
         self.counters.episode += 1
         self.episode_start_ns = self.clock.now_ns
-        self.episode_ticks = 0  # the sensors' phase counts from here (`tick`)
+        # the sensors' phase counts from the first control instant after the load (`tick`)
+        self._phase_tick = (self.counters.ticks // self.control_ticks + 1) * self.control_ticks
         self.goal_reached_at_ns: int | None = None
         self.min_clearance = {"human": math.inf, "robot": math.inf}
         self._nearest: tuple[int | None, dict] = (None, {})  # (time [ns], nearest of each kind then), per tick
@@ -247,10 +248,9 @@ class Bridge:
         for kind, (clearance, _) in self._nearest[1].items():
             self.min_clearance[kind] = min(self.min_clearance[kind], clearance)
 
-        # Each sensor's frames are counted from the episode's start, the first at its first control instant:
-        # so what a follower has seen at each instant of a run does not depend on when the run began
-        self.episode_ticks += 1
-        tick = self.episode_ticks - self.control_ticks
+        # Each sensor's frames are counted from the episode's first control instant, the first at it: what
+        # a follower has seen at each instant of a run does not depend on when the run began
+        tick = self.counters.ticks - self._phase_tick
         t = self.topics
         if tick % self.scan_every == 0:
             self._publish_scan(now)

@@ -181,3 +181,55 @@ def test_a_handler_that_raises_is_answered_and_the_queries_keep_serving():
         queries.close()
         close_session(client)
         close_session(server)
+
+
+def test_a_reset_held_back_by_the_main_loop_waits_and_snapshots_are_answered_meanwhile():
+    """Lock-stepped, the bridge's tick serves snapshots only; a reset waits, in its order, for the control
+    instant's call that serves every kind."""
+    from common.config import ZenohConfig
+    from common.transport import close_session, open_session
+    from deploy.bridge.queries import BridgeQueries
+
+    endpoint = free_loopback_endpoint()
+    server = open_session(ZenohConfig(listen=[endpoint]))
+    client = open_session(ZenohConfig(connect=[endpoint]))
+    queries = BridgeQueries(server, "t/sim/reset", "t/sim/snapshot", max_request_bytes=100)
+    served = []
+
+    def handler(kind: str, payload: bytes) -> tuple[bool, dict]:
+        served.append(kind)
+        return True, {"kind": kind}
+
+    def answered(key: str, kinds, receiver=None) -> dict:
+        """`key`'s answer while the main loop serves `kinds`; asked again if the query found no route yet."""
+        receiver = receiver or client.get(key, payload=b"", timeout=10.0)
+        deadline = time.monotonic() + 10.0
+        while True:
+            assert time.monotonic() < deadline, f"no answer on {key}"
+            queries.serve_pending(handler, kinds)
+            try:
+                reply = receiver.try_recv()
+            except zenoh.ZError:  # closed without a reply: asked before the queryable reached the client
+                receiver = client.get(key, payload=b"", timeout=10.0)
+                continue
+            if reply is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            time.sleep(0.005)
+
+    try:
+        assert answered("t/sim/snapshot", ("snapshot",)) == {"kind": "snapshot"}  # both routes are up
+        assert answered("t/sim/reset", ("reset",)) == {"kind": "reset"}
+        reset = client.get("t/sim/reset", payload=b"", timeout=10.0)
+        assert answered("t/sim/snapshot", ("snapshot",)) == {"kind": "snapshot"}
+        deadline = time.monotonic() + 10.0
+        while queries.held != ("reset",):  # until the reset reached the main loop, which holds it
+            assert time.monotonic() < deadline, "the reset never reached the main loop"
+            queries.serve_pending(handler, ("snapshot",))
+            time.sleep(0.005)
+        assert served == ["snapshot", "reset", "snapshot"] and reset.try_recv() is None
+        assert answered("t/sim/reset", ("reset", "snapshot"), reset) == {"kind": "reset"}
+        assert served == ["snapshot", "reset", "snapshot", "reset"]
+    finally:
+        queries.close()
+        close_session(client)
+        close_session(server)

@@ -166,3 +166,47 @@ def test_the_watchdog_brakes_at_full_braking_along_the_arc(v0, w0):
             assert w / v == pytest.approx(w0 / v0)  # stays on its arc
     assert t <= braking_s + 0.05 + 1e-9  # stands within the braking time (in whole ticks)
     assert travelled <= abs(v0) * braking_s / 2 + 1e-9 and turned <= abs(w0) * braking_s / 2 + 1e-9
+
+
+def test_a_scenario_seeded_by_its_content_gets_the_same_noise_whatever_ran_before():
+    """The bridge reseeds the drift and the sensors' noise from each loaded scenario: a scenario's scans,
+    detections and odometry do not depend on what the robot did before it; another key, other noise."""
+    from common.arena.scenario import generate_scenario
+    from common.arena.world import ArenaWorld
+    from common.config import Config
+    from deploy.bridge.robot import SimulatedRobot, scenario_seed
+
+    config = Config()
+    config.arena.stage = "semantic"  # people, for the detections
+    config.arena.noise = "medium"
+    config.arena.detection_noise = 0.05
+    config.bridge.odom_drift_linear = config.bridge.odom_drift_angular = 0.05
+    first, second = (generate_scenario(config, np.random.default_rng(s)) for s in (1, 2))
+
+    def robot() -> SimulatedRobot:
+        return SimulatedRobot(config, ArenaWorld(config, np.random.default_rng(0)), np.random.default_rng(0),
+                              np.random.default_rng(0))
+
+    def drive(r: SimulatedRobot, steps: int) -> list:
+        out = []
+        for k in range(steps):
+            r.drive.command(0.15, 0.3, k * config.arena.dt)
+            r.step(config.arena.dt)
+            out.append((r.scan(), r.camera(), r.odometry.pose))
+        return out
+
+    after_another = robot()
+    after_another.load(first, scenario_seed(7, first))
+    drive(after_another, 13)
+    after_another.load(second, scenario_seed(7, second))
+    fresh = robot()
+    fresh.load(second, scenario_seed(7, second))
+    other_key = robot()
+    other_key.load(second, scenario_seed(8, second))
+    a, b, c = drive(after_another, 10), drive(fresh, 10), drive(other_key, 10)
+    for (scan_a, (goal_a, humans_a, _), pose_a), (scan_b, (goal_b, humans_b, _), pose_b) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(scan_a, scan_b)
+        assert goal_a == goal_b and pose_a == pose_b
+        np.testing.assert_array_equal(humans_a, humans_b)
+    assert not np.array_equal(a[0][0], c[0][0])  # the laser noise differs with the key
+    assert scenario_seed(7, second) == scenario_seed(7, type(second).from_dict(second.to_dict()))  # content only
