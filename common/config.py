@@ -44,6 +44,7 @@ from common.robot import (
 
 STAGES = ("static", "dynamic", "semantic", "crowd")  # crowd: issue 18, social-force people (scenario.py)
 CURRICULUM_STAGES = ("static", "dynamic", "semantic")  # the paper's curriculum, in order
+CURRICULUM = "curriculum"  # the training stage that runs CURRICULUM_STAGES in turn (learner/schedule.py)
 HUMAN_MODELS = ("waypoint", "social_force")  # the paper's walkers (movers.py); social_force.py
 BEHAVIOURS = ("regular", "impassive", "scared", "curious")  # of social-force humans (social_force.py)
 WORLDS = ("arena", "corridor", "rooms", "map")  # the static worlds (common/arena/worlds.py)

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from common.cli import ARENA_WORLD_FLAGS, ConfigFlag, add_common_arguments, add_config_flags, add_view_arguments
+from common.config import CURRICULUM, CURRICULUM_STAGES, STAGES
 
 EXAMPLES = """\
 examples:
@@ -58,8 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     run = parser.add_argument_group("the run")
-    run.add_argument("--stage", choices=["static", "dynamic", "semantic", "curriculum"], default=None,
-                     help="training stage (default: arena.stage of the config, i.e. static)")
+    run.add_argument("--stage", choices=[*STAGES, CURRICULUM], default=None,
+                     help="training stage (default: arena.stage of the config, i.e. static); curriculum: "
+                          f"{', '.join(CURRICULUM_STAGES)} in turn")
     add_config_flags(parser, CONFIG_FLAGS + ARENA_WORLD_FLAGS, run)
     run.add_argument("--no-spawn", action="store_true",
                      help="do not start replay and actors; attach to ones started elsewhere")

@@ -43,9 +43,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import wire
-from common.config import CURRICULUM_STAGES, Config
+from common.config import CURRICULUM, CURRICULUM_STAGES, Config
 
-CURRICULUM = "curriculum"
 SEED_STRIDE = 17  # a stage's seed: learner.seed + SEED_STRIDE x its index among the run's stages
 
 

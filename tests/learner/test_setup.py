@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from common import wire
+from common.arena.observation import arena_layout
 from common.config import ConfigError
 from learner.__main__ import build_parser
 from learner.progress import Progress
@@ -23,6 +24,15 @@ def test_no_spawn_keeps_the_curriculum_and_the_safety_phase(tmp_path):
     assert setup.config.arena.semantic_observation and setup.config.arena.stage == "static"
     assert setup.config.learner.max_minutes == 30.0 and setup.config.learner.run_dir == str(tmp_path / "run")
     assert setup.config.schedule.safety_env_steps > 0
+
+
+def test_every_stage_is_a_training_choice(tmp_path):
+    """`--stage crowd` trains among the social-force people, as `--set arena.stage=crowd` does."""
+    setup = _resolve(tmp_path, "--stage", "crowd")
+    assert setup.stages == ["crowd"] and setup.config.arena.stage == "crowd"
+    assert arena_layout(setup.config.arena).semantic  # its people are in the observation, as semantic's are
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--stage", "lava"])
 
 
 def test_bad_stages_and_resumes_are_refused_with_a_reason(tmp_path):
