@@ -116,8 +116,8 @@ def test_a_bridge_whose_port_was_taken_starts_again_on_another(tmp_path, monkeyp
 
 
 def test_a_lock_stepped_run_is_the_same_whatever_ran_before_it(tmp_path):
-    """One bridge runs the same cases twice, in the opposite order and after another planner process:
-    each case's run is the same, sample for sample. What it takes: resets land at control instants,
+    """One bridge and one planner run cases A B C B A: A and B again, later, after other cases, at another
+    simulated time, give the same runs, sample for sample. What it takes: resets land at control instants,
     commands computed before a reset are dropped, the noise is seeded by the scenario, the sensors'
     frames count from the episode's start, and the planner handles its samples in arrival order."""
     import numpy as np
@@ -132,8 +132,8 @@ def test_a_lock_stepped_run_is_the_same_whatever_ran_before_it(tmp_path):
     runner = BridgeRunner(config, tmp_path, overrides)
     try:
         runner.wait_ready()
-        first = runner.run_planner("nav", cases, lambda *args: None)
-        second = runner.run_planner("nav", cases[::-1], lambda *args: None)[::-1]
+        runs = runner.run_planner("nav", [*cases, *cases[-2::-1]], lambda *args: None)  # A B C B A
+        first, second = runs[:2], runs[:2:-1]
         stale = runner._last_state["stale_commands"]
     finally:
         runner.close()
@@ -142,5 +142,5 @@ def test_a_lock_stepped_run_is_the_same_whatever_ran_before_it(tmp_path):
         np.testing.assert_array_equal(a.t, b.t)
         np.testing.assert_array_equal(a.xy, b.xy)
         np.testing.assert_array_equal(a.people_xy, b.people_xy)
-    assert len({tuple(t.xy[-1]) for t in first}) == len(cases)  # three different runs
+    assert len({tuple(t.xy[-1]) for t in runs[:3]}) == len(cases)  # three different runs
     assert stale >= 1  # the command in flight at a reset was computed on the world before
