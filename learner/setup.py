@@ -294,8 +294,9 @@ def init_model_network(path: str, layout: ObservationLayout, network: NetworkCon
         raise ConfigError(f"--init-model {path}: {e}") from None
     model_layout = ObservationLayout.from_dict(meta["layout"])
     if model_layout != layout:
-        # the semantic layout only appends inputs: a static/dynamic agent can start a semantic one
-        if model_layout.num_beams == layout.num_beams and not model_layout.semantic and layout.semantic:
+        # a layout that appends inputs (the semantic ones, more people, velocities, scan history) starts
+        # from a network without them, zero weights on the new inputs
+        if layout.extends(model_layout):
             net = widen_inputs(net, layout.size)
         else:
             raise ConfigError(f"--init-model {path} has layout {model_layout.name}, this run trains {layout.name}")

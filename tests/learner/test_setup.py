@@ -51,3 +51,27 @@ def test_the_success_window_counts_only_the_current_phase():
     progress.add_episode(result(1, True), 0, in_window=True)
     progress.add_episode(result(0, False), 0, in_window=False)  # an actor still in the previous phase
     assert progress.episodes == 2 and progress.success_rate == 1.0 and not progress.window_full()
+
+
+def test_an_init_model_starts_any_layout_that_only_appends_inputs(tmp_path):
+    """A paper-layout (scan + goal) model starts a run with people, their velocities and past scans: the
+    same Q-values where the new inputs are zero; a layout that changes the inputs it has is refused."""
+    import torch
+
+    from common.arena.observation import ObservationLayout
+    from common.config import NetworkConfig
+    from common.network import build_q_network, save_model
+    from learner.setup import init_model_network
+
+    paper = ObservationLayout(360)
+    net = build_q_network(paper, NetworkConfig()).eval()
+    save_model(tmp_path / "paper.pt", net, {"layout": paper, "stage": "static"})
+    wide = ObservationLayout(360, semantic=True, humans=3, velocities=True, history=2)
+    widened, meta = init_model_network(str(tmp_path / "paper.pt"), wide, NetworkConfig())
+    obs = torch.zeros(4, wide.size)
+    obs[:, : paper.size] = torch.rand(4, paper.size)
+    with torch.no_grad():
+        torch.testing.assert_close(widened.eval()(obs), net(obs[:, : paper.size]))
+    assert meta["stage"] == "static"
+    with pytest.raises(ConfigError, match="this run trains"):
+        init_model_network(str(tmp_path / "paper.pt"), ObservationLayout(180, semantic=True), NetworkConfig())
