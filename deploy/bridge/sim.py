@@ -12,9 +12,8 @@ of `tick_s` seconds (1 / odom_rate_hz, 0.05 s by default) it
 3. advances its time (on the wall clock: waits until the tick's time has passed), publishes odom and
    the /tf odom -> base_footprint with the odom's stamp (every tick), scan (every 1/scan_rate_hz),
    the marker and pose-estimation detections and sim/state (every 1/camera_rate_hz; both counted from
-   the episode's start, their first at its first control instant, where the marker is never missed), and last
-   (simulated time) the clock, so a follower woken by a clock value already has every sample stamped
-   with it,
+   the episode's first control instant, where the marker is never missed), and last (simulated time)
+   the clock, so a follower woken by a clock value already has every sample stamped with it,
 4. (simulated time) with `bridge.lockstep`, at a control instant, waits until the follower's command
    for it has arrived (`deploy.bridge.lockstep`) and serves the pending queries, sim/reset among them:
    a world is loaded only at an instant, so a run does not depend on when its reset arrived; then
