@@ -148,6 +148,8 @@ class BridgeRunner:
             self._states.put_nowait(sample.payload.to_bytes())
         except queue.Full:  # nobody reads (between planners); the run that follows starts with a reset
             self.states_dropped += 1
+            if self.states_dropped == 1 or self.states_dropped % 10_000 == 0:
+                log.warning("sim/state inbox full: %d samples dropped (no run was reading them)", self.states_dropped)
 
     def wait_ready(self, attempts: int = 3) -> None:
         """Until the bridge publishes its first sim/state (started in __init__, so several start at once).
