@@ -412,7 +412,7 @@ class ActorShell:
     def _publish_stats(self) -> None:
         c = self.sender.counters()
         stats = wire.ActorStats(self.actor_id, self.loop.env_steps, self.rate, self.loop.policy.version, c.sent,
-                                c.acked, c.resent, c.unacked, c.rejected)
+                                c.acked, c.resent, c.unacked, c.rejected, c.held_s)
         self.session.put(self.keys.actor_stats(self.actor_id), wire.encode(stats, self.run_id))
 
     def _log_progress(self) -> None:
@@ -421,10 +421,10 @@ class ActorShell:
         success = np.mean([s for s, _ in recent]) if recent else float("nan")
         mean_return = np.mean([r for _, r in recent]) if recent else float("nan")
         log.info("%s: %d steps (%.0f/s), %d episodes (success %.2f, return %.1f over the last %d), phase %d, "
-                 "weights v%d, epsilon %.3f, chunks sent %d acked %d resent %d unacked %d rejected %d",
+                 "weights v%d, epsilon %.3f, chunks sent %d acked %d resent %d unacked %d rejected %d, held %.1f s",
                  self.actor_id, self.loop.env_steps, self.rate, self.total_episodes, success, mean_return,
                  len(recent), self.loop.phase, self.loop.policy.version, self.loop.epsilon, c.sent, c.acked,
-                 c.resent, c.unacked, c.rejected)
+                 c.resent, c.unacked, c.rejected, c.held_s)
 
     def close(self) -> None:
         """Stop the sender and followers and undeclare everything (before the session closes)."""

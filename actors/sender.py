@@ -10,6 +10,8 @@ round trip per chunk. A chunk stays in memory until the replay answers "stored" 
 a query that ends without an ack (no replay service, a time-out, an error reply, a garbled ack) is
 retried after a backoff that doubles up to `ack_timeout_s`, forever: the replay service may be
 restarting. "rejected" means the replay will never take it: the chunk is dropped, counted, logged.
+An ack with `hold_s` > 0 (the replay's `replay.limit_inserts`: the actors run ahead of the learner)
+makes the next `submit` wait until that long after the ack came; the time waited is counted (`held_s`).
 An ack counts only from the session holding the replay's liveliness token (`common/holders.py`):
 a reply from any other session is dropped and counted (`from_strangers`), and the chunk is resent.
 
@@ -51,6 +53,7 @@ class SenderCounters:
     duplicates: int  # acks that said "duplicate" (an earlier send was stored, its ack lost)
     bad_acks: int  # replies that were not a valid ack of the chunk asked about
     from_strangers: int  # replies from a session that does not hold the replay's token: dropped
+    held_s: float = 0.0  # seconds `submit` waited because the replay's acks asked it to (hold_s)
 
 
 class _Entry:
@@ -103,6 +106,8 @@ class ChunkSender:
         self._unacked = 0
         self._sent = self._acked = self._resent = self._rejected = self._duplicates = self._bad_acks = 0
         self._from_strangers = 0
+        self._hold_until = 0.0  # monotonic time before which `submit` waits (the last ack's hold_s)
+        self._held_s = 0.0
         self._stopping = False
         self._flush_deadline = 0.0
         self._tokens = itertools.count()
@@ -117,15 +122,23 @@ class ChunkSender:
     def submit(self, chunk: wire.Chunk, weights_version: int, abort: threading.Event | None = None) -> int | None:
         """Stamp `chunk` with this actor's id and incarnation, the next seq and `weights_version`; queue it.
 
-        Returns its seq. Blocks while `max_unacked` chunks wait for acks; returns None (the chunk is
-        not taken) when `abort` is set or the sender closes while waiting. The sender owns the chunk
-        from here on: the caller must not change it.
+        Returns its seq. Blocks while `max_unacked` chunks wait for acks, and while an ack's hold lasts;
+        returns None (the chunk is not taken) when `abort` is set or the sender closes while waiting.
+        The sender owns the chunk from here on: the caller must not change it.
         """
         with self._space:
-            while self._unacked >= self._max_unacked:
+            while True:
                 if self._stopping or (abort is not None and abort.is_set()):
                     return None
-                self._space.wait(0.1)
+                hold = self._hold_until - time.monotonic()
+                if hold > 0:
+                    waited_from = time.monotonic()
+                    self._space.wait(min(hold, 0.1))
+                    self._held_s += time.monotonic() - waited_from
+                elif self._unacked >= self._max_unacked:
+                    self._space.wait(0.1)
+                else:
+                    break
             if self._stopping:
                 return None
             seq = self._next_seq
@@ -139,7 +152,7 @@ class ChunkSender:
     def counters(self) -> SenderCounters:
         with self._lock:
             return SenderCounters(self._sent, self._acked, self._resent, self._rejected, self._unacked,
-                                  self._duplicates, self._bad_acks, self._from_strangers)
+                                  self._duplicates, self._bad_acks, self._from_strangers, self._held_s)
 
     def close(self, flush_timeout: float = 2.0) -> int:
         """Try for up to `flush_timeout` s to get the remaining chunks acked, then stop the worker.
@@ -284,6 +297,9 @@ class ChunkSender:
             return False
         if ack.status == "rejected":
             log.warning("replay rejected chunk %d of %s: %s", entry.seq, self._actor, ack.reason)
+        if ack.hold_s > 0:
+            with self._lock:
+                self._hold_until = max(self._hold_until, time.monotonic() + ack.hold_s)
         self._finish(entry, rejected=ack.status == "rejected", duplicate=ack.status == "duplicate")
         return True
 

@@ -259,6 +259,10 @@ class ReplayConfig:
     min_size: int = setting(64, ge=1, le=1e9)  # transitions stored before sampling starts
     samples_per_insert: float = setting(8.0, gt=0, le=1e6)  # target ratio of sampled to inserted transitions
     samples_per_insert_tolerance: float = setting(10_000.0, ge=0, le=1e12)  # transitions of slack around that ratio
+    # Hold the actors back too (Reverb's two-sided ratio, replay/limiter.py): once their inserts run more than the
+    # tolerance ahead of the learner's sampling, each ack asks its actor to pause. Off = the actors never wait,
+    # and on a small machine the CPU they spend on data the learner never samples is taken from the learner.
+    limit_inserts: bool = False
     obs_dtype: str = setting("float32", choices=("float32", "float16"))  # storage type of observations
     storage_dir: str = ""  # folder of the memory-mapped storage; empty = <run_dir>/replay
     stats_period_s: float = setting(1.0, gt=0, le=3600)  # [s] between published stats

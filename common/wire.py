@@ -125,6 +125,7 @@ MAX_HIDDEN_LAYERS = 64
 MAX_HIDDEN_WIDTH = 65536
 MAX_REWARD_OVERRIDES = 32
 MAX_ARRAY_NDIM = 8
+MAX_HOLD_S = 1.0  # longest pause an ack may ask of an actor (replay.limit_inserts); the next ack says again
 MAX_PRIORITY = 1e6  # largest |TD error| on the wire; senders clip to it (|Q| of this reward scale stays < 1e4)
 MAX_INT = 2**63 - 1
 MAX_ZID_CHARS = 32  # a zenoh id (`str(session.zid())`): up to 16 bytes in lowercase hex
@@ -560,12 +561,17 @@ class Chunk:
 
 @message
 class Ack:
-    """Reply to a chunk: ``status`` is "stored", "duplicate" or "rejected" (with a ``reason``)."""
+    """Reply to a chunk: ``status`` is "stored", "duplicate" or "rejected" (with a ``reason``).
+
+    ``hold_s`` > 0: the chunk is in, but the actor's inserts run ahead of the learner's sampling
+    (`replay.limit_inserts`, replay/limiter.py): it waits this long before it submits its next chunk.
+    """
 
     actor: Annotated[str, Str(nonempty=True)]
     seq: Annotated[int, Int()]
     status: Annotated[str, Str(allowed=ACK_STATUSES)]
     reason: Annotated[str, Str(MAX_REASON_CHARS)] = ""
+    hold_s: Annotated[float, Float(0.0, MAX_HOLD_S)] = 0.0
 
 
 @message
@@ -665,6 +671,7 @@ class ReplayStats:
     capacity: Annotated[int, Int()]
     priorities_applied: Annotated[int, Int()] = 0  # priorities the learner sent that the replay applied
     priorities_stale: Annotated[int, Int()] = 0  # dropped: their transition was overwritten since it was sampled
+    holds: Annotated[int, Int()] = 0  # acks that held an actor back (replay.limit_inserts)
 
 
 @message
@@ -680,6 +687,7 @@ class ActorStats:
     chunks_resent: Annotated[int, Int()]
     unacked: Annotated[int, Int()]
     rejected: Annotated[int, Int()]
+    held_s: Annotated[float, Float(0.0)] = 0.0  # seconds the replay's acks held this actor back, in all
 
 
 @message

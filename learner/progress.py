@@ -171,6 +171,7 @@ class Progress:
             "insert_rate": float(stats.insert_rate),
             "sample_rate": float(stats.sample_rate),
             "capacity": int(stats.capacity),
+            "holds": int(stats.holds),  # acks that held an actor back (replay.limit_inserts)
         }
         if self.prioritized:
             self.replay["priorities_applied"] = int(stats.priorities_applied)

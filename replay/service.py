@@ -154,7 +154,10 @@ class ReplayService:
         self.obs_size = buffer.geometry.obs_size
         self.plausible = Plausibility.for_config(config)  # what a chunk must hold to be believed
         rc = config.replay
-        self.limiter = SampleToInsertLimiter(rc.samples_per_insert, rc.min_size, rc.samples_per_insert_tolerance)
+        self.limiter = SampleToInsertLimiter(rc.samples_per_insert, rc.min_size, rc.samples_per_insert_tolerance,
+                                             limit_inserts=rc.limit_inserts)
+        self.holds = 0  # acks that asked their actor to wait (replay.limit_inserts)
+        self._holds_lock = threading.Lock()  # two insert workers with an insert network
         self.rejects = RejectLog()
         self.waits: Counter[str] = Counter()  # sample requests answered "wait", by cause
         self.stats_period_s = rc.stats_period_s
@@ -277,7 +280,13 @@ class ReplayService:
             if e.reason == "unannounced":
                 raise Unanswered(str(e)) from None
             return Ack(chunk.actor, chunk.seq, "rejected", str(e)[:1000])
-        return Ack(chunk.actor, chunk.seq, status)
+        stats = self.buffer.stats()
+        hold_s = self.limiter.hold_s(size=stats.size, inserted=stats.inserted, sampled=stats.sampled,
+                                     sample_rate=self.sample_rate)
+        if hold_s > 0:
+            with self._holds_lock:
+                self.holds += 1
+        return Ack(chunk.actor, chunk.seq, status, hold_s=hold_s)
 
     # ---- sampling ----------------------------------------------------------------------
     def sample_payload(self, payload: bytes | None) -> Batches:
@@ -341,7 +350,8 @@ class ReplayService:
         return ReplayStats(size=s.size, inserted=s.inserted, sampled=s.sampled, insert_rate=self.insert_rate,
                            sample_rate=self.sample_rate, duplicates=s.duplicates,
                            rejected=self.total_rejected(), capacity=s.capacity,
-                           priorities_applied=s.priorities_applied, priorities_stale=s.priorities_stale)
+                           priorities_applied=s.priorities_applied, priorities_stale=s.priorities_stale,
+                           holds=self.holds)
 
     def total_rejected(self) -> int:
         """Chunks refused by the buffer plus every payload refused by decoding (any key) or as out of
@@ -363,6 +373,9 @@ class ReplayService:
                  s.duplicates, self.total_rejected(), s.unannounced, s.implausible, dict(self.waits) or "{}",
                  f", priorities {s.priorities_applied} applied, {s.priorities_stale} stale, "
                  f"{self._priority_rejects()} rejected" if self.buffer.priorities is not None else "")
+        if self.limiter.limit_inserts:
+            log.info("replay: %d acks held their actor back (sample-to-insert ratio %g)", self.holds,
+                     s.sampled / max(1, s.inserted))
 
     def _priority_rejects(self) -> int:
         return sum(n for (what, _), n in self.rejects.counts.items() if what == "priorities")

@@ -7,6 +7,7 @@ The sessions are a plain peer mesh (no logins, no access control), so an imposto
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -31,7 +32,8 @@ def payload(k: int = 4, d: int = 5, value: float = 0.0) -> wire.Chunk:
 
 
 class FakeReplay:
-    """A replay-like queryable: `policy(chunk, attempt)` says how to answer ("drop" = no reply).
+    """A replay-like queryable: `policy(chunk, attempt)` says how to answer ("drop" = no reply,
+    ("stored", hold_s) = stored with a hold).
 
     It holds the replay's liveliness token unless it is an `impostor`."""
 
@@ -42,6 +44,7 @@ class FakeReplay:
             keys.alive("replay", "0", str(session.zid())))
         self.stored: dict[int, wire.Chunk] = {}
         self.queries: dict[int, int] = {}  # seq -> queries seen
+        self.replied_at: dict[int, float] = {}  # seq -> monotonic time of the last reply
         self.lock = threading.Lock()
         self.queryable = session.declare_queryable(key)
         self.thread = threading.Thread(target=self._serve, daemon=True)
@@ -66,7 +69,15 @@ class FakeReplay:
                     if answer == "garbage":
                         query.reply(query.key_expr, b"\x00not an ack")
                         continue
-                    reply = wire.Ack(chunk.actor, chunk.seq, answer, "test says no" if answer == "rejected" else "")
+                    hold_s = 0.0
+                    if isinstance(answer, tuple):  # ("stored", hold_s)
+                        answer, hold_s = answer
+                        with self.lock:
+                            self.stored[chunk.seq] = chunk
+                    reply = wire.Ack(chunk.actor, chunk.seq, answer, "test says no" if answer == "rejected" else "",
+                                     hold_s=hold_s)
+                    with self.lock:
+                        self.replied_at[chunk.seq] = time.monotonic()
                     query.reply(query.key_expr, wire.encode(reply, RUN))
         except Exception:  # the queryable is undeclared at the end of the test
             pass
@@ -159,6 +170,32 @@ def test_keeps_chunks_while_replay_is_down_and_blocks_at_max_unacked(sessions):
         assert sender.close(1.0) == 0
         if replay is not None:
             replay.close()
+
+
+def test_an_ack_that_holds_delays_the_next_submit(sessions):
+    """replay.limit_inserts: chunk 0's ack asks for 0.4 s; the next submit returns no earlier than 0.4 s
+    after that ack left the replay, and a set `abort` ends a hold at once."""
+    replay_session, actor_session = sessions
+    key = Keys("arenaz", RUN).replay_insert
+    replay = FakeReplay(replay_session, key,
+                        lambda chunk, attempt: ("stored", 0.4) if chunk.seq in (0, 2) else "stored")
+    sender = make_sender(actor_session, ack_timeout_s=1.0)
+    try:
+        assert sender.submit(payload(value=0), 0) == 0
+        assert wait_idle(sender, 20)
+        assert sender.submit(payload(value=1), 0) == 1
+        assert time.monotonic() - replay.replied_at[0] >= 0.4
+        assert wait_idle(sender, 20)
+        assert sender.counters().held_s > 0
+        assert sender.submit(payload(value=2), 0) == 2
+        assert wait_idle(sender, 20)
+        abort = threading.Event()
+        abort.set()
+        assert sender.submit(payload(value=3), 0, abort=abort) is None  # held, and told to stop: not taken
+        assert sorted(replay.stored) == [0, 1, 2]
+    finally:
+        assert sender.close(1.0) == 0
+        replay.close()
 
 
 def test_close_reports_chunks_left_unacknowledged(sessions):

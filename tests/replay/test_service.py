@@ -183,6 +183,40 @@ def test_insert_sample_and_stats(service):
                                                                                                  2000)
 
 
+def test_limit_inserts_holds_the_actors_while_they_run_ahead_of_the_learner(tmp_path):
+    """replay.limit_inserts: a chunk is always stored, and its ack asks for a pause exactly while
+    4 x inserted - sampled exceeds the tolerance of 200 (and the buffer holds min_size)."""
+    with run_hub(tmp_path, RUN) as hub, served(hub, service_config(hub.zenoh, tmp_path / "replay", limit_inserts=True),
+                                                "a0") as (keys, _, _, inc):
+        client = hub.session
+        stats_sub = client.declare_subscriber(keys.replay_stats, zenoh.handlers.RingChannel(16))
+
+        def put(seq: int) -> Ack:
+            ack = insert(client, keys, make_chunk("a0", seq, k=16, d=OBS, incarnation=inc))
+            assert ack.status == "stored"
+            return ack
+
+        def take(batches: int) -> None:
+            request = encode(SampleRequest(batch_size=32, num_batches=batches, request_id=1), RUN)
+            assert decode(query(client, keys.replay_sample, request), Batches, RUN, obs_size=OBS).status == "ok"
+
+        assert [put(seq).hold_s for seq in range(3)] == [0.0] * 3  # 48 < min_size 64: never held
+        assert put(3).hold_s > 0  # 64 inserted, lead 256 > 200
+        take(2)  # sampled 64
+        assert put(4).hold_s > 0  # 80 inserted, lead 320 - 64 = 256
+        take(4)  # sampled 192
+        assert put(5).hold_s == 0.0  # 96 inserted, lead 384 - 192 = 192 <= 200
+        latest = None
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (latest is None or latest.inserted < 96):
+            sample = stats_sub.try_recv()
+            if sample is None:
+                time.sleep(0.05)
+                continue
+            latest = decode(sample.payload.to_bytes(), ReplayStats, RUN)
+        assert latest is not None and (latest.inserted, latest.sampled, latest.holds) == (96, 192, 2)
+
+
 def test_chunks_sent_before_their_token_are_stored_once_it_arrives(service):
     """An unannounced chunk gets an error reply, not an Ack: the sender keeps it and resends it."""
     client, keys, _, _, _ = service
