@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 LOSSES = ("mse", "huber")
+FUSED_DEVICES = ("cpu", "cuda")  # where torch has a fused Adam
 
 
 @dataclass
@@ -126,7 +127,9 @@ class DQNLearner:
         self.target_net.eval()
         for p in self.target_net.parameters():
             p.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr)
+        # fused: one kernel for the whole step instead of one loop per parameter tensor, 17 % less time
+        # per update of the 64x64 network on the 2-core VM (bench/dqn_update.py); the same arithmetic
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, fused=self.device.type in FUSED_DEVICES)
         self.double_dqn = double_dqn
         self.loss = loss
         self.grad_clip = grad_clip
