@@ -107,7 +107,7 @@ from common.arena.observation import ObservationLayout, arena_layout, observatio
 from common.arena.rewards import nstep_reward_bounds, reward_tables
 from common.config import STAGES, Config, RewardConfig
 
-SCHEMA_VERSION = 4  # raised whenever a message changes: peers speaking another version are refused
+SCHEMA_VERSION = 5  # raised whenever a message changes: peers speaking another version are refused
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # payloads above this are rejected before unpacking
 
 MAX_ID_CHARS = 128  # actor ids, run ids, layout names, stages
