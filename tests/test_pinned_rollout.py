@@ -22,11 +22,11 @@ NUM_ENVS = 4
 
 PINNED = {
     # (stage, semantic observation layout): sha256 of the rollout's chunks and episode results
-    ("static", False): "85c3ba8896c1a6b7a37f7400a87e29877401565182479b4f960634ac6f90d2d8",
-    ("dynamic", False): "c1666e7c963dd48a81bc0969be8195d6c0244bcdc6bf62257c30c05250f29d30",
-    ("semantic", False): "a66adb52c7cd3b3b03ca9052e9e6908354faa2ecfecfbd733811ba42626a2a33",
-    ("crowd", False): "682fe4eef98c88f89ea5e86c3655f9935576e23d6512f9d1e05da1c5fe033e5d",
-    ("static", True): "5247c66704f6523723f6c5410c328c9fd784189ac6462f8e31d776d08467687c",
+    ("static", False): "b4c49cc13898229b5bc61a1a0ce664d3b4aa77f3f16c42a96afef8f742845c80",
+    ("dynamic", False): "fdaedf29670af62da9ba357f10577587d361f83b9d564e4614f9919fe1e7c7f9",
+    ("semantic", False): "fe97213a1fc17ca29c864fdca29847dfff6ce37c7eec5a0bbc2fa7b6f5a28a06",
+    ("crowd", False): "6da42ab69c22325b41a74202f64d37f6202b01efbba6b835edb666b18e062a7e",
+    ("static", True): "aa83d50890dbff9d8ba10eecc56366f2974a7b02e3eed8cf0f57fcb3ee41ba6a",
 }
 
 
