@@ -234,8 +234,8 @@ class ActorConfig:
     """One actor process: a batch of arenas stepped with the shared policy."""
 
     num_envs: int = setting(16, ge=1, le=4096)  # arenas per actor process (vectorized)
-    # steps per n-step transition: 5 learned static in 5 minutes to 94.5 % greedy (mean of 3 seeds), 3 to
-    # 91.8 %, the paper's 2 to 83.3 % (docs/experiments.md); the shipped models were trained with 2
+    # steps per n-step transition; 5, not the paper's 2, because static learns much faster with it
+    # (docs/experiments.md, "Learner settings on static"); the shipped models were trained with 2
     n_step: int = setting(5, ge=1, le=1000)
     chunk_size: int = setting(64, ge=1, le=4096)  # transitions per chunk sent to the replay
     epsilon_start: float = setting(1.0, ge=0, le=1)  # exploration probability at the start

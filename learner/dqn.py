@@ -127,8 +127,8 @@ class DQNLearner:
         self.target_net.eval()
         for p in self.target_net.parameters():
             p.requires_grad_(False)
-        # fused: one kernel for the whole step instead of one loop per parameter tensor, 16 % less time
-        # per update of the 64x64 network on the 2-core VM (bench/dqn_update.py); the same arithmetic
+        # fused: one kernel for the whole step instead of one loop per parameter tensor, the same arithmetic
+        # in less time per update (bench/dqn_update.py, docs/benchmarks.md)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, fused=self.device.type in FUSED_DEVICES)
         self.double_dqn = double_dqn
         self.loss = loss
