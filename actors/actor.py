@@ -412,7 +412,7 @@ class ActorShell:
     def _publish_stats(self) -> None:
         c = self.sender.counters()
         stats = wire.ActorStats(self.actor_id, self.loop.env_steps, self.rate, self.loop.policy.version, c.sent,
-                                c.acked, c.resent, c.unacked, c.rejected, c.held_s)
+                                c.acked, c.resent, c.unacked, c.rejected)
         self.session.put(self.keys.actor_stats(self.actor_id), wire.encode(stats, self.run_id))
 
     def _log_progress(self) -> None:

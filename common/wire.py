@@ -687,7 +687,6 @@ class ActorStats:
     chunks_resent: Annotated[int, Int()]
     unacked: Annotated[int, Int()]
     rejected: Annotated[int, Int()]
-    held_s: Annotated[float, Float(0.0)] = 0.0  # seconds the replay's acks held this actor back, in all
 
 
 @message

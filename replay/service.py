@@ -280,6 +280,8 @@ class ReplayService:
             if e.reason == "unannounced":
                 raise Unanswered(str(e)) from None
             return Ack(chunk.actor, chunk.seq, "rejected", str(e)[:1000])
+        if not self.limiter.limit_inserts:
+            return Ack(chunk.actor, chunk.seq, status)
         stats = self.buffer.stats()
         hold_s = self.limiter.hold_s(size=stats.size, inserted=stats.inserted, sampled=stats.sampled,
                                      sample_rate=self.sample_rate)
