@@ -8,11 +8,14 @@ Each turn of `Training.run()`:
    `learner.weights_every` updates broadcast the weights (learner/broadcast.py). A batch the DQN
    skips (a non-finite loss or gradient, learner/dqn.py) is logged and counted (`skipped_batches`
    in metrics.jsonl);
-3. print and log progress (and the Rerun dashboard with --view); greedy evaluations for the learning
-   curve, and in the safety phase the screening of the shipped weights (learner/selection.py);
+3. print and log progress (and the Rerun dashboard with --view); start greedy evaluations for the
+   learning curve, and in the safety phase the screening of the shipped weights (learner/selection.py),
+   and take in the results of those that finished: the evaluator (learner/evaluator.py) plays them
+   in a child process meanwhile;
 4. checkpoint every `learner.checkpoint_every_s`;
 5. when the current phase is done (learner/schedule.py: success bounds, greedy gate, its minimum of
-   env steps), announce the next phase to the actors on `control/phase`, or stop after the last and
+   env steps; the gate's round starts when the bounds are met and ends the phase when it passes),
+   announce the next phase to the actors on `control/phase`, or stop after the last and
    ship the weights that passed the gate (or the safety phase's safest, `shipped_selection`);
    also stop on `learner.max_env_steps`, `learner.max_minutes`, SIGINT/SIGTERM.
 
@@ -38,12 +41,12 @@ import torch
 from common import wire
 from common.arena.observation import arena_layout
 from common.keys import Keys
-from common.network import build_q_network, save_model
+from common.network import build_q_network, save_model, state_to_arrays
 from common.policy import linear_epsilon
 from learner.broadcast import WeightsBroadcaster
 from learner.checkpoint import MODEL_FILE, PeriodicCheckpointer, disk_full_message, git_commit, out_of_space
 from learner.dqn import DQNLearner, default_torch_threads
-from learner.greedy_eval import GreedyMonitor
+from learner.evaluator import Evaluator, periodic_round
 from learner.intake import ReportIntake
 from learner.latest import LatestPublisher
 from learner.priorities import PriorityPublisher
@@ -85,8 +88,9 @@ class Training:
                                  prioritized=config.replay.prioritized)
         self.checkpointer = PeriodicCheckpointer(setup.run_dir, lc.checkpoint_every_s)
         self.schedule = Schedule(setup.phases)
-        self.greedy = GreedyMonitor(config, self.layout, setup.run_dir)
-        self.gate = GreedyGate(config, self.greedy)
+        self.evaluator = Evaluator(config, self.layout, setup.run_dir, fail=self.fail)
+        self.gate = GreedyGate(config)
+        self.gate_passed = False  # the current phase's gate round passed: the phase is done
         self.selection = SafetySelection(config)
         self.weights_version = 0
         self.stop_reason = ""
@@ -153,12 +157,14 @@ class Training:
                     last_patience_note = time.monotonic()
                     print(self._replay_advice(), file=sys.stderr, flush=True)
             self._report()
-            if self.greedy.periodic_due():
-                self._greedy_evaluation("periodic")
-            if self.schedule.current.safety and self.selection.due(self.progress.elapsed_s):
-                self.selection.select(self._greedy_evaluation, self.dqn.policy_net, elapsed_s=self.progress.elapsed_s,
-                                      env_steps=self.progress.env_steps, updates=self.dqn.updates,
-                                      weights_version=self.weights_version)
+            self.evaluator.poll()
+            if self.evaluator.periodic_due():
+                self._start_round("periodic", periodic_round())
+            if (self.schedule.current.safety and not self.gate_passed and not self.evaluator.running("selection")
+                    and self.selection.due(self.progress.elapsed_s)):
+                weights = state_to_arrays(self.dqn.policy_net)
+                self._start_round("selection", self.selection.screen(
+                    weights, elapsed_s=self.progress.elapsed_s, **self._where()), weights)
             if self.checkpointer.due():
                 self.checkpointer.save(self.checkpoint_state(), self.dqn.updates)
             if self._should_stop():
@@ -188,9 +194,16 @@ class Training:
         p = self.progress
         bounds_met = (p.window_full() and p.success_rate >= lc.success_bound
                       and self.schedule.min_steps_done(p.env_steps))
-        if bounds_met and self.gate.passed(self.stage, self._greedy_evaluation, self.dqn.policy_net,
-                                           env_steps=p.env_steps, updates=self.dqn.updates,
-                                           weights_version=self.weights_version, time_s=round(p.elapsed_s, 3)):
+        if bounds_met and not self.gate_passed:
+            if not self.gate.needed(self.stage):
+                self.gate_passed = True
+            elif self.evaluator.gate_due():
+                weights = state_to_arrays(self.dqn.policy_net)
+                self._start_round("gate", self.gate.judge(self.stage, weights, **self._where(),
+                                                          time_s=round(p.elapsed_s, 3)), weights, self._gate_verdict)
+        if self.gate_passed and not (self.schedule.current.safety and self.evaluator.running("selection")):
+            # (a screen under way may find the safest weights yet: the safety phase ends after it)
+            self.gate_passed = False
             if not self.schedule.is_last:
                 self._next_phase()
                 return False
@@ -217,12 +230,19 @@ class Training:
     def _announce_phase(self) -> None:
         self.phase_publisher.publish(wire.encode(self.schedule.message(self.config.learner.seed), self.run_id))
 
-    def _greedy_evaluation(self, reason: str, episodes: int | None = None, seed: int | None = None):
-        return self.greedy.evaluate(
-            self.dqn.policy_net, self.weights_version, self.stage, time_s=self.progress.elapsed_s,
-            env_steps=self.progress.env_steps, updates=self.dqn.updates, reason=reason, episodes=episodes,
-            seed=seed,
-        )
+    def _where(self) -> dict:
+        """Where the run is, for the record of weights kept by a round."""
+        return {"env_steps": self.progress.env_steps, "updates": self.dqn.updates,
+                "weights_version": self.weights_version}
+
+    def _start_round(self, kind: str, steps, weights=None, on_done=None) -> None:
+        """Have the evaluator play a round on `weights` (default: a copy of the current ones)."""
+        self.evaluator.start(kind, steps, state_to_arrays(self.dqn.policy_net) if weights is None else weights,
+                             self.weights_version, self.stage, on_done, time_s=self.progress.elapsed_s,
+                             env_steps=self.progress.env_steps, updates=self.dqn.updates)
+
+    def _gate_verdict(self, passed: bool) -> None:
+        self.gate_passed = self.gate_passed or passed
 
     # ---- reports ----------------------------------------------------------------------------
     def _report(self, force: bool = False) -> None:
@@ -269,8 +289,10 @@ class Training:
 
     def finish(self, started: float) -> Path | None:
         """Write the final checkpoint and the model (the children are stopped); returns the model path,
-        None where the disk had no space for them (then `failure` says so)."""
+        None where the disk had no space for them (then `failure` says so). Evaluations still running
+        are dropped."""
         self.prefetcher.stop()
+        self.evaluator.close()
         try:
             return self._write_final(started)
         except OSError as e:
@@ -327,6 +349,7 @@ class Training:
 
     def close(self) -> None:
         self.prefetcher.stop()
+        self.evaluator.close()
         self.reports.close()
         self.phase_publisher.close()
         if self.priorities is not None:

@@ -2,7 +2,7 @@
 
 Two panels per run family: success rate against wall time and against env steps. Solid lines are the
 training success (mean of the last 100 exploring episodes, `metrics.jsonl`); dots are the greedy
-evaluations the learner ran in-process (`greedy.jsonl`).
+evaluations the learner had its evaluator play (`greedy.jsonl`).
 """
 
 from __future__ import annotations

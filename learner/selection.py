@@ -21,21 +21,26 @@ first screened on `schedule.safety_select_episodes` (`schedule.greedy_seed`) and
 screen beats the kept candidate, confirmed on `schedule.safety_confirm_episodes` more
 (`confirm_seed(schedule.greedy_seed, 0)`); the kept candidate is judged by both together (`combine_results`).
 The measurements behind this: docs/experiments.md.
+
+Both are rounds of evaluations (`GreedyGate.judge`, `SafetySelection.screen`): generators that ask
+for the evaluations of one copy of the weights and return a verdict. The evaluator
+(learner/evaluator.py) plays them in its child process while the learner trains on.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Mapping
 from dataclasses import asdict
 
+import numpy as np
 import torch
 
 from common.config import Config
 from common.stats import wilson_interval
-from learner.greedy_eval import GreedyMonitor, GreedyResult
+from learner.evaluator import Request, Steps
+from learner.greedy_eval import GreedyResult
 
-# evaluate(reason, episodes=None, seed=None): a greedy evaluation of the learner's current weights
-Evaluate = Callable[..., GreedyResult]
+Weights = Mapping[str, np.ndarray | torch.Tensor]  # a network's state, as a round holds it
 
 # Seeds this far apart share no episode: `evaluate_greedy`'s env i plays from `seed + i`, with fewer envs
 # than this (a confirmation on `seed + 1` would replay nine tenths of the check's episodes, shifted by one env)
@@ -76,9 +81,10 @@ class KeptWeights:
         self.weights: dict[str, torch.Tensor] | None = None
         self.record: dict | None = None
 
-    def keep(self, result: GreedyResult, net: torch.nn.Module, **where) -> None:
-        """Copy `net`'s weights; `where` (env_steps, updates, weights_version, ...) goes into the record."""
-        self.weights = {k: v.detach().to("cpu", copy=True) for k, v in net.state_dict().items()}
+    def keep(self, result: GreedyResult, weights: Weights, **where) -> None:
+        """Copy `weights` (a state dict, or its arrays); `where` (env_steps, updates, weights_version, ...)
+        goes into the record."""
+        self.weights = {k: torch.as_tensor(v).detach().to("cpu").clone() for k, v in weights.items()}
         evaluation = asdict(result)
         evaluation.pop("env_steps")  # the evaluation's own steps; `where` carries the run's
         evaluation.pop("seconds")
@@ -104,23 +110,23 @@ class KeptWeights:
 class GreedyGate:
     """Turns greedy checks into a phase's stop (`schedule.gate_rule`); see the module docstring."""
 
-    def __init__(self, config: Config, monitor: GreedyMonitor) -> None:
+    def __init__(self, config: Config) -> None:
         self.schedule = config.schedule
-        self.monitor = monitor
         self.passes = 0  # "consecutive": checks in a row that reached the bound
         # "confirmed": confirmations run so far, each on its own seed (a resumed run counts from 0 again)
         self.confirmations = 0
         self.candidate = KeptWeights()  # "confirmed": the weights that passed, once the phase is done
 
-    def passed(self, stage: str, evaluate: Evaluate, net: torch.nn.Module | None = None, **where) -> bool:
-        """The training bound is met: does the greedy policy also pass `stage`'s gate? `net` is the
-        network `evaluate` plays (its weights become the candidate); `where` goes into its record."""
+    def needed(self, stage: str) -> bool:
+        """Whether `stage` has a gate (a bound above 0); without one, the training bound ends the phase."""
+        return self.schedule.greedy_bound(stage) > 0
+
+    def judge(self, stage: str, weights: Weights, **where) -> Steps:
+        """The training bound is met: does the greedy policy with `weights` also pass `stage`'s gate?
+        A round (learner/evaluator.py) whose verdict says so; the weights that pass become the candidate,
+        `where` going into its record."""
         bound = self.schedule.greedy_bound(stage)
-        if bound <= 0:
-            return True
-        if not self.monitor.gate_due():
-            return False
-        check = evaluate("gate")
+        check = yield Request("gate")
         if self.schedule.gate_rule == "consecutive":
             self.passes = self.passes + 1 if reaches(check, bound) else 0
             return self.passes >= self.schedule.greedy_passes
@@ -128,12 +134,11 @@ class GreedyGate:
             return False
         seed = confirm_seed(self.schedule.greedy_seed, 1 + self.confirmations)
         self.confirmations += 1
-        confirmation = evaluate("gate-confirm", self.schedule.greedy_confirm_episodes, seed)
+        confirmation = yield Request("gate-confirm", self.schedule.greedy_confirm_episodes, seed)
         if not reaches(confirmation, bound):
             return False
-        if net is not None:
-            self.candidate.keep(combine_results(check, confirmation), net, **where,
-                                seeds=[self.schedule.greedy_seed, seed])
+        self.candidate.keep(combine_results(check, confirmation), weights, **where,
+                            seeds=[self.schedule.greedy_seed, seed])
         return True
 
     def reset(self) -> None:
@@ -164,11 +169,11 @@ class SafestWeights(KeptWeights):
         return self.record is None or result.human_violation_steps_per_episode < self.record[
             "human_violation_steps_per_episode"]
 
-    def consider(self, result: GreedyResult, net: torch.nn.Module, **where) -> bool:
-        """Keep `net`'s weights if `result` is better; `where` (env_steps, updates, ...) goes into the record."""
+    def consider(self, result: GreedyResult, weights: Weights, **where) -> bool:
+        """Keep `weights` if `result` is better; `where` (env_steps, updates, ...) goes into the record."""
         if not self.better(result):
             return False
-        self.keep(result, net, **where)
+        self.keep(result, weights, **where)
         return True
 
 
@@ -184,17 +189,20 @@ class SafetySelection:
         every = self.schedule.safety_select_every_s
         return every > 0 and elapsed_s - self.last_s >= every
 
-    def select(self, evaluate: Evaluate, net: torch.nn.Module, *, elapsed_s: float, **where) -> None:
-        """Screen the current weights; confirm and keep them if they beat the kept candidate."""
+    def screen(self, weights: Weights, *, elapsed_s: float, **where) -> Steps:
+        """Screen `weights`; confirm and keep them if they beat the kept candidate (a round,
+        learner/evaluator.py, whose verdict is whether they were kept)."""
         sc = self.schedule
         self.last_s = elapsed_s
-        result = evaluate("safety-select", sc.safety_select_episodes)
+        result = yield Request("safety-select", sc.safety_select_episodes)
         if not self.safest.better(result):  # only a screen that beats the kept version is worth confirming
-            return
+            return False
         seeds = [sc.greedy_seed]
         if sc.safety_confirm_episodes > 0:
             seeds.append(confirm_seed(sc.greedy_seed, 0))
-            result = combine_results(result, evaluate("safety-confirm", sc.safety_confirm_episodes, seeds[-1]))
-        if self.safest.consider(result, net, **where, time_s=round(elapsed_s, 3), seeds=seeds):
-            print(f"safest weights so far: v{where['weights_version']}, human-zone steps/episode "
-                  f"{result.human_violation_steps_per_episode:.2f} at {result.success_rate:.1%} success", flush=True)
+            result = combine_results(result, (yield Request("safety-confirm", sc.safety_confirm_episodes, seeds[-1])))
+        if not self.safest.consider(result, weights, **where, time_s=round(elapsed_s, 3), seeds=seeds):
+            return False
+        print(f"safest weights so far: v{where['weights_version']}, human-zone steps/episode "
+              f"{result.human_violation_steps_per_episode:.2f} at {result.success_rate:.1%} success", flush=True)
+        return True

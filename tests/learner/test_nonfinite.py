@@ -12,11 +12,13 @@ import torch
 
 from common.arena.observation import layout_for
 from common.config import Config
-from common.network import build_q_network
+from common.network import build_q_network, state_to_arrays
 from learner.dqn import DQNLearner, TensorBatch
-from learner.greedy_eval import GreedyMonitor
+from learner.evaluator import Evaluator, periodic_round
+from learner.greedy_eval import GreedyResult
 from learner.progress import Progress, json_line
 from learner.selection import GreedyGate, SafestWeights
+from tests.helpers import wait_for
 
 LAYOUT = layout_for("static")
 
@@ -89,18 +91,27 @@ def test_metrics_count_the_skipped_batches_and_stay_strict_json(tmp_path):
 def test_greedy_evaluation_of_bad_weights_reports_it_instead_of_raising(tmp_path):
     config = Config()
     config.schedule.greedy_episodes = 2
-    monitor = GreedyMonitor(config, LAYOUT, tmp_path)
+    failures: list[str] = []
+    evaluator = Evaluator(config, LAYOUT, tmp_path, fail=failures.append)
     net = build_q_network(LAYOUT, config.network)
     with torch.no_grad():
         next(net.parameters())[0, 0] = math.nan
-    result = monitor.evaluate(net, 7, "static", time_s=1.0, env_steps=100, updates=10, reason="gate")
-    assert result.episodes == 0 and result.success_rate == 0.0 and "NaN" in result.error
-    record = strict_loads((tmp_path / "greedy.jsonl").read_text().splitlines()[-1])
-    assert record["weights_version"] == 7 and "NaN" in record["error"] and record["reason"] == "gate"
-    # it passes no bound: neither the gate nor the safest-weights selection takes it
-    assert not SafestWeights(0.0).qualifies(result)
-    gate = GreedyGate(config, monitor)
-    assert not gate.passed("static", lambda reason: result)
-    good = monitor.evaluate(build_q_network(LAYOUT, config.network), 8, "static", time_s=2.0, env_steps=200,
-                            updates=20, reason="periodic")
-    assert good.episodes == 2 and good.error == ""
+    weights = state_to_arrays(net)
+    verdicts: list = []
+    try:
+        evaluator.start("gate", GreedyGate(config).judge("static", weights), weights, 7, "static", verdicts.append,
+                        time_s=1.0, env_steps=100, updates=10)
+        assert wait_for(lambda: evaluator.poll() or verdicts, 60)
+        # it passes no bound: neither the gate nor the safest-weights selection takes it
+        assert verdicts == [False] and not failures
+        record = strict_loads((tmp_path / "greedy.jsonl").read_text().splitlines()[-1])
+        assert record["weights_version"] == 7 and "NaN" in record["error"] and record["reason"] == "gate"
+        assert record["episodes"] == 0 and record["success_rate"] == 0.0
+        assert not SafestWeights(0.0).qualifies(GreedyResult.failed("static", record["error"]))
+        evaluator.start("periodic", periodic_round(), state_to_arrays(build_q_network(LAYOUT, config.network)), 8,
+                        "static", verdicts.append, time_s=2.0, env_steps=200, updates=20)
+        assert wait_for(lambda: evaluator.poll() or len(verdicts) == 2, 60)
+        good = strict_loads((tmp_path / "greedy.jsonl").read_text().splitlines()[-1])
+        assert good["episodes"] == 2 and good["error"] == "" and good["reason"] == "periodic" and not failures
+    finally:
+        evaluator.close()

@@ -22,12 +22,13 @@ def _result(success: float, zone_steps: float) -> GreedyResult:
     )
 
 
-def _net(fill: float) -> torch.nn.Module:
+def _net(fill: float) -> dict[str, torch.Tensor]:
+    """The weights of a network whose every parameter is `fill`, as a round holds them."""
     net = build_q_network(layout_for("semantic"), Config().network)
     with torch.no_grad():
         for p in net.parameters():
             p.fill_(fill)
-    return net
+    return net.state_dict()
 
 
 def test_keeps_the_fewest_zone_steps_among_versions_that_reach_the_bound():
@@ -46,11 +47,11 @@ def test_keeps_the_fewest_zone_steps_among_versions_that_reach_the_bound():
 
 def test_kept_weights_are_a_copy_and_survive_a_checkpoint(tmp_path):
     safest = SafestWeights(success_bound=0.5)
-    net = _net(1.0)
-    safest.consider(_result(0.9, 3.0), net, env_steps=123, weights_version=7)
+    weights = _net(1.0)
+    safest.consider(_result(0.9, 3.0), weights, env_steps=123, weights_version=7)
     with torch.no_grad():  # training goes on in the same network
-        for p in net.parameters():
-            p.fill_(-1.0)
+        for w in weights.values():
+            w.fill_(-1.0)
     assert all(torch.all(w == 1.0) for w in safest.weights.values())
     torch.save({"safest": safest.state_dict()}, tmp_path / "ckpt.pt")
     restored = SafestWeights(success_bound=0.5)

@@ -9,7 +9,8 @@ import torch
 from common.arena.observation import layout_for
 from common.config import Config
 from common.network import build_q_network
-from learner.greedy_eval import GreedyMonitor, GreedyResult
+from learner.evaluator import Request, play_round
+from learner.greedy_eval import GreedyResult
 from learner.loop import Training
 from learner.selection import CONFIRM_SEED_STRIDE, GreedyGate, SafestWeights, confirm_seed
 
@@ -45,24 +46,24 @@ class ScriptedPolicy:
             for p in self.net.parameters():
                 p.fill_(float(version))
 
-    def evaluate(self, reason: str, episodes: int | None = None, seed: int | None = None) -> GreedyResult:
-        self.calls.append((reason, episodes, seed))
-        success = self.confirm[self.version] if reason == "gate-confirm" else self.check[self.version]
-        return _result(success, episodes or 200)
+    def evaluate(self, request: Request) -> GreedyResult:
+        self.calls.append((request.reason, request.episodes, request.seed))
+        success = self.confirm[self.version] if request.reason == "gate-confirm" else self.check[self.version]
+        return _result(success, request.episodes or 200)
 
 
 def _gate(tmp_path, rule: str = "confirmed") -> GreedyGate:
     config = Config()
     config.schedule.gate_rule = rule
-    config.schedule.greedy_recheck_s = 0.0  # every call is a check: the script, not the clock, decides
-    return GreedyGate(config, GreedyMonitor(config, LAYOUT, tmp_path))
+    return GreedyGate(config)
 
 
 def _first_stop(gate: GreedyGate, policy: ScriptedPolicy) -> int | None:
-    """The version at which the gate ends the phase (checking once per version), or None."""
+    """The version at which the gate ends the phase (one round per version), or None."""
     for version in range(len(policy.check)):
         policy.train_to(version)
-        if gate.passed("static", policy.evaluate, policy.net, weights_version=version, env_steps=1000 * version):
+        steps = gate.judge("static", policy.net.state_dict(), weights_version=version, env_steps=1000 * version)
+        if play_round(steps, policy.evaluate):
             return version
     return None
 
@@ -126,6 +127,6 @@ def test_the_run_ships_the_safest_weights_else_the_gate_candidate_else_the_last(
     assert kept is gate.candidate and "greedy gate" in what and kept.record["weights_version"] == 1
     run.solved = False  # stopped on --max-minutes: no gate passed on the last phase, the last weights
     assert Training.shipped_selection(run) is None
-    safest.consider(_result(0.95), policy.net, weights_version=7, env_steps=1)
+    safest.consider(_result(0.95), policy.net.state_dict(), weights_version=7, env_steps=1)
     what, kept = Training.shipped_selection(run)
     assert kept is safest and "safest" in what

@@ -1,0 +1,151 @@
+"""The evaluator plays the learner's rounds of greedy evaluations in a real child process: each round on
+the weights it started with, the gate's first, a dead child replaced, a failing evaluation reported."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import pytest
+import torch
+
+from common.arena.observation import layout_for
+from common.config import Config
+from common.network import build_q_network, state_to_arrays
+from learner import evaluator as evaluator_module
+from learner.evaluator import Evaluator, Request, periodic_round
+from learner.selection import GreedyGate, SafetySelection
+from tests.helpers import wait_for
+
+LAYOUT = layout_for("static")
+
+
+def _config() -> Config:
+    config = Config()
+    config.schedule.greedy_episodes = 3
+    config.schedule.safety_select_episodes = 2
+    config.arena.stage = "static"
+    return config
+
+
+def _weights(fill: float = 0.5) -> dict:
+    """Weights whose every parameter is `fill`: all actions tie, argmax takes the first (forward), and
+    each episode ends soon at a wall."""
+    net = build_q_network(LAYOUT, Config().network)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.fill_(fill)
+    return state_to_arrays(net)
+
+
+def _records(tmp_path) -> list[dict]:
+    path = tmp_path / "greedy.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+@pytest.fixture
+def evaluator(tmp_path):
+    failures: list[str] = []
+    ev = Evaluator(_config(), LAYOUT, tmp_path, fail=failures.append)
+    ev.failures = failures
+    yield ev
+    ev.close()
+
+
+def _until(evaluator: Evaluator, cond, timeout: float = 90.0) -> bool:
+    """Poll the evaluator (as the learner's loop does) until `cond()`."""
+    return wait_for(lambda: evaluator.poll() or cond(), timeout)
+
+
+def test_rounds_play_their_own_weights_the_gate_first(evaluator, tmp_path):
+    config = evaluator.config
+    verdicts: dict[str, object] = {}
+    evaluator.start("periodic", periodic_round(), _weights(), 1, "static", lambda v: verdicts.update(periodic=v),
+                    time_s=1.0, env_steps=10, updates=1)
+    assert evaluator.running("periodic") and not evaluator.periodic_due()  # one of each kind at a time
+    with pytest.raises(RuntimeError, match="already running"):
+        evaluator.start("periodic", periodic_round(), _weights(), 1, "static")
+    selection = SafetySelection(config)
+    weights = _weights(0.25)
+    evaluator.start("selection", selection.screen(weights, elapsed_s=2.0, weights_version=2, env_steps=20,
+                                                  updates=2), weights, 2, "static",
+                    lambda v: verdicts.update(selection=v), time_s=2.0, env_steps=20, updates=2)
+    gate = GreedyGate(config)
+    weights = _weights()
+    evaluator.start("gate", gate.judge("static", weights), weights, 3, "static", lambda v: verdicts.update(gate=v),
+                    time_s=3.0, env_steps=30, updates=3)
+    assert _until(evaluator, lambda: len(verdicts) == 3)
+    assert not evaluator.failures and not evaluator.rounds
+    records = _records(tmp_path)
+    # the periodic check was with the child already; of the two waiting, the gate's went first
+    assert [r["reason"] for r in records] == ["periodic", "gate", "safety-select"]
+    assert [r["weights_version"] for r in records] == [1, 3, 2]  # dated by the weights each round started with
+    assert [r["env_steps"] for r in records] == [10, 30, 20] and [r["episodes"] for r in records] == [3, 3, 2]
+    # untrained weights reach neither bound: no verdict passes, nothing is kept
+    assert verdicts == {"periodic": None, "selection": False, "gate": False}
+    assert gate.candidate.weights is None and selection.safest.weights is None
+
+
+def test_the_child_plays_what_this_thread_would(evaluator, tmp_path):
+    """The same weights and seed give the same result in the child as `play` in this process."""
+    from common.policy import Policy
+
+    config = evaluator.config
+    weights = _weights()
+    done = []
+    evaluator.start("periodic", periodic_round(), weights, 4, "static", done.append)
+    assert _until(evaluator, lambda: done)
+    child = _records(tmp_path)[-1]
+    mine = evaluator_module.play(Policy(LAYOUT, config.network), config, weights, 4, "static", None, None)
+    assert (child["successes"], child["mean_return"], child["mean_length"]) == (
+        mine.successes, pytest.approx(mine.mean_return), pytest.approx(mine.mean_length))
+
+
+def test_a_dead_child_is_replaced_and_one_that_keeps_dying_stops_the_run(evaluator, tmp_path, monkeypatch):
+    monkeypatch.setattr(evaluator_module, "MAX_RESTARTS", 1)
+    done = []
+    evaluator.start("periodic", periodic_round(), _weights(), 5, "static", done.append)
+    first = evaluator.process
+    os.kill(first.pid, signal.SIGKILL)  # with its request, played or not yet
+    assert _until(evaluator, lambda: done)
+    assert evaluator.restarts == 1 and evaluator.process is not first and not evaluator.failures
+    assert [r["weights_version"] for r in _records(tmp_path)] == [5]  # played once, by the new child
+    evaluator.start("periodic", periodic_round(), _weights(), 6, "static", done.append)
+    os.kill(evaluator.process.pid, signal.SIGKILL)
+    assert _until(evaluator, lambda: evaluator.failures)
+    assert "died 2 times" in evaluator.failures[0]
+
+
+def test_an_evaluation_that_raises_stops_the_run_with_its_traceback(evaluator):
+    def bad_round():
+        yield Request("periodic", episodes=-1)  # evaluate_greedy refuses it: a bug in whatever asked
+
+    evaluator.start("periodic", bad_round(), _weights(), 7, "static")
+    assert _until(evaluator, lambda: evaluator.failures)
+    assert "failed in the evaluator" in evaluator.failures[0] and "episodes must be >= 1" in evaluator.failures[0]
+
+
+def test_the_child_ends_when_the_learner_goes(evaluator):
+    done = []
+    evaluator.start("periodic", periodic_round(), _weights(), 8, "static", done.append)
+    assert _until(evaluator, lambda: done)
+    process = evaluator.process
+    evaluator.conn.close()  # what the learner's death does to its end of the pipe
+    process.join(timeout=60)
+    assert process.exitcode == 0
+    evaluator.conn = None
+    evaluator.close()
+    assert evaluator.process is None
+
+
+def test_a_round_that_asks_for_nothing_ends_at_once(evaluator):
+    def nothing():
+        return True
+        yield  # a generator that returns before asking
+
+    verdicts = []
+    evaluator.start("gate", nothing(), _weights(), 9, "static", verdicts.append)
+    assert verdicts == [True] and not evaluator.rounds and evaluator.process is None  # no child started for it
+    with pytest.raises(ValueError, match="round kind"):
+        evaluator.start("other", periodic_round(), _weights(), 9, "static")
