@@ -198,6 +198,20 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
     )
 
 
+def model_config(policy: Policy, stage: str | None, overrides: list[str]) -> Config:
+    """The config to play a loaded model with: its training config (a note on stderr for keys this version
+    no longer knows), on `stage` (None: the model's own; a curriculum model's is `semantic`), with its
+    observation layout, and `overrides` (SECTION.FIELD=VALUE) on top; raises ConfigError for a bad one."""
+    meta = policy.metadata
+    config, dropped = Config.from_stored(meta["config"]) if isinstance(meta.get("config"), dict) else (Config(), [])
+    if dropped:
+        print(f"note: the model's stored config has keys this version no longer knows, ignored: "
+              f"{', '.join(dropped)}", file=sys.stderr)
+    config.arena.stage = stage or (meta.get("stage") if meta.get("stage") in STAGES else "semantic")
+    config.arena.semantic_observation = policy.layout.semantic
+    return apply_overrides(config, overrides).validate()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m learner.greedy_eval",
@@ -217,15 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         policy = Policy.from_model_file(args.model)
-        meta = policy.metadata
-        config, dropped = Config.from_stored(meta["config"]) if isinstance(meta.get("config"), dict) else (Config(), [])
-        if dropped:
-            print(f"note: the model's stored config has keys this version no longer knows, ignored: "
-                  f"{', '.join(dropped)}", file=sys.stderr)
-        stage = args.stage or (meta.get("stage") if meta.get("stage") in STAGES else "semantic")
-        config.arena.stage = stage
-        config.arena.semantic_observation = policy.layout.semantic
-        config = apply_overrides(config, args.overrides).validate()
+        config = model_config(policy, args.stage, args.overrides)
         scenarios = None
         if args.family:
             if args.stage:
