@@ -325,6 +325,9 @@ class LearnerConfig:
     run_dir: str = ""  # folder of the run; empty = runs/<stage>-<timestamp>
     init_model: str = ""  # model file to start the network from (same layout); empty = random weights
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
+    # nice level of the greedy evaluator's process (learner/evaluator.py) above the learner's: the actors'
+    # by default, so that an evaluation takes the actors' share of the CPU, never the learner's updates
+    evaluator_niceness: int = setting(10, ge=0, le=19)
     # the run stops with an error when a child (replay, actor) exits this often in a row, each time
     # within a minute of its start (learner/supervisor.py)
     max_child_failures: int = setting(5, ge=1, le=1000)

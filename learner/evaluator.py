@@ -4,7 +4,8 @@ A greedy evaluation (`learner.greedy_eval.evaluate_greedy`) of 200 to 2,000 epis
 tens of seconds. Played on the learner's thread it stopped the updates: 9-12 % of a 5-minute static
 run's wall time, more on `semantic`, whose safety phase screens its weights every 30 s (docs/experiments.md,
 "The evaluator"). So one spawned child plays them, one at a time, on a copy of the weights taken when
-they were asked for, and the learner goes on training.
+they were asked for, and the learner goes on training. The child runs at `learner.evaluator_niceness`
+(the actors' level by default): an evaluation takes its CPU from the actors, not from the updates.
 
 What asks for evaluations are *rounds*: generators that yield `Request`s, receive each request's
 `GreedyResult`, and return a verdict (learner/selection.py: the gate's check and confirmation, the
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import signal
 import time
 import traceback
@@ -95,8 +97,9 @@ def play(policy: Policy, config: Config, weights: dict[str, np.ndarray], version
 def _serve(conn, config_dict: dict, layout: ObservationLayout) -> None:
     """The child: plays each (weights, version, stage, episodes, seed) it reads; ends at end of file."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's to handle; it closes the pipe
-    torch.set_num_threads(1)
     config = Config.from_dict(config_dict)
+    os.nice(config.learner.evaluator_niceness)
+    torch.set_num_threads(1)
     policy = Policy(layout, config.network)
     while True:
         try:

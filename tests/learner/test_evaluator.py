@@ -77,6 +77,9 @@ def test_rounds_play_their_own_weights_the_gate_first(evaluator, tmp_path):
                     time_s=3.0, env_steps=30, updates=3)
     assert _until(evaluator, lambda: len(verdicts) == 3)
     assert not evaluator.failures and not evaluator.rounds
+    # the child yields the CPU as the actors do (learner.evaluator_niceness above the learner's nice level)
+    assert os.getpriority(os.PRIO_PROCESS, evaluator.process.pid) == min(
+        19, os.getpriority(os.PRIO_PROCESS, 0) + config.learner.evaluator_niceness)
     records = _records(tmp_path)
     # the periodic check was with the child already; of the two waiting, the gate's went first
     assert [r["reason"] for r in records] == ["periodic", "gate", "safety-select"]
