@@ -325,8 +325,13 @@ class LearnerConfig:
     run_dir: str = ""  # folder of the run; empty = runs/<stage>-<timestamp>
     init_model: str = ""  # model file to start the network from (same layout); empty = random weights
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
-    # nice level of the greedy evaluator's process (learner/evaluator.py) above the learner's: the actors'
-    # by default, so that an evaluation takes the actors' share of the CPU, never the learner's updates
+    # where the greedy evaluations are played (learner/evaluator.py): "inline" on the learner's thread,
+    # which waits for them; "process" in a child process while the learner trains on, for a machine with
+    # a core to spare (on the 2-core VM it made no more updates and cost the actors a sixth of their steps:
+    # docs/experiments.md, "The evaluator")
+    evaluator: str = setting("inline", choices=("inline", "process"))
+    # nice level of the evaluator's process above the learner's: the actors' by default, so that an
+    # evaluation takes the actors' share of the CPU, not the learner's
     evaluator_niceness: int = setting(10, ge=0, le=19)
     # the run stops with an error when a child (replay, actor) exits this often in a row, each time
     # within a minute of its start (learner/supervisor.py)

@@ -1,11 +1,14 @@
-"""The evaluator: the learner's greedy evaluations, played in a child process while the learner trains.
+"""The evaluator: the learner's greedy evaluations, on its own thread or in a child process.
 
 A greedy evaluation (`learner.greedy_eval.evaluate_greedy`) of 200 to 2,000 episodes takes seconds to
-tens of seconds. Played on the learner's thread it stopped the updates: 9-12 % of a 5-minute static
-run's wall time, more on `semantic`, whose safety phase screens its weights every 30 s (docs/experiments.md,
-"The evaluator"). So one spawned child plays them, one at a time, on a copy of the weights taken when
-they were asked for, and the learner goes on training. The child runs at `learner.evaluator_niceness`
-(the actors' level by default): an evaluation takes its CPU from the actors, not from the updates.
+tens of seconds. Played on the learner's thread (`learner.evaluator = "inline"`, the default) the
+updates wait for it: 9-12 % of a 5-minute static run's wall time, 31 % of a semantic run's, whose
+safety phase screens its weights every 30 s. With `"process"`, one spawned child plays them, one at a
+time, on a copy of the weights taken when they were asked for, and the learner trains on meanwhile.
+The child runs at `learner.evaluator_niceness` (the actors' level by default), so an evaluation takes
+its CPU from the actors, not from the updates. That pays where a core is free (a GPU learner, more
+cores than processes); on the 2-core VM every core is busy, and the child made no more updates and
+cost the actors a sixth of their env steps (docs/experiments.md, "The evaluator").
 
 What asks for evaluations are *rounds*: generators that yield `Request`s, receive each request's
 `GreedyResult`, and return a verdict (learner/selection.py: the gate's check and confirmation, the
@@ -19,7 +22,8 @@ Each evaluation is one line of `<run_dir>/greedy.jsonl`, dated by when its weigh
 run's time, env steps, updates and weights version then). Weights that cannot be played (NaN or
 infinity in them) end the evaluation, not the run: a `GreedyResult.failed` that passes no bound.
 
-The child reads its pipe until the learner closes it, so it ends with the learner however that ends.
+Inline, `start` plays the whole round before it returns. The child reads its pipe until the learner
+closes it, so it ends with the learner however that ends.
 A child that dies is started again and plays the request it was playing; one that keeps dying, or an
 evaluation that raises, stops the run (`fail`) with the reason: without evaluations no gate can pass.
 """
@@ -83,7 +87,7 @@ def periodic_round() -> Steps:
 
 def play(policy: Policy, config: Config, weights: dict[str, np.ndarray], version: int, stage: str,
          episodes: int | None, seed: int | None) -> GreedyResult:
-    """One greedy evaluation of `weights` on `stage` (what the child does for each request)."""
+    """One greedy evaluation of `weights` on `stage` (what the evaluator does for each request)."""
     sc = config.schedule
     try:
         policy.load_weights(weights, version)
@@ -129,7 +133,8 @@ class Round:
 
 
 class Evaluator:
-    """Plays the learner's evaluation rounds in a child process (module docstring); `poll` in the loop."""
+    """Plays the learner's evaluation rounds, inline or in a child process (module docstring); `poll` in
+    the loop takes the child's answers."""
 
     def __init__(self, config: Config, layout: ObservationLayout, run_dir, fail: Callable[[str], None]) -> None:
         self.config = config
@@ -142,6 +147,8 @@ class Evaluator:
         self.restarts = 0
         self.process = None
         self.conn = None
+        self.inline = config.learner.evaluator == "inline"
+        self.policy = Policy(layout, config.network) if self.inline else None  # the one inline rounds play
 
     # ---- when ---------------------------------------------------------------------------------
     def periodic_due(self) -> bool:
@@ -175,6 +182,13 @@ class Evaluator:
         played = Round(kind, steps, weights, version, stage, when, on_done)
         self.rounds[kind] = played
         self._advance(played, None)
+        if self.inline:
+            while kind in self.rounds:  # the round, played here to its end
+                result = play(self.policy, self.config, weights, version, stage, played.request.episodes,
+                              played.request.seed)
+                self._record(played, result)
+                self._advance(played, result)
+            return
         self._dispatch()
 
     def poll(self) -> None:

@@ -11,7 +11,7 @@ Each turn of `Training.run()`:
 3. print and log progress (and the Rerun dashboard with --view); start greedy evaluations for the
    learning curve, and in the safety phase the screening of the shipped weights (learner/selection.py),
    and take in the results of those that finished: the evaluator (learner/evaluator.py) plays them
-   in a child process meanwhile;
+   on this thread, or with `learner.evaluator = "process"` in a child process meanwhile;
 4. checkpoint every `learner.checkpoint_every_s`;
 5. when the current phase is done (learner/schedule.py: success bounds, greedy gate, its minimum of
    env steps; the gate's round starts when the bounds are met and ends the phase when it passes),

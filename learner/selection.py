@@ -24,7 +24,7 @@ The measurements behind this: docs/experiments.md.
 
 Both are rounds of evaluations (`GreedyGate.judge`, `SafetySelection.screen`): generators that ask
 for the evaluations of one copy of the weights and return a verdict. The evaluator
-(learner/evaluator.py) plays them in its child process while the learner trains on.
+(learner/evaluator.py) plays them, on the learner's thread or in its child process.
 """
 
 from __future__ import annotations

@@ -75,13 +75,16 @@ def test_training_run_on_loopback_then_resume(tmp_path):
 
 
 @pytest.mark.timeout(300)
-def test_semantic_run_goes_through_the_safety_phase(tmp_path):
+@pytest.mark.parametrize("evaluator", ["inline", "process"])
+def test_semantic_run_goes_through_the_safety_phase(tmp_path, evaluator):
     """Bounds met on `semantic`: the actors switch to the safety penalty (a phase message, no restart),
-    and the run stops only after schedule.safety_env_steps more env steps, when the bounds are met again."""
+    and the run stops only after schedule.safety_env_steps more env steps, when the bounds are met again;
+    the evaluations on the learner's thread or in the evaluator's process alike."""
     run_dir = tmp_path / "run"
     run = _learner(
         "--stage", "semantic", "--num-actors", "2", "--run-dir", str(run_dir),
-        "--set", "replay.capacity=20000", "--set", "actor.num_envs=4", "--set", "learner.weights_every=10",
+        "--set", f"learner.evaluator={evaluator}", "--set", "replay.capacity=20000", "--set", "actor.num_envs=4",
+        "--set", "learner.weights_every=10",
         "--set", "network.hidden=[64,64]",
         # bounds that any policy meets once 100 episodes are in, so the phases follow each other
         "--set", "learner.success_window=100", "--set", "learner.success_bound=0",

@@ -1,5 +1,6 @@
-"""The evaluator plays the learner's rounds of greedy evaluations in a real child process: each round on
-the weights it started with, the gate's first, a dead child replaced, a failing evaluation reported."""
+"""The evaluator plays the learner's rounds of greedy evaluations in a real child process
+(`learner.evaluator = "process"`): each round on the weights it started with, the gate's first, a dead
+child replaced, a failing evaluation reported; or inline, each round to its end when it starts."""
 
 from __future__ import annotations
 
@@ -21,8 +22,9 @@ from tests.helpers import wait_for
 LAYOUT = layout_for("static")
 
 
-def _config() -> Config:
+def _config(where: str = "process") -> Config:
     config = Config()
+    config.learner.evaluator = where
     config.schedule.greedy_episodes = 3
     config.schedule.safety_select_episodes = 2
     config.arena.stage = "static"
@@ -90,21 +92,6 @@ def test_rounds_play_their_own_weights_the_gate_first(evaluator, tmp_path):
     assert gate.candidate.weights is None and selection.safest.weights is None
 
 
-def test_the_child_plays_what_this_thread_would(evaluator, tmp_path):
-    """The same weights and seed give the same result in the child as `play` in this process."""
-    from common.policy import Policy
-
-    config = evaluator.config
-    weights = _weights()
-    done = []
-    evaluator.start("periodic", periodic_round(), weights, 4, "static", done.append)
-    assert _until(evaluator, lambda: done)
-    child = _records(tmp_path)[-1]
-    mine = evaluator_module.play(Policy(LAYOUT, config.network), config, weights, 4, "static", None, None)
-    assert (child["successes"], child["mean_return"], child["mean_length"]) == (
-        mine.successes, pytest.approx(mine.mean_return), pytest.approx(mine.mean_length))
-
-
 def test_a_dead_child_is_replaced_and_one_that_keeps_dying_stops_the_run(evaluator, tmp_path, monkeypatch):
     monkeypatch.setattr(evaluator_module, "MAX_RESTARTS", 1)
     done = []
@@ -152,3 +139,26 @@ def test_a_round_that_asks_for_nothing_ends_at_once(evaluator):
     assert verdicts == [True] and not evaluator.rounds and evaluator.process is None  # no child started for it
     with pytest.raises(ValueError, match="round kind"):
         evaluator.start("other", periodic_round(), _weights(), 9, "static")
+
+
+def test_inline_rounds_are_played_to_their_end_when_they_start(tmp_path):
+    config = _config("inline")
+    evaluator = Evaluator(config, LAYOUT, tmp_path, fail=pytest.fail)
+    verdicts = []
+    gate = GreedyGate(config)
+    weights = _weights()
+    evaluator.start("periodic", periodic_round(), _weights(), 1, "static", verdicts.append, env_steps=10)
+    evaluator.start("gate", gate.judge("static", weights), weights, 2, "static", verdicts.append, env_steps=20)
+    assert verdicts == [None, False] and not evaluator.rounds and evaluator.process is None
+    assert [(r["reason"], r["weights_version"], r["env_steps"]) for r in _records(tmp_path)] == [
+        ("periodic", 1, 10), ("gate", 2, 20)]
+    child = Evaluator(_config(), LAYOUT, tmp_path / "child", fail=pytest.fail)
+    (tmp_path / "child").mkdir()
+    try:  # the child plays the same episodes
+        child.start("periodic", periodic_round(), _weights(), 1, "static", verdicts.append, env_steps=10)
+        assert _until(child, lambda: len(verdicts) == 3)
+    finally:
+        child.close()
+    here, there = _records(tmp_path)[0], _records(tmp_path / "child")[0]
+    assert {k: v for k, v in here.items() if k not in ("seconds", "wall_s")} == {
+        k: v for k, v in there.items() if k not in ("seconds", "wall_s")}
