@@ -91,6 +91,7 @@ class Training:
         self.evaluator = Evaluator(config, self.layout, setup.run_dir, fail=self.fail)
         self.gate = GreedyGate(config)
         self.gate_passed = False  # the current phase's gate round passed: the phase is done
+        self.gate_success = 0.0  # the training success when the last gate round began (its verdict may come later)
         self.selection = SafetySelection(config)
         self.weights_version = 0
         self.stop_reason = ""
@@ -196,8 +197,9 @@ class Training:
                       and self.schedule.min_steps_done(p.env_steps))
         if bounds_met and not self.gate_passed:
             if not self.gate.needed(self.stage):
-                self.gate_passed = True
+                self.gate_success, self.gate_passed = p.success_rate, True
             elif self.evaluator.gate_due():
+                self.gate_success = p.success_rate
                 weights = state_to_arrays(self.dqn.policy_net)
                 self._start_round("gate", self.gate.judge(self.stage, weights, **self._where(),
                                                           time_s=round(p.elapsed_s, 3)), weights, self._gate_verdict)
@@ -208,7 +210,8 @@ class Training:
                 self._next_phase()
                 return False
             after = " after the safety phase" if self.schedule.safety_from_env_steps is not None else ""
-            self.stop_reason = f"success bound {lc.success_bound} reached ({p.success_rate:.2f} over {p.window}){after}"
+            self.stop_reason = (f"success bound {lc.success_bound} reached ({self.gate_success:.2f} over {p.window})"
+                                f"{after}")
             self.solved = True
             return True
         if lc.max_env_steps and p.env_steps >= lc.max_env_steps:
