@@ -327,8 +327,7 @@ class LearnerConfig:
     actor_niceness: int = setting(10, ge=0, le=19)  # nice level of the actors above the learner's
     # where the greedy evaluations are played (learner/evaluator.py): "inline" on the learner's thread,
     # which waits for them; "process" in a child process while the learner trains on, for a machine with
-    # a core to spare (on the 2-core VM it made no more updates and cost the actors a sixth of their steps:
-    # docs/experiments.md, "The evaluator")
+    # a core to spare (why not by default: docs/experiments.md, "The evaluator")
     evaluator: str = setting("inline", choices=("inline", "process"))
     # nice level of the evaluator's process above the learner's: the actors' by default, so that an
     # evaluation takes the actors' share of the CPU, not the learner's

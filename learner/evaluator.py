@@ -2,13 +2,11 @@
 
 A greedy evaluation (`learner.greedy_eval.evaluate_greedy`) of 200 to 2,000 episodes takes seconds to
 tens of seconds. Played on the learner's thread (`learner.evaluator = "inline"`, the default) the
-updates wait for it: 9-12 % of a 5-minute static run's wall time, 31 % of a semantic run's, whose
-safety phase screens its weights every 30 s. With `"process"`, one spawned child plays them, one at a
-time, on a copy of the weights taken when they were asked for, and the learner trains on meanwhile.
-The child runs at `learner.evaluator_niceness` (the actors' level by default), so an evaluation takes
-its CPU from the actors, not from the updates. That pays where a core is free (a GPU learner, more
-cores than processes); on the 2-core VM every core is busy, and the child made no more updates and
-cost the actors a sixth of their env steps (docs/experiments.md, "The evaluator").
+updates wait for it. With `"process"`, one spawned child plays them, one at a time, on a copy of the
+weights taken when they were asked for, and the learner trains on meanwhile. The child runs at
+`learner.evaluator_niceness` (the actors' level by default), so an evaluation takes its CPU from the
+actors, not from the updates. That pays only where a core is free (a GPU learner, more cores than
+processes); what each costs on the 2-core VM: docs/experiments.md, "The evaluator".
 
 What asks for evaluations are *rounds*: generators that yield `Request`s, receive each request's
 `GreedyResult`, and return a verdict (learner/selection.py: the gate's check and confirmation, the
