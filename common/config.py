@@ -192,6 +192,7 @@ class ArenaConfig:
     # They live in the arena section, as the settings they vary do: `--set arena.variety_X=[lo, hi]` and
     # a model's stored config carry them, and what a world draws ends up in its Scenario (room size, counts,
     # speeds), what a sensor draws in the env's per-env sensor arrays (VectorArena).
+    # Training draws from them; every greedy evaluation plays the stage without them (variety.without_variety).
     variety_size: list[float] = setting(factory=list, gt=0, le=100)  # [m] the stage's room side (crowd: crowd_size)
     # static obstacles of the stage (crowd: crowd_num_static_obstacles)
     variety_num_static_obstacles: list[int] = setting(factory=list, ge=0, le=1000)

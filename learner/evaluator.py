@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from common.arena.observation import ObservationLayout
+from common.arena.variety import without_variety
 from common.config import Config
 from common.policy import Policy
 from learner.greedy_eval import GreedyResult, evaluate_greedy
@@ -92,6 +93,7 @@ def play(policy: Policy, config: Config, weights: dict[str, np.ndarray], version
     except ValueError as e:
         return GreedyResult.failed(stage, str(e))
     config = Config.from_dict(config.to_dict())
+    config.arena = without_variety(config.arena)  # judged on the stage, not on the training draws
     config.arena.stage = stage
     return evaluate_greedy(policy, config, episodes or sc.greedy_episodes, sc.greedy_seed if seed is None else seed)
 

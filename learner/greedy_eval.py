@@ -30,6 +30,7 @@ import torch
 
 from common.arena.families import FAMILIES, family_scenarios
 from common.arena.scenario import Scenario
+from common.arena.variety import without_variety
 from common.arena.vector import VectorArena
 from common.config import STAGES, Config, ConfigError, apply_overrides
 from common.policy import Policy
@@ -200,13 +201,15 @@ def evaluate_greedy(policy: Policy, config: Config, episodes: int = 100, seed: i
 
 def model_config(policy: Policy, stage: str | None, overrides: list[str]) -> Config:
     """The config to play a loaded model with: its training config (a note on stderr for keys this version
-    no longer knows), on `stage` (None: the model's own; a curriculum model's is `semantic`), with its
-    observation layout, and `overrides` (SECTION.FIELD=VALUE) on top; raises ConfigError for a bad one."""
+    no longer knows) without its variety ranges (common/arena/variety.py), on `stage` (None: the model's
+    own; a curriculum model's is `semantic`), with its observation layout, and `overrides`
+    (SECTION.FIELD=VALUE) on top; raises ConfigError for a bad one."""
     meta = policy.metadata
     config, dropped = Config.from_stored(meta["config"]) if isinstance(meta.get("config"), dict) else (Config(), [])
     if dropped:
         print(f"note: the model's stored config has keys this version no longer knows, ignored: "
               f"{', '.join(dropped)}", file=sys.stderr)
+    config.arena = without_variety(config.arena)
     config.arena.stage = stage or (meta.get("stage") if meta.get("stage") in STAGES else "semantic")
     config.arena.semantic_observation = policy.layout.semantic
     return apply_overrides(config, overrides).validate()

@@ -21,6 +21,11 @@ detection noise, dropout.
 
 `largest` is the widest value a setting takes in any episode, for what is sized or bounded once per env
 (buffers, the observation bounds the wire checks chunks against).
+
+Variety is what training draws from; a model is judged on its stage as the stage is defined. So every
+greedy evaluation (the learner's gate, safety screens and learning curve, `learner.greedy_eval`,
+`learner.robustness`) plays `without_variety` of the model's config; `--set arena.variety_X=...` on top
+of that plays a varied one.
 """
 
 from __future__ import annotations
@@ -58,6 +63,11 @@ def varies_world(arena: ArenaConfig) -> bool:
 def varies_sensors(arena: ArenaConfig) -> bool:
     """Whether any sensor setting varies per episode."""
     return any(getattr(arena, name) for name in SENSOR_VARIETY)
+
+
+def without_variety(arena: ArenaConfig) -> ArenaConfig:
+    """`arena` with every variety range emptied: each episode is the stage's base setting."""
+    return dataclasses.replace(arena, **{name: [] for name in WORLD_VARIETY + SENSOR_VARIETY})
 
 
 def base_sensors(arena: ArenaConfig) -> Sensors:

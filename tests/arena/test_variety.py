@@ -15,7 +15,7 @@ import pytest
 from common.arena.detection import detect, in_view
 from common.arena.env import ArenaEnv
 from common.arena.scenario import Scenario, generate_scenario, stage_movers, stage_static_obstacles
-from common.arena.variety import base_sensors, behaviour_shares, draw_sensors, episode_arena, half_fov
+from common.arena.variety import base_sensors, behaviour_shares, draw_sensors, episode_arena, half_fov, without_variety
 from common.arena.vector import VectorArena, _observe_kernel
 from common.config import Config, ConfigError, apply_overrides
 from common.geometry import nearest_clearance, range_and_bearing, to_robot_frame
@@ -211,6 +211,28 @@ def test_the_smallest_room_must_hold_every_world():
         config.validate()
     with pytest.raises(ConfigError, match="arena.variety_world = 'map' is not allowed"):
         apply_overrides(Config(), ['arena.variety_world=["map"]']).validate()
+
+
+def test_without_variety_plays_the_base_stage_bit_for_bit():
+    varied = _varied()
+    plain = without_variety(varied.arena)
+    assert not any(getattr(plain, name) for name in ("variety_size", "variety_noise", "variety_world",
+                                                     "variety_detection_dropout"))
+    base = Config()
+    base.arena.stage = "semantic"
+    stripped = Config()
+    stripped.arena = plain
+    runs = []
+    for config in (base.validate(), stripped.validate(), varied):
+        env = VectorArena(config, 2, seed=5)
+        obs, _ = env.reset()
+        frames = [obs.copy()]
+        for _ in range(40):
+            obs, *_ = env.step(np.zeros(2, dtype=np.int64))
+            frames.append(obs.copy())
+        runs.append(np.stack(frames))
+    assert np.array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])  # the varied stage is another one
 
 
 def test_half_fov_of_an_all_round_camera_is_unbounded():

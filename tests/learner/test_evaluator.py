@@ -14,6 +14,7 @@ import torch
 from common.arena.observation import layout_for
 from common.config import Config
 from common.network import build_q_network, state_to_arrays
+from common.policy import Policy
 from learner import evaluator as evaluator_module
 from learner.evaluator import Evaluator, Request, periodic_round
 from learner.selection import GreedyGate, SafetySelection
@@ -162,3 +163,18 @@ def test_inline_rounds_are_played_to_their_end_when_they_start(tmp_path):
     here, there = _records(tmp_path)[0], _records(tmp_path / "child")[0]
     assert {k: v for k, v in here.items() if k not in ("seconds", "wall_s")} == {
         k: v for k, v in there.items() if k not in ("seconds", "wall_s")}
+
+
+def test_an_evaluation_plays_the_stage_without_the_training_variety():
+    """The gate judges the stage: a run trained on variety is evaluated on the stage's base setting."""
+    from common.config import apply_overrides
+
+    plain = _config("inline")
+    varied = apply_overrides(_config("inline"), ["arena.variety_num_static_obstacles=[14, 16]",
+                                                 'arena.variety_noise=["high"]']).validate()
+    weights = _weights(0.5)
+    first = evaluator_module.play(Policy(LAYOUT, plain.network), plain, weights, 1, "static", 6, 3)
+    second = evaluator_module.play(Policy(LAYOUT, varied.network), varied, weights, 1, "static", 6, 3)
+    assert first.episodes == second.episodes == 6
+    assert (first.successes, first.mean_return, first.mean_length) == (
+        second.successes, second.mean_return, second.mean_length)

@@ -151,3 +151,22 @@ def test_greedy_eval_takes_a_family_or_a_stage_not_both(tmp_path, capsys):
     assert greedy_main(["--model", str(model), "--family", "doorway", "--episodes", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert (result["family"], result["episodes"]) == ("doorway", 2)
+
+
+def test_a_model_trained_on_variety_is_judged_on_its_stage(tmp_path):
+    """model_config drops the training config's variety ranges (the bars are the stage's); a --set puts one back."""
+    from common.config import apply_overrides
+    from learner.greedy_eval import model_config
+
+    trained = apply_overrides(Config(), ["arena.stage=static", "arena.variety_num_static_obstacles=[8, 16]",
+                                         'arena.variety_noise=["none", "high"]']).validate()
+    layout = layout_for("static")
+    path = tmp_path / "model.pt"
+    save_model(path, build_q_network(layout, trained.network),
+               {"layout": layout, "stage": "static", "config": trained.to_dict()})
+    policy = Policy.from_model_file(path)
+    config = model_config(policy, None, [])
+    assert config.arena.variety_num_static_obstacles == [] and config.arena.variety_noise == []
+    assert config.arena.stage == "static"
+    again = model_config(policy, None, ["arena.variety_num_static_obstacles=[8, 16]"])
+    assert again.arena.variety_num_static_obstacles == [8, 16]
