@@ -193,8 +193,9 @@ class Training:
         """Whether the run is over; moves on to the next phase when the current one is done."""
         lc = self.config.learner
         p = self.progress
-        bounds_met = (p.window_full() and p.success_rate >= lc.success_bound
-                      and self.schedule.min_steps_done(p.env_steps))
+        rule = self.schedule.current.stop
+        trained = not rule.training_bound or (p.window_full() and p.success_rate >= lc.success_bound)
+        bounds_met = trained and self.schedule.min_steps_done(p.env_steps)
         if bounds_met and not self.gate_passed:
             if not self.gate.needed(self.stage):
                 self.gate_success, self.gate_passed = p.success_rate, True
@@ -210,8 +211,9 @@ class Training:
                 self._next_phase()
                 return False
             after = " after the safety phase" if self.schedule.safety_from_env_steps is not None else ""
-            self.stop_reason = (f"success bound {lc.success_bound} reached ({self.gate_success:.2f} over {p.window})"
-                                f"{after}")
+            reached = (f"success bound {lc.success_bound} reached ({self.gate_success:.2f} over {p.window})"
+                       if rule.training_bound else "greedy gate passed (training bound not asked: variety)")
+            self.stop_reason = f"{reached}{after}"
             self.solved = True
             return True
         if lc.max_env_steps and p.env_steps >= lc.max_env_steps:

@@ -43,6 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import wire
+from common.arena.variety import varies_sensors, varies_world
 from common.config import CURRICULUM, CURRICULUM_STAGES, Config
 
 SEED_STRIDE = 17  # a stage's seed: learner.seed + SEED_STRIDE x its index among the run's stages
@@ -51,9 +52,12 @@ SEED_STRIDE = 17  # a stage's seed: learner.seed + SEED_STRIDE x its index among
 @dataclass(frozen=True)
 class StopRule:
     """When a phase is done: the success bounds and the greedy gate met, after at least
-    `min_env_steps` env steps of the phase (0: as soon as they are met)."""
+    `min_env_steps` env steps of the phase (0: as soon as they are met). Without `training_bound` the
+    training success is not asked (a run on variety: its training episodes are not the stage's), and
+    the gate, checked every `schedule.greedy_recheck_s`, judges alone."""
 
     min_env_steps: int = 0
+    training_bound: bool = True
 
 
 @dataclass(frozen=True)
@@ -77,9 +81,19 @@ class Phase:
         return f"{self.stage}+safety" if self.safety else self.stage
 
 
-def stage_phases(stages: list[str]) -> list[Phase]:
+def stop_rule(config: Config, stage: str, min_env_steps: int = 0) -> StopRule:
+    """The stop rule of a phase on `stage`. A run on variety (`arena.variety_*`) trains on episodes drawn
+    from ranges, harder than the stage by design, so the paper's bound on their success says little about
+    the stage (docs/experiments.md, "Training on variety"): its phases skip it where the stage has a gate,
+    which plays the stage itself."""
+    varied = varies_world(config.arena) or varies_sensors(config.arena)
+    return StopRule(min_env_steps, training_bound=not (varied and config.schedule.greedy_bound(stage) > 0))
+
+
+def stage_phases(stages: list[str], config: Config) -> list[Phase]:
     """One phase per stage with the config's rewards: a single stage, or the curriculum."""
-    return [Phase(stage, i, note=f"success bound met: moving on to stage {stage}") for i, stage in enumerate(stages)]
+    return [Phase(stage, i, stop=stop_rule(config, stage), note=f"success bound met: moving on to stage {stage}")
+            for i, stage in enumerate(stages)]
 
 
 def safety_phases(config: Config, last: Phase) -> list[Phase]:
@@ -92,14 +106,14 @@ def safety_phases(config: Config, last: Phase) -> list[Phase]:
             f"{r.human_violation:g} -> {sc.safety_human_violation:g} per entry and "
             f"{r.human_linger:g} -> {sc.safety_human_linger:g} per avoidable step inside, "
             f"for {sc.safety_env_steps} more env steps")
-    return [Phase(last.stage, last.stage_index, sc.safety_rewards(), StopRule(sc.safety_env_steps), safety=True,
-                  note=note)]
+    return [Phase(last.stage, last.stage_index, sc.safety_rewards(), stop_rule(config, last.stage, sc.safety_env_steps),
+                  safety=True, note=note)]
 
 
 def build_schedule(stage: str, config: Config) -> list[Phase]:
     """The phases of a run of `stage` (one of STAGES, or "curriculum")."""
     stages = list(CURRICULUM_STAGES) if stage == CURRICULUM else [stage]
-    phases = stage_phases(stages)
+    phases = stage_phases(stages, config)
     return phases + safety_phases(config, phases[-1])
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from common import wire
 from common.config import Config
@@ -72,3 +73,39 @@ def test_checkpoints_of_earlier_versions_resume_in_their_phase(counters, index, 
     assert (schedule.index, schedule.starts) == (index, starts)
     if counters.get("safety_from_env_steps", -1) >= 0:
         assert schedule.safety_from_env_steps == 650 and not schedule.min_steps_done(700)
+
+
+def _varied() -> Config:
+    config = Config()
+    config.arena.variety_num_static_obstacles = [8, 16]
+    return config
+
+
+def test_a_run_on_variety_is_judged_by_the_gate_alone_where_the_stage_has_one():
+    phases = build_schedule("semantic", _varied())
+    assert [p.stop.training_bound for p in phases] == [False, False]  # the stage and its safety phase
+    assert all(p.stop.training_bound for p in build_schedule("semantic", Config()))
+    config = _varied()
+    config.schedule.greedy_bound_static = 0.0  # no gate: the training bound is all there is
+    assert build_schedule("static", config)[0].stop.training_bound
+
+
+@pytest.mark.parametrize(("config", "gate_started"), [(Config(), False), (_varied(), True)])
+def test_the_learner_asks_the_gate_before_the_training_bound_only_on_variety(config, gate_started):
+    """Training._should_stop with the training window far from the bound (half full, 10 % success)."""
+    from types import SimpleNamespace
+
+    from learner.loop import Training
+    from learner.selection import GreedyGate
+
+    started = []
+    run = SimpleNamespace(
+        config=config, stage="static", gate_passed=False, gate=GreedyGate(config),
+        schedule=Schedule(build_schedule("static", config)),
+        progress=SimpleNamespace(window_full=lambda: False, success_rate=0.1, env_steps=1000, elapsed_s=10.0),
+        evaluator=SimpleNamespace(gate_due=lambda: True, running=lambda kind: False),
+        dqn=SimpleNamespace(policy_net=torch.nn.Linear(2, 2)),
+        _where=lambda: {}, _gate_verdict=None, _start_round=lambda kind, *args, **kw: started.append(kind),
+    )
+    assert Training._should_stop(run) is False
+    assert started == (["gate"] if gate_started else [])
