@@ -313,7 +313,8 @@ class LearnerConfig:
     max_updates_per_s: float = setting(10_000.0, gt=0, le=1e9)
     prefetch_batches: int = setting(16, ge=1, le=4096)  # batches kept ready ahead of the learner
     batches_per_request: int = setting(4, ge=1, le=1024)  # batches fetched per replay query
-    # Stopping: training success over the last success_window episodes >= success_bound, and greedy
+    # Stopping: training success over the last success_window episodes >= success_bound, and the greedy
+    # gate (schedule section); a run on variety (arena.variety_*) is judged by the gate alone (learner/schedule.py)
     success_bound: float = setting(0.95, ge=0, le=1)  # mean training success that stops the run
     success_window: int = setting(100, ge=1, le=1e6)  # training episodes in the success mean
     max_env_steps: int = setting(0, ge=0, le=1e15)  # stop after this many env steps; 0 = no limit
