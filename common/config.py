@@ -314,8 +314,11 @@ class LearnerConfig:
     prefetch_batches: int = setting(16, ge=1, le=4096)  # batches kept ready ahead of the learner
     batches_per_request: int = setting(4, ge=1, le=1024)  # batches fetched per replay query
     # Stopping: training success over the last success_window episodes >= success_bound, and the greedy
-    # gate (schedule section); a run on variety (arena.variety_*) is judged by the gate alone (learner/schedule.py)
+    # gate (schedule section)
     success_bound: float = setting(0.95, ge=0, le=1)  # mean training success that stops the run
+    # the same for a run on variety (arena.variety_*, learner/schedule.py): its training episodes are harder
+    # than the stage, so a lower bound asks the gate, which judges the stage itself
+    variety_success_bound: float = setting(0.85, ge=0, le=1)
     success_window: int = setting(100, ge=1, le=1e6)  # training episodes in the success mean
     max_env_steps: int = setting(0, ge=0, le=1e15)  # stop after this many env steps; 0 = no limit
     max_minutes: float = setting(0.0, ge=0, le=1e7)  # [min] stop after this long; 0 = no limit

@@ -193,9 +193,10 @@ class Training:
         """Whether the run is over; moves on to the next phase when the current one is done."""
         lc = self.config.learner
         p = self.progress
-        rule = self.schedule.current.stop
-        trained = not rule.training_bound or (p.window_full() and p.success_rate >= lc.success_bound)
-        bounds_met = trained and self.schedule.min_steps_done(p.env_steps)
+        bound = self.schedule.current.stop.success_bound
+        bound = lc.success_bound if bound is None else bound
+        bounds_met = (p.window_full() and p.success_rate >= bound
+                      and self.schedule.min_steps_done(p.env_steps))
         if bounds_met and not self.gate_passed:
             if not self.gate.needed(self.stage):
                 self.gate_success, self.gate_passed = p.success_rate, True
@@ -211,9 +212,7 @@ class Training:
                 self._next_phase()
                 return False
             after = " after the safety phase" if self.schedule.safety_from_env_steps is not None else ""
-            reached = (f"success bound {lc.success_bound} reached ({self.gate_success:.2f} over {p.window})"
-                       if rule.training_bound else "greedy gate passed (training bound not asked: variety)")
-            self.stop_reason = f"{reached}{after}"
+            self.stop_reason = f"success bound {bound} reached ({self.gate_success:.2f} over {p.window}){after}"
             self.solved = True
             return True
         if lc.max_env_steps and p.env_steps >= lc.max_env_steps:

@@ -52,12 +52,11 @@ SEED_STRIDE = 17  # a stage's seed: learner.seed + SEED_STRIDE x its index among
 @dataclass(frozen=True)
 class StopRule:
     """When a phase is done: the success bounds and the greedy gate met, after at least
-    `min_env_steps` env steps of the phase (0: as soon as they are met). Without `training_bound` the
-    training success is not asked (a run on variety: its training episodes are not the stage's), and
-    the gate, checked every `schedule.greedy_recheck_s`, judges alone."""
+    `min_env_steps` env steps of the phase (0: as soon as they are met). `success_bound` is the
+    training success that asks the gate (None: `learner.success_bound`)."""
 
     min_env_steps: int = 0
-    training_bound: bool = True
+    success_bound: float | None = None
 
 
 @dataclass(frozen=True)
@@ -83,11 +82,13 @@ class Phase:
 
 def stop_rule(config: Config, stage: str, min_env_steps: int = 0) -> StopRule:
     """The stop rule of a phase on `stage`. A run on variety (`arena.variety_*`) trains on episodes drawn
-    from ranges, harder than the stage by design, so the paper's bound on their success says little about
-    the stage (docs/experiments.md, "Training on variety"): its phases skip it where the stage has a gate,
-    which plays the stage itself."""
+    from ranges, harder than the stage by design, so its training success sits below the paper's bound
+    while its greedy policy passes the stage (docs/experiments.md, "Training on variety"): where the stage
+    has a gate, which plays the stage itself, `learner.variety_success_bound` asks it instead."""
     varied = varies_world(config.arena) or varies_sensors(config.arena)
-    return StopRule(min_env_steps, training_bound=not (varied and config.schedule.greedy_bound(stage) > 0))
+    if varied and config.schedule.greedy_bound(stage) > 0:
+        return StopRule(min_env_steps, config.learner.variety_success_bound)
+    return StopRule(min_env_steps)
 
 
 def stage_phases(stages: list[str], config: Config) -> list[Phase]:

@@ -81,18 +81,20 @@ def _varied() -> Config:
     return config
 
 
-def test_a_run_on_variety_is_judged_by_the_gate_alone_where_the_stage_has_one():
-    phases = build_schedule("semantic", _varied())
-    assert [p.stop.training_bound for p in phases] == [False, False]  # the stage and its safety phase
-    assert all(p.stop.training_bound for p in build_schedule("semantic", Config()))
+def test_a_run_on_variety_asks_the_gate_at_a_lower_training_success_where_the_stage_has_one():
     config = _varied()
-    config.schedule.greedy_bound_static = 0.0  # no gate: the training bound is all there is
-    assert build_schedule("static", config)[0].stop.training_bound
+    config.learner.variety_success_bound = 0.8
+    phases = build_schedule("semantic", config)
+    assert [p.stop.success_bound for p in phases] == [0.8, 0.8]  # the stage and its safety phase
+    assert all(p.stop.success_bound is None for p in build_schedule("semantic", Config()))  # learner.success_bound
+    config.schedule.greedy_bound_static = 0.0  # no gate: the paper's training bound is all there is
+    assert build_schedule("static", config)[0].stop.success_bound is None
 
 
-@pytest.mark.parametrize(("config", "gate_started"), [(Config(), False), (_varied(), True)])
-def test_the_learner_asks_the_gate_before_the_training_bound_only_on_variety(config, gate_started):
-    """Training._should_stop with the training window far from the bound (half full, 10 % success)."""
+@pytest.mark.parametrize(("config", "success", "gate_started"), [
+    (Config(), 0.9, False), (_varied(), 0.9, True), (_varied(), 0.8, False), (Config(), 0.95, True)])
+def test_the_learner_asks_the_gate_at_its_phases_training_bound(config, success, gate_started):
+    """Training._should_stop with a full training window at `success` (plain 0.95; variety 0.85)."""
     from types import SimpleNamespace
 
     from learner.loop import Training
@@ -102,7 +104,7 @@ def test_the_learner_asks_the_gate_before_the_training_bound_only_on_variety(con
     run = SimpleNamespace(
         config=config, stage="static", gate_passed=False, gate=GreedyGate(config),
         schedule=Schedule(build_schedule("static", config)),
-        progress=SimpleNamespace(window_full=lambda: False, success_rate=0.1, env_steps=1000, elapsed_s=10.0),
+        progress=SimpleNamespace(window_full=lambda: True, success_rate=success, env_steps=1000, elapsed_s=10.0),
         evaluator=SimpleNamespace(gate_due=lambda: True, running=lambda kind: False),
         dqn=SimpleNamespace(policy_net=torch.nn.Linear(2, 2)),
         _where=lambda: {}, _gate_verdict=None, _start_round=lambda kind, *args, **kw: started.append(kind),
