@@ -2,7 +2,8 @@
 
 A phase is a stage to play, reward values that replace the config's while it lasts, and a stop rule.
 Every phase ends the same way, the paper's rule plus the greedy gate: the mean success of the last
-`learner.success_window` episodes of the phase reaches `learner.success_bound` and the greedy policy
+`learner.success_window` episodes of the phase reaches `learner.success_bound` (a run on variety:
+`learner.variety_success_bound`, `stop_rule`) and the greedy policy
 passes the stage's gate (learner/selection.py), after at least `StopRule.min_env_steps` env steps in
 the phase. The run then moves on to the next phase, or stops after the last.
 
